@@ -1,0 +1,24 @@
+"""casroa: regions of attraction of controlled systems, measured by simulation
+and certified by Lyapunov/SOS analysis, for models with learned parts."""
+
+__version__ = "0.1.0"
+
+from casroa.control import (  # noqa: E402
+    ClosedLoop, LinearStateFeedback, close_loop, design_lqr, find_equilibrium, linearize, trim_input,
+)
+from casroa.errors import CasroaError, ModelError, ProblemFileError, SolverError  # noqa: E402
+from casroa.roa import (  # noqa: E402
+    GridSettings, RaySettings, SamplingSettings, Slice2D, estimate_grid, estimate_rays, estimate_sampling,
+)
+from casroa.simulate import CasadiBatchSimulator, Outcome, SimulationSettings, local_target  # noqa: E402
+from casroa.systems import (  # noqa: E402
+    AdditiveTerm, ControlSystem, PayloadDragDisturbance, cubic_strip, planar_quadrotor, van_der_pol_reversed,
+)
+
+__all__ = [
+    "AdditiveTerm", "CasadiBatchSimulator", "CasroaError", "ClosedLoop", "ControlSystem", "GridSettings",
+    "LinearStateFeedback", "ModelError", "Outcome", "PayloadDragDisturbance", "ProblemFileError", "RaySettings",
+    "SamplingSettings", "SimulationSettings", "Slice2D", "SolverError", "__version__", "close_loop", "cubic_strip",
+    "design_lqr", "estimate_grid", "estimate_rays", "estimate_sampling", "find_equilibrium", "linearize",
+    "local_target", "planar_quadrotor", "trim_input", "van_der_pol_reversed",
+]

@@ -1,0 +1,73 @@
+"""Equilibria and trim inputs by Newton's method (CasADi ``rootfinder``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from casroa.control.controllers import ClosedLoop
+from casroa.control.linearize import as_vector
+from casroa.errors import SolverError
+from casroa.systems.base import ControlSystem
+
+__all__ = ["Equilibrium", "find_equilibrium", "trim_input"]
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Equilibrium:
+    """A closed-loop equilibrium ``x*`` and its offset from the target ``x_des``."""
+
+    x_star: np.ndarray
+    x_des: np.ndarray
+    residual: float
+    jacobian: np.ndarray
+    poles: np.ndarray
+
+    @property
+    def offset(self) -> np.ndarray:
+        return self.x_star - self.x_des
+
+    @property
+    def stable(self) -> bool:
+        return bool(self.poles.real.max() < 0)
+
+
+def _newton(name: str, unknown: ca.SX, residual: ca.SX, guess: np.ndarray, tol: float) -> np.ndarray:
+    g = ca.Function(name, [unknown], [residual])
+    solver = ca.rootfinder(f"{name}_newton", "newton", g, {"abstol": tol, "max_iter": 100, "error_on_fail": False})
+    sol = np.asarray(solver(guess), dtype=float).ravel()
+    res = float(np.max(np.abs(np.asarray(g(sol)).ravel()))) if sol.size else 0.0
+    if not np.all(np.isfinite(sol)) or res > 1e3 * tol:
+        raise SolverError(f"{name}: Newton's method did not converge from {guess.tolist()} (residual {res:.3g}); "
+                          "try another initial guess")
+    return sol
+
+
+def find_equilibrium(closed_loop: ClosedLoop, x_des, *, guess=None, tol: float = 1e-12) -> Equilibrium:
+    """The closed-loop equilibrium nearest ``x_des`` (Newton from ``guess``, default ``x_des``)."""
+    nx = closed_loop.nx
+    x_des = as_vector(x_des, nx, "x_des")
+    guess = x_des if guess is None else as_vector(guess, nx, "guess")
+    x_star = _newton("closed_loop_equilibrium", closed_loop.x, closed_loop.rhs, guess, tol)
+    jac = ca.Function("closed_loop_jacobian", [closed_loop.x], [ca.jacobian(closed_loop.rhs, closed_loop.x)])
+    J = np.asarray(jac(x_star), dtype=float).reshape(nx, nx)
+    res = float(np.max(np.abs(np.asarray(closed_loop.function()(x_star)).ravel())))
+    poles = np.linalg.eigvals(J)
+    return Equilibrium(x_star=x_star, x_des=x_des, residual=res, jacobian=J, poles=poles[np.argsort(-poles.real)])
+
+
+def trim_input(system: ControlSystem, x_des, rows, *, guess=None, tol: float = 1e-12) -> np.ndarray:
+    """The input ``u`` that zeroes the rows ``rows`` (state names) of ``f(x_des, u)``.
+
+    For a hovering quadrotor the vertical and angular rows (``vy``, ``omega``)
+    fix the two thrusts: ``m g / 2`` each for the nominal model.
+    """
+    x_des = as_vector(x_des, system.nx, "x_des")
+    idx = [system.state_index(r) for r in rows]
+    if len(idx) != system.nu:
+        raise SolverError(f"trim_input: need {system.nu} rows to fix {system.nu} inputs, got {list(rows)}")
+    guess = np.zeros(system.nu) if guess is None else as_vector(guess, system.nu, "guess")
+    residual = ca.substitute(system.rhs, system.x, ca.DM(x_des))[idx]
+    return _newton("trim", system.u, residual, guess, tol)

@@ -1,0 +1,27 @@
+"""Progress reporting hook shared by the estimators (silent unless given)."""
+
+from __future__ import annotations
+
+from typing import Callable, Protocol
+
+__all__ = ["ProgressHook", "NullProgress"]
+
+
+class ProgressHook(Protocol):
+    """Told how many trajectories are planned and how many have finished."""
+
+    def plan(self, total: int | None, label: str) -> None: ...
+
+    def advance(self, n: int) -> None: ...
+
+
+class NullProgress:
+    def plan(self, total: int | None, label: str) -> None:
+        pass
+
+    def advance(self, n: int) -> None:
+        pass
+
+
+def advance_fn(hook: ProgressHook | None) -> Callable[[int], None] | None:
+    return None if hook is None else hook.advance

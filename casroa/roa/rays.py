@@ -1,0 +1,139 @@
+"""ROA boundary by bisection along rays from x* in a 2-D slice."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from casroa.errors import ModelError
+from casroa.roa.geometry import polygon_area
+from casroa.roa.progress import ProgressHook, advance_fn
+from casroa.roa.slice import Slice2D
+from casroa.simulate.batch import BatchSimulator
+from casroa.simulate.settings import Outcome
+
+__all__ = ["RaySettings", "RaysResult", "estimate_rays"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class RaySettings:
+    """Bisection along ``n_rays`` rays out to ``max_radius``.
+
+    ``n_scan`` equally spaced radii are simulated first on every ray; the
+    bisection then runs between the last converged scan point before the first
+    non-converged one, until the bracket is at most ``tolerance`` wide.  A ray
+    whose scan converges again after a failure has more than one crossing and is
+    flagged (the region is not star-shaped along it; the first crossing is used).
+    """
+
+    n_rays: int = 256
+    tolerance: float = 0.5
+    max_radius: float = 400.0
+    n_scan: int = 16
+
+    def __post_init__(self):
+        if not (isinstance(self.n_rays, int) and self.n_rays >= 3):
+            raise ModelError(f"n_rays must be an integer >= 3, got {self.n_rays!r}")
+        if not (isinstance(self.n_scan, int) and self.n_scan >= 1):
+            raise ModelError(f"n_scan must be an integer >= 1, got {self.n_scan!r}")
+        if not self.max_radius > 0:
+            raise ModelError(f"max_radius must be > 0, got {self.max_radius!r}")
+        if not 0 < self.tolerance < self.max_radius:
+            raise ModelError(f"tolerance must be in (0, max_radius), got {self.tolerance!r}")
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class RaysResult:
+    """Boundary radius per ray (``radius`` the bracket midpoint, ``[radius_lo, radius_hi]``
+    the bracket), the boundary polygon in slice coordinates, its area and the areas of the
+    inner and outer polygons, and the outcome of every simulated point."""
+
+    settings: RaySettings
+    slice: Slice2D
+    angles: np.ndarray
+    radius: np.ndarray
+    radius_lo: np.ndarray
+    radius_hi: np.ndarray
+    reached_max: np.ndarray
+    multiple_crossings: np.ndarray
+    boundary: np.ndarray
+    area: float
+    area_lower: float
+    area_upper: float
+    points: np.ndarray
+    outcomes: np.ndarray
+    wall_time: float
+
+    name = "rays"
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return {o.name.lower(): int(np.sum(self.outcomes == o)) for o in Outcome}
+
+    def summary(self) -> dict:
+        return {
+            "area": self.area,
+            "area_lower": self.area_lower,
+            "area_upper": self.area_upper,
+            "counts": self.counts,
+            "n_simulated": int(self.points.shape[0]),
+            "fraction_reached_max_radius": float(self.reached_max.mean()),
+            "rays_with_multiple_crossings": int(self.multiple_crossings.sum()),
+            "wall_time_s": self.wall_time,
+            "settings": asdict(self.settings),
+        }
+
+
+def estimate_rays(simulator: BatchSimulator, slice_: Slice2D, settings: RaySettings = RaySettings(), *,
+                  progress: ProgressHook | None = None) -> RaysResult:
+    """Estimate the slice ROA by bisection along rays from the slice centre."""
+    t0 = time.perf_counter()
+    s = settings
+    angles = 2 * np.pi * np.arange(s.n_rays) / s.n_rays
+    dirs = np.column_stack([np.cos(angles), np.sin(angles)])
+    c2 = slice_.centre2
+    n_bisect = int(np.ceil(np.log2(max(s.max_radius / s.n_scan / s.tolerance, 1.0))))
+    if progress is not None:
+        progress.plan(s.n_rays * (s.n_scan + n_bisect), "rays")
+    adv = advance_fn(progress)
+    pts, outs = [], []
+
+    def simulate(radii, rays):
+        P = c2 + radii[:, None] * dirs[rays]
+        res = simulator.run(slice_.lift(P), progress=adv)
+        pts.append(P)
+        outs.append(res.outcome)
+        return res.outcome == Outcome.CONVERGED
+
+    scan_r = s.max_radius * np.arange(1, s.n_scan + 1) / s.n_scan
+    ray_idx = np.repeat(np.arange(s.n_rays), s.n_scan)
+    conv = simulate(np.tile(scan_r, s.n_rays), ray_idx).reshape(s.n_rays, s.n_scan)
+    failed = ~conv
+    reached_max = ~failed.any(axis=1)
+    first_fail = np.where(reached_max, s.n_scan, failed.argmax(axis=1))
+    # More than one crossing: a converged scan point beyond the first failure.
+    later_conv = conv & (np.arange(s.n_scan)[None, :] > first_fail[:, None])
+    multiple = later_conv.any(axis=1)
+    lo = np.where(first_fail > 0, scan_r[np.maximum(first_fail - 1, 0)], 0.0)
+    hi = np.where(reached_max, s.max_radius, scan_r[np.minimum(first_fail, s.n_scan - 1)])
+    lo[reached_max] = s.max_radius
+    while True:
+        open_ = np.flatnonzero(hi - lo > s.tolerance)
+        if open_.size == 0:
+            break
+        mid = 0.5 * (lo[open_] + hi[open_])
+        ok = simulate(mid, open_)
+        lo[open_[ok]] = mid[ok]
+        hi[open_[~ok]] = mid[~ok]
+    radius = 0.5 * (lo + hi)
+    boundary = c2 + radius[:, None] * dirs
+    return RaysResult(
+        settings=s, slice=slice_, angles=angles, radius=radius, radius_lo=lo, radius_hi=hi,
+        reached_max=reached_max, multiple_crossings=multiple, boundary=boundary,
+        area=polygon_area(boundary),
+        area_lower=polygon_area(c2 + lo[:, None] * dirs),
+        area_upper=polygon_area(c2 + hi[:, None] * dirs),
+        points=np.vstack(pts), outcomes=np.concatenate(outs), wall_time=time.perf_counter() - t0,
+    )

@@ -1,0 +1,28 @@
+"""The trigonometry option shared by every part of one model.
+
+``exact`` uses sin/cos; ``taylor3`` uses the paper's truncations
+``sin(t) ~ t - t^3/6`` and ``cos(t) ~ 1 - t^2/2`` (polynomial, so the SOS
+analysis can use the model as it is).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Literal
+
+import casadi as ca
+
+from casroa.errors import ModelError
+
+__all__ = ["Trig", "TRIG_MODES", "trig_pair"]
+
+Trig = Literal["exact", "taylor3"]
+TRIG_MODES = ("exact", "taylor3")
+
+
+def trig_pair(trig: str) -> tuple[Callable, Callable]:
+    """Return ``(sin, cos)`` for the option ``trig``."""
+    if trig == "exact":
+        return ca.sin, ca.cos
+    if trig == "taylor3":
+        return (lambda t: t - t**3 / 6), (lambda t: 1 - t**2 / 2)
+    raise ModelError(f"trig must be one of {list(TRIG_MODES)}, got {trig!r}")
