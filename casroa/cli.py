@@ -1,0 +1,177 @@
+"""Command line: ``casroa run PROBLEM``, ``casroa list``, ``casroa --version``.
+
+Thin by design: argv -> problem spec -> library calls -> files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+from casroa import __version__
+from casroa.errors import CasroaError, ProblemFileError
+from casroa.problems import build_problem, load_problem
+from casroa.problems.spec import ESTIMATORS
+
+log = logging.getLogger("casroa")
+
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+
+
+class ProgressBar:
+    """A one-line text progress bar on stderr (only drawn on a terminal)."""
+
+    def __init__(self, stream=sys.stderr):
+        self.stream = stream
+        self.enabled = stream.isatty()
+        self.total = None
+        self.done = 0
+        self.label = ""
+        self.t0 = time.perf_counter()
+
+    def plan(self, total, label):
+        self.total, self.label, self.done, self.t0 = total, label, 0, time.perf_counter()
+        self._draw()
+
+    def advance(self, n):
+        self.done += n
+        self._draw()
+
+    def _draw(self):
+        if not self.enabled:
+            return
+        el = time.perf_counter() - self.t0
+        if self.total:
+            frac = min(self.done / self.total, 1.0)
+            bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
+            text = f"\r{self.label:>9} [{bar}] {self.done}/~{self.total} trajectories {el:6.1f} s"
+        else:
+            text = f"\r{self.label:>9} {self.done} trajectories {el:6.1f} s"
+        self.stream.write(text)
+        self.stream.flush()
+
+    def close(self):
+        if self.enabled and self.label:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def problem_dirs() -> list[Path]:
+    """Where shipped problems are looked for: ./problems, then the source tree's."""
+    here = Path(__file__).resolve().parent.parent / "problems"
+    return [d for d in dict.fromkeys([Path.cwd() / "problems", here]) if d.is_dir()]
+
+
+def resolve_problem(arg: str) -> Path:
+    p = Path(arg)
+    if p.suffix == ".toml" or p.exists():
+        return p
+    for d in problem_dirs():
+        if (d / f"{arg}.toml").is_file():
+            return d / f"{arg}.toml"
+    return p
+
+
+def _cmd_list(args) -> int:
+    found = False
+    for d in problem_dirs():
+        for f in sorted(d.glob("*.toml")):
+            try:
+                desc = load_problem(f).description
+            except CasroaError as exc:
+                desc = f"(invalid: {exc})"
+            print(f"{f.stem:32s} {desc}")
+            found = True
+    if not found:
+        print("no problems found (looked in ./problems)", file=sys.stderr)
+    return 0
+
+
+def _cmd_run(args) -> int:
+    from casroa.plots.roa import plot_roa
+    from casroa.report import markdown_table, problem_summary, to_json, write_text_atomic
+    from casroa.runner import run_estimators
+
+    path = resolve_problem(args.problem)
+    spec = load_problem(path, seed=args.seed)
+    names = spec.estimators
+    if args.estimators:
+        names = tuple(n.strip() for n in args.estimators.split(",") if n.strip())
+        bad = [n for n in names if n not in ESTIMATORS]
+        if bad or not names:
+            raise ProblemFileError(path, "--estimators", f"a comma-separated list drawn from {list(ESTIMATORS)}",
+                                   args.estimators)
+    if args.jobs < 1:
+        raise ProblemFileError(path, "--jobs", "an integer >= 1", args.jobs)
+    out = Path(args.out) if args.out else Path("results") / spec.name
+    problem = build_problem(spec)
+    log.info("x* = %s (offset %s)", problem.equilibrium.x_star, problem.equilibrium.offset)
+
+    results, estimates = [], {}
+    bar = ProgressBar()
+
+    def save(status: str) -> dict:
+        summary = problem_summary(problem, estimates=estimates, jobs=args.jobs, status=status)
+        write_text_atomic(out / "summary.json", to_json(summary))
+        write_text_atomic(out / "table.md", markdown_table(summary))
+        return summary
+
+    try:
+        for result in run_estimators(problem, names, jobs=args.jobs, progress=lambda name: bar):
+            bar.close()
+            results.append(result)
+            estimates[result.name] = result.summary()
+            save(f"running: {len(results)} of {len(names)} estimators done")
+        plot_roa(problem, results, out / "roa.png", trajectories=spec.plot_trajectories)
+        summary = save("complete")
+    except KeyboardInterrupt:
+        bar.close()
+        if results:
+            save(f"interrupted: {len(results)} of {len(names)} estimators done")
+            print(f"interrupted; the {len(results)} finished estimator(s) are saved in {out}", file=sys.stderr)
+        else:
+            print("interrupted before any estimator finished; nothing written", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    print(markdown_table(summary))
+    print(f"wrote {out / 'summary.json'}, {out / 'table.md'}, {out / 'roa.png'}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="casroa", description="Regions of attraction of controlled systems.")
+    parser.add_argument("--version", action="version", version=f"casroa {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run a problem file and write its results")
+    run.add_argument("problem", help="a problem file, or the name of a shipped problem (see `casroa list`)")
+    run.add_argument("--out", help="output folder (default results/<problem name>)")
+    run.add_argument("--estimators", help=f"comma-separated subset of {','.join(ESTIMATORS)} (default: the file's)")
+    run.add_argument("--seed", type=int, help="base seed (overrides problem.seed)")
+    run.add_argument("--jobs", type=int, default=1, help="threads for the batch simulation (default 1)")
+    run.add_argument("-v", "--verbose", action="store_true", help="log what is being done")
+    run.set_defaults(func=_cmd_run)
+    lst = sub.add_parser("list", help="list the shipped problems")
+    lst.set_defaults(func=_cmd_list)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    log.setLevel(logging.INFO if getattr(args, "verbose", False) else logging.WARNING)
+    try:
+        return args.func(args)
+    except ProblemFileError as exc:
+        print(f"casroa: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except CasroaError as exc:
+        print(f"casroa: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

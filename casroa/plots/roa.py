@@ -1,0 +1,100 @@
+"""The slice ROA figure, in the manner of the paper's Fig. 2."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from casroa.problems.build import Problem
+from casroa.report.atomic import write_atomic
+from casroa.simulate.settings import Outcome
+from casroa.simulate.trajectory import simulate_trajectory
+
+__all__ = ["plot_roa"]
+
+COLOURS = {Outcome.CONVERGED: "tab:green", Outcome.DIVERGED: "tab:red", Outcome.UNDECIDED: "0.55"}
+
+
+def _pick_starts(points: np.ndarray, outcomes: np.ndarray, n: int) -> np.ndarray:
+    conv = points[outcomes == Outcome.CONVERGED]
+    if n <= 0 or conv.size == 0:
+        return conv[:0]
+    # Spread the starts around the centre: one per angular sector, the farthest in it.
+    c = conv.mean(axis=0)
+    ang = np.arctan2(*(conv - c).T[::-1])
+    picks = []
+    for k in range(n):
+        lo, hi = -np.pi + 2 * np.pi * k / n, -np.pi + 2 * np.pi * (k + 1) / n
+        sel = np.flatnonzero((ang >= lo) & (ang < hi))
+        if sel.size:
+            picks.append(sel[np.argmax(np.linalg.norm(conv[sel] - c, axis=1))])
+    return conv[picks]
+
+
+def plot_roa(problem: Problem, results: Sequence, path, *, trajectories: int = 6, title: str | None = None) -> Path:
+    """Draw every estimator's boundary, the sampled points by outcome and a few
+    trajectories with velocity arrows; write the PNG atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle, Rectangle
+    from matplotlib.collections import PatchCollection
+
+    sl = problem.slice
+    fig, ax = plt.subplots(figsize=(7.5, 7))
+    by_name = {r.name: r for r in results}
+    grid = by_name.get("grid")
+    if grid is not None:
+        inside = grid.cells[grid.cells[:, 3] == 4]
+        mixed = grid.cells[(grid.cells[:, 3] > 0) & (grid.cells[:, 3] < 4)]
+        ax.add_collection(PatchCollection([Rectangle((x, y), s, s) for x, y, s, _ in inside],
+                                          facecolor="tab:green", alpha=0.12, edgecolor="none"))
+        ax.add_collection(PatchCollection([Rectangle((x, y), s, s) for x, y, s, _ in mixed],
+                                          facecolor="k", alpha=0.5, edgecolor="none"))
+        ax.plot([], [], "s", color="k", alpha=0.5, label=f"grid boundary cells (area {grid.area:,.4g})")
+    rays = by_name.get("rays")
+    if rays is not None:
+        b = np.vstack([rays.boundary, rays.boundary[:1]])
+        ax.plot(b[:, 0], b[:, 1], "-", color="tab:blue", lw=1.5, label=f"rays boundary (area {rays.area:,.4g})")
+        ax.add_patch(Circle(sl.centre2, rays.settings.max_radius, fill=False, ls=":", color="tab:blue", lw=0.8))
+    samp = by_name.get("sampling")
+    pts_src = samp if samp is not None else (rays if rays is not None else grid)
+    if samp is not None and samp.boundary.shape[0] >= 3:
+        h = np.vstack([samp.boundary, samp.boundary[:1]])
+        ax.plot(h[:, 0], h[:, 1], "-", color="red", lw=1.5,
+                label=f"convex hull, seed {samp.draws[0].seed} (area {samp.draws[0].area:,.4g})")
+    if pts_src is not None:
+        P, O = pts_src.points, pts_src.outcomes
+        if P.shape[0] > 2000:
+            P, O = P[:: P.shape[0] // 2000 + 1], O[:: O.shape[0] // 2000 + 1]
+        for o, col in COLOURS.items():
+            sel = O == o
+            if sel.any():
+                ax.scatter(P[sel, 0], P[sel, 1], s=9, color=col, label=f"{o.name.lower()} ({pts_src.name})", zorder=3)
+        f_cl = problem.closed_loop.function()
+        for start in _pick_starts(P, O, trajectories):
+            _, X = simulate_trajectory(problem.closed_loop, sl.lift(start)[0], problem.spec.simulation, problem.target)
+            xy = X[:, list(sl.indices)]
+            line, = ax.plot(xy[:, 0], xy[:, 1], lw=1, zorder=4)
+            k = np.linspace(0, len(X) - 1, 12).astype(int)
+            V = np.asarray(f_cl(X[k].T)).T[:, list(sl.indices)]
+            ax.quiver(xy[k, 0], xy[k, 1], V[:, 0], V[:, 1], color=line.get_color(), angles="xy", width=0.003, zorder=5)
+    ax.plot(*sl.centre2, "k*", ms=12, label="x*", zorder=6)
+    ax.set_xlabel(sl.state_names[0])
+    ax.set_ylabel(sl.state_names[1])
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(title or f"{problem.spec.name}: ROA in the {sl.state_names[0]}-{sl.state_names[1]} slice through x*")
+    ax.legend(loc="upper left", fontsize=7, framealpha=0.85)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+
+    def _save(tmp: str) -> None:
+        fig.savefig(tmp, dpi=110, format="png")
+
+    try:
+        return write_atomic(path, _save)
+    finally:
+        plt.close(fig)

@@ -1,0 +1,144 @@
+"""Problem files (TOML): read once, validated, turned into a :class:`ProblemSpec`.
+
+Every error is a :class:`~casroa.errors.ProblemFileError` naming the file, the
+key, what was expected and what was given.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+from casroa.errors import ProblemFileError
+from casroa.problems.spec import ESTIMATORS, ComponentSpec, ControllerSpec, ProblemSpec
+from casroa.problems.toml_fields import TableReader, settings_from_table
+from casroa.roa.grid import GridSettings
+from casroa.roa.rays import RaySettings
+from casroa.roa.sampling import SamplingSettings
+from casroa.simulate.settings import SimulationSettings
+
+__all__ = ["load_problem"]
+
+TOP_LEVEL = {"problem", "model", "disturbance", "controller", "simulation", "target", "slice", "estimators", "plot"}
+
+
+def _component(reader: TableReader, builtin_key: str) -> ComponentSpec:
+    name = reader.string(builtin_key)
+    module = reader.string("module")
+    factory = reader.string("factory")
+    if (name is None) == (module is None):
+        raise reader.fail(builtin_key, f"either '{builtin_key}' (a built-in) or 'module' + 'factory'",
+                          detail="give exactly one")
+    if module is not None and factory is None:
+        raise reader.fail("factory", "the name of a function in the module", detail="the key is missing")
+    params = reader.subtable("parameters")
+    values = dict(params.table) if params else {}
+    if params:
+        params._seen.update(values)  # parameters are checked by the factory itself
+    reader.finish()
+    return ComponentSpec(name=name, module=module, factory=factory, parameters=values, key=reader.prefix)
+
+
+def _tuple(v):
+    return None if v is None else tuple(v)
+
+
+def _controller(reader: TableReader) -> ControllerSpec:
+    kind = reader.string("kind", "lqr", choices=("lqr", "none"))
+    if kind == "none":
+        reader.finish()
+        return ControllerSpec(kind="none")
+    u_eq_raw = reader.raw("u_eq", "trim")
+    if u_eq_raw == "trim":
+        u_eq = None
+    else:
+        u_eq = reader.numbers("u_eq")
+    if not reader.has("Q"):
+        raise reader.fail("Q", "a list of the diagonal of Q", detail="the key is missing")
+    if not reader.has("R"):
+        raise reader.fail("R", "a list of the diagonal of R", detail="the key is missing")
+    spec = ControllerSpec(
+        kind=kind,
+        Q=_tuple(reader.numbers("Q")),
+        R=_tuple(reader.numbers("R")),
+        x_des=_tuple(reader.numbers("x_des")),
+        u_eq=_tuple(u_eq),
+        trim_rows=_tuple(reader.strings("trim_rows")),
+        trim_guess=_tuple(reader.numbers("trim_guess")),
+        design_model=reader.string("design_model", "nominal", choices=("nominal", "plant")),
+        u_min=_tuple(reader.numbers("u_min")),
+        u_max=_tuple(reader.numbers("u_max")),
+    )
+    reader.finish()
+    return spec
+
+
+def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
+    """Read and validate a problem file; ``seed`` overrides ``problem.seed``."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ProblemFileError(path, "", "an existing problem file", detail="no such file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ProblemFileError(path, "", "valid TOML", detail=str(exc)) from None
+    top = TableReader(path, "", data, None)
+
+    problem = top.subtable("problem", required=True)
+    name = problem.string("name", path.stem)
+    description = problem.string("description", "")
+    file_seed = problem.number("seed", 0, integer=True)
+    problem.finish()
+
+    model = _component(top.subtable("model", required=True), "system")
+    dist_reader = top.subtable("disturbance")
+    disturbance = _component(dist_reader, "term") if dist_reader else None
+    controller = _controller(top.subtable("controller", required=True))
+
+    sim_reader = top.subtable("simulation") or TableReader(path, "simulation", {})
+    simulation = settings_from_table(SimulationSettings, sim_reader)
+
+    target = top.subtable("target") or TableReader(path, "target", {})
+    safety = target.number("safety_factor", 10.0)
+    if not safety >= 1:
+        raise target.fail("safety_factor", "a number >= 1", safety)
+    target.finish()
+
+    slice_reader = top.subtable("slice", required=True)
+    states = slice_reader.strings("states", length=2)
+    if states is None:
+        raise slice_reader.fail("states", "a list of 2 state names", detail="the key is missing")
+    slice_reader.finish()
+
+    est = top.subtable("estimators") or TableReader(path, "estimators", {})
+    run = est.strings("run", list(ESTIMATORS))
+    bad = [e for e in run if e not in ESTIMATORS]
+    if bad or not run:
+        raise est.fail("run", f"a non-empty list drawn from {list(ESTIMATORS)}", run)
+    rays = settings_from_table(RaySettings, est.subtable("rays") or TableReader(path, "estimators.rays", {}))
+    samp_reader = est.subtable("sampling") or TableReader(path, "estimators.sampling", {})
+    n_seeds = samp_reader.number("n_seeds", 5, integer=True)
+    if n_seeds < 1:
+        raise samp_reader.fail("n_seeds", "an integer >= 1", n_seeds)
+    base_seed = file_seed if seed is None else seed
+    sampling = settings_from_table(SamplingSettings, samp_reader,
+                                   fixed={"seeds": tuple(range(base_seed, base_seed + n_seeds))})
+    grid = settings_from_table(GridSettings, est.subtable("grid") or TableReader(path, "estimators.grid", {}))
+    est.finish()
+
+    plot = top.subtable("plot") or TableReader(path, "plot", {})
+    n_traj = plot.number("trajectories", 6, integer=True)
+    plot.finish()
+    top.finish()
+    return ProblemSpec(
+        path=path, name=name, description=description, seed=base_seed, model=model, disturbance=disturbance,
+        controller=controller, simulation=simulation, target_safety_factor=safety, slice_states=tuple(states),
+        estimators=tuple(run), rays=rays, sampling=sampling, n_sampling_seeds=n_seeds, grid=grid,
+        plot_trajectories=n_traj,
+    )

@@ -1,0 +1,66 @@
+"""Frozen problem specifications: what a problem file says, parsed and checked."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+from casroa.roa.grid import GridSettings
+from casroa.roa.rays import RaySettings
+from casroa.roa.sampling import SamplingSettings
+from casroa.simulate.settings import SimulationSettings
+
+__all__ = ["ComponentSpec", "ControllerSpec", "ProblemSpec", "ESTIMATORS"]
+
+ESTIMATORS = ("rays", "sampling", "grid")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ComponentSpec:
+    """A model or additive term: a built-in ``name``, or ``factory`` in ``module``
+    (a ``.py`` file relative to the problem file, or an importable module)."""
+
+    name: str | None = None
+    module: str | None = None
+    factory: str | None = None
+    parameters: Mapping[str, Any] = field(default_factory=dict)
+    key: str = ""  # the table it came from, for error messages
+
+
+@dataclass(frozen=True, kw_only=True)
+class ControllerSpec:
+    """``kind = "lqr"``: ``u = u_eq - K (x - x_des)`` with K from the CARE on
+    ``design_model``'s linearisation at ``(x_des, u_eq)``; ``kind = "none"`` for
+    autonomous systems."""
+
+    kind: str = "lqr"
+    Q: tuple[float, ...] | None = None
+    R: tuple[float, ...] | None = None
+    x_des: tuple[float, ...] | None = None
+    u_eq: tuple[float, ...] | None = None  # None: trim
+    trim_rows: tuple[str, ...] | None = None
+    trim_guess: tuple[float, ...] | None = None
+    design_model: str = "nominal"  # "nominal" (without the disturbance) or "plant"
+    u_min: tuple[float, ...] | None = None
+    u_max: tuple[float, ...] | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class ProblemSpec:
+    path: Path
+    name: str
+    description: str
+    seed: int
+    model: ComponentSpec
+    disturbance: ComponentSpec | None
+    controller: ControllerSpec
+    simulation: SimulationSettings
+    target_safety_factor: float
+    slice_states: tuple[str, str]
+    estimators: tuple[str, ...]
+    rays: RaySettings
+    sampling: SamplingSettings
+    n_sampling_seeds: int
+    grid: GridSettings
+    plot_trajectories: int

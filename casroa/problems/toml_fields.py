@@ -1,0 +1,145 @@
+"""Typed reading of TOML tables, with errors that name the file and the key."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from pathlib import Path
+from typing import Any, Mapping
+
+from casroa.errors import ProblemFileError
+
+__all__ = ["TableReader", "settings_from_table"]
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+class TableReader:
+    """Reads one TOML table; every key must be consumed or declared, else it is unknown."""
+
+    def __init__(self, path: Path, prefix: str, table: Any, allowed: set[str] | None = None):
+        self.path = path
+        self.prefix = prefix
+        if not isinstance(table, Mapping):
+            raise ProblemFileError(path, prefix, "a table", table)
+        self.table = dict(table)
+        self.allowed = allowed
+        self._seen: set[str] = set()
+
+    def key(self, name: str) -> str:
+        return f"{self.prefix}.{name}" if self.prefix else name
+
+    def has(self, name: str) -> bool:
+        return name in self.table
+
+    def raw(self, name: str, default=None):
+        self._seen.add(name)
+        return self.table.get(name, default)
+
+    def fail(self, name: str, expected: str, given=None, detail: str = "") -> ProblemFileError:
+        return ProblemFileError(self.path, self.key(name), expected, given, detail=detail)
+
+    def string(self, name: str, default: str | None = None, *, choices: tuple[str, ...] | None = None,
+               required: bool = False) -> str | None:
+        if required and name not in self.table:
+            raise self.fail(name, "a string" + (f" (one of {list(choices)})" if choices else ""),
+                            detail="the key is missing")
+        v = self.raw(name, default)
+        if v is None:
+            return None
+        if not isinstance(v, str):
+            raise self.fail(name, "a string", v)
+        if choices is not None and v not in choices:
+            raise self.fail(name, f"one of {list(choices)}", v)
+        return v
+
+    def number(self, name: str, default: float | None = None, *, integer: bool = False) -> float | int | None:
+        v = self.raw(name, default)
+        if v is None:
+            return None
+        if integer:
+            if not isinstance(v, int) or isinstance(v, bool):
+                raise self.fail(name, "an integer", v)
+            return v
+        if not _is_number(v):
+            raise self.fail(name, "a finite number", v)
+        return float(v)
+
+    def numbers(self, name: str, default=None, *, length: int | None = None) -> list[float] | None:
+        v = self.raw(name, default)
+        if v is None:
+            return None
+        if not isinstance(v, list) or not all(_is_number(e) for e in v):
+            raise self.fail(name, "a list of numbers", v)
+        if length is not None and len(v) != length:
+            raise self.fail(name, f"a list of {length} numbers", v)
+        return [float(e) for e in v]
+
+    def strings(self, name: str, default=None, *, length: int | None = None) -> list[str] | None:
+        v = self.raw(name, default)
+        if v is None:
+            return None
+        if not isinstance(v, list) or not all(isinstance(e, str) for e in v):
+            raise self.fail(name, "a list of strings", v)
+        if length is not None and len(v) != length:
+            raise self.fail(name, f"a list of {length} strings", v)
+        return list(v)
+
+    def subtable(self, name: str, allowed: set[str] | None = None, *, required: bool = False) -> "TableReader | None":
+        if name not in self.table:
+            if required:
+                raise self.fail(name, "a table", detail="the table is missing")
+            return None
+        return TableReader(self.path, self.key(name), self.raw(name), allowed)
+
+    def finish(self) -> None:
+        """Reject keys nobody read (typos are the commonest problem-file error)."""
+        unknown = sorted(set(self.table) - self._seen - (self.allowed or set()))
+        if unknown:
+            known = sorted(self._seen | (self.allowed or set()))
+            raise ProblemFileError(self.path, self.key(unknown[0]), f"one of the known keys {known}",
+                                   detail="unknown key")
+
+
+def settings_from_table(cls, reader: TableReader, *, fixed: Mapping[str, Any] | None = None):
+    """Build the frozen settings dataclass ``cls`` from a table, key by key.
+
+    Types come from the dataclass annotations (float, int, tuple, optional);
+    the dataclass's own validation errors are re-raised naming the key.
+    """
+    hints = typing.get_type_hints(cls)
+    kwargs: dict[str, Any] = dict(fixed or {})
+    for f in dataclasses.fields(cls):
+        if f.name in kwargs or not reader.has(f.name):
+            continue
+        hint = hints[f.name]
+        args = typing.get_args(hint)
+        base = typing.get_origin(hint) or hint
+        if base in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+            inner = [a for a in args if a is not type(None)]
+            hint = inner[0]
+            base = typing.get_origin(hint) or hint
+        if base is float:
+            kwargs[f.name] = reader.number(f.name)
+        elif base is int:
+            kwargs[f.name] = reader.number(f.name, integer=True)
+        elif base is str:
+            kwargs[f.name] = reader.string(f.name)
+        elif base is tuple:
+            v = reader.raw(f.name)
+            if not isinstance(v, list):
+                raise reader.fail(f.name, "a list", v)
+            kwargs[f.name] = tuple(tuple(e) if isinstance(e, list) else e for e in v)
+        else:  # pragma: no cover - a settings class with a field type we do not read
+            raise TypeError(f"cannot read field {f.name} of type {hint}")
+    reader.finish()
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError) as exc:
+        msg = str(exc)
+        key = next((k for k in kwargs if msg.startswith(k)), "")
+        raise ProblemFileError(reader.path, reader.key(key) if key else reader.prefix, "valid settings",
+                               kwargs.get(key) if key else None, detail=msg) from None
