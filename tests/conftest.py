@@ -1,0 +1,24 @@
+import numpy as np
+import pytest
+
+from casroa.control import LinearStateFeedback, close_loop, design_lqr, find_equilibrium, linearize, trim_input
+from casroa.systems import PayloadDragDisturbance, planar_quadrotor
+
+Q_PAPER = [1, 100, 10, 100, 10, 1000]
+R_PAPER = [1e4, 1e4]
+
+
+@pytest.fixture(scope="session")
+def nominal_lqr():
+    model = planar_quadrotor(trig="taylor3")
+    u_eq = trim_input(model, np.zeros(6), ["vy", "omega"], guess=[1, 1])
+    A, B = linearize(model, np.zeros(6), u_eq)
+    return model, u_eq, design_lqr(A, B, Q_PAPER, R_PAPER)
+
+
+@pytest.fixture(scope="session")
+def payload_loop(nominal_lqr):
+    model, u_eq, lqr = nominal_lqr
+    plant = model.add(PayloadDragDisturbance(dm=0.1))
+    cl = close_loop(plant, LinearStateFeedback(K=lqr.K, u_eq=u_eq, x_des=np.zeros(6)))
+    return cl, find_equilibrium(cl, np.zeros(6))

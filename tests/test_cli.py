@@ -1,0 +1,95 @@
+import json
+from pathlib import Path
+
+import pytest
+
+import casroa
+from casroa import cli
+
+DATA = Path(__file__).resolve().parent / "data"
+
+
+def test_run_small_problem_writes_results(tmp_path, capsys):
+    out = tmp_path / "res"
+    assert cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(out), "--jobs", "2"]) == 0
+    printed = capsys.readouterr().out
+    assert "| rays |" in printed and "| grid |" in printed and "| sampling |" in printed
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "complete"
+    assert summary["problem"]["name"] == "small_strip"
+    for key in ("settings", "equilibrium", "lqr", "estimates"):
+        assert key in summary
+    assert summary["equilibrium"]["x_star"] == [0.0, 0.0]
+    est = summary["estimates"]
+    assert set(est) == {"rays", "sampling", "grid"}
+    # The strip |x| < 1 inside the disk of radius 2: 2 (sqrt(3) + 4 asin(1/2)) = 7.653.
+    assert est["rays"]["area"] == pytest.approx(7.653, rel=0.03)
+    assert est["grid"]["area_lower"] <= 7.653 <= est["grid"]["area_upper"]
+    for e in est.values():
+        assert e["wall_time_s"] > 0 and sum(e["counts"].values()) == e["n_simulated"]
+    assert (out / "table.md").read_text().startswith("# small_strip")
+    assert (out / "roa.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not list(out.glob("*.tmp"))
+
+
+def test_same_problem_same_numbers(tmp_path):
+    for d in ("a", "b"):
+        assert cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(tmp_path / d),
+                         "--estimators", "sampling,rays"]) == 0
+    a, b = (json.loads((tmp_path / d / "summary.json").read_text())["estimates"] for d in "ab")
+    for name in ("sampling", "rays"):
+        assert a[name]["area"] == b[name]["area"] and a[name]["counts"] == b[name]["counts"]
+    assert cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(tmp_path / "c"),
+                     "--estimators", "sampling", "--seed", "99"]) == 0
+    c = json.loads((tmp_path / "c" / "summary.json").read_text())["estimates"]
+    assert c["sampling"]["areas_by_seed"].keys() == {"99", "100"}
+
+
+def test_interrupt_keeps_finished_estimators(tmp_path, monkeypatch, capsys):
+    from casroa import runner
+    real = runner.ESTIMATORS["grid"]
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setitem(runner.ESTIMATORS, "grid", (interrupted, real[1]))
+    out = tmp_path / "res"
+    code = cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(out), "--estimators", "rays,grid"])
+    assert code == 130
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"].startswith("interrupted: 1 of 2")
+    assert set(summary["estimates"]) == {"rays"}
+    assert "finished estimator(s) are saved" in capsys.readouterr().err
+
+
+def test_bad_cli_arguments(tmp_path, capsys):
+    assert cli.main(["run", str(DATA / "small_strip.toml"), "--estimators", "rays,magic"]) == 2
+    err = capsys.readouterr().err
+    assert "--estimators" in err and "magic" in err
+
+
+def test_list_and_version(capsys, monkeypatch):
+    monkeypatch.chdir(Path(__file__).resolve().parent.parent)
+    assert cli.main(["list"]) == 0
+    out = capsys.readouterr().out
+    for name in ("planar_quadrotor_nominal", "planar_quadrotor_payload", "van_der_pol_reversed"):
+        assert name in out
+    with pytest.raises(SystemExit) as info:
+        cli.main(["--version"])
+    assert info.value.code == 0
+    assert casroa.__version__ in capsys.readouterr().out
+
+
+def test_atomic_write_keeps_old_file_on_failure(tmp_path):
+    from casroa.report import write_atomic, write_text_atomic
+    target = tmp_path / "summary.json"
+    write_text_atomic(target, "old")
+
+    def broken(tmp):
+        Path(tmp).write_text("half")
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError):
+        write_atomic(target, broken)
+    assert target.read_text() == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["summary.json"]

@@ -1,0 +1,95 @@
+"""Problem files: the shipped ones load; bad ones fail with the file and the key named."""
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from casroa.cli import main
+from casroa.errors import ProblemFileError
+from casroa.problems import build_problem, load_problem
+
+ROOT = Path(__file__).resolve().parent.parent
+DATA = Path(__file__).resolve().parent / "data"
+
+
+@pytest.mark.parametrize("name", ["planar_quadrotor_nominal", "planar_quadrotor_payload", "van_der_pol_reversed"])
+def test_shipped_problems_build(name):
+    p = build_problem(load_problem(ROOT / "problems" / f"{name}.toml"))
+    assert p.equilibrium.stable
+    if name == "planar_quadrotor_payload":
+        assert p.plant.terms == ("payload_drag",) and p.plant.parameters["payload_drag.dm"] == 0.1
+        assert p.equilibrium.offset[2] < -20
+    if name == "planar_quadrotor_nominal":
+        assert np.allclose(p.equilibrium.x_star, 0, atol=1e-9)
+
+
+def test_user_module_model():
+    p = build_problem(load_problem(DATA / "user_model.toml"))
+    assert p.plant.name == "user_linear" and p.plant.parameters["a"] == 0.5
+    assert p.lqr.K.shape == (1, 2)
+
+
+def edit(tmp_path, src, old, new):
+    text = (DATA / src).read_text() if (DATA / src).exists() else (ROOT / "problems" / src).read_text()
+    assert old in text, old
+    dst = tmp_path / src
+    if src == "user_model.toml":
+        shutil.copy(DATA / "linear_model.py", tmp_path / "linear_model.py")
+    dst.write_text(text.replace(old, new, 1))
+    return dst
+
+
+BAD = [
+    # (file, old text, new text, key named in the message, words expected)
+    ("small_strip.toml", "n_rays = 32", "n_rays = 32\nn_rayz = 4", "estimators.rays.n_rayz", "unknown key"),
+    ("small_strip.toml", "horizon = 20.0", 'horizon = "long"', "simulation.horizon", "a finite number"),
+    ("small_strip.toml", 'states = ["x", "y"]', 'states = ["x", "w"]', "slice.states", "two of"),
+    ("small_strip.toml", 'states = ["x", "y"]', 'states = ["x"]', "slice.states", "a list of 2 strings"),
+    ("small_strip.toml", "n_rays = 32", "n_rays = 2", "estimators.rays.n_rays", "n_rays must be an integer >= 3"),
+    ("small_strip.toml", 'system = "cubic_strip"', 'system = "cubic_strap"', "model.system", "one of"),
+    ("small_strip.toml", "[problem]", "[problm]\n[problem]", "problm", "unknown key"),
+    ("planar_quadrotor_payload.toml", "Q = [1, 100, 10, 100, 10, 1000]", "Q = [1, 100, 10]", "controller.Q",
+     "6 values"),
+    ("planar_quadrotor_payload.toml", "R = [1e4, 1e4]", "R = [1e4, 1e4, 1]", "controller.R", "2 values"),
+    ("planar_quadrotor_payload.toml", "dm = 0.1", "dm = 0.1\nmass = 3", "disturbance.parameters",
+     "parameters among"),
+    ("planar_quadrotor_payload.toml", 'trig = "taylor3"', 'trig = "taylor9"', "model.parameters", "trig must be"),
+    ("user_model.toml", 'module = "linear_model.py"', 'module = "missing_model.py"', "model.module",
+     "an existing .py file"),
+    ("user_model.toml", 'module = "linear_model.py"', 'module = "no_such_package.models"', "model.module",
+     "an importable Python module"),
+    ("user_model.toml", 'factory = "build"', 'factory = "not_a_system"', "model.factory",
+     "returning a ControlSystem"),
+    ("user_model.toml", 'factory = "build"', 'factory = "nope"', "model.factory", "a function defined in"),
+]
+
+
+@pytest.mark.parametrize("src,old,new,key,words", BAD, ids=[b[3] + ":" + b[4] for b in BAD])
+def test_bad_problem_file_exits_2_naming_file_and_key(tmp_path, capsys, src, old, new, key, words):
+    path = edit(tmp_path, src, old, new)
+    with pytest.raises(ProblemFileError) as info:
+        build_problem(load_problem(path))
+    assert f"key '{key}'" in str(info.value) and words in str(info.value)
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert str(path) in err and f"key '{key}'" in err and words in err
+    assert "Traceback" not in err
+    assert not out.exists()  # nothing half-written
+
+
+def test_unreadable_files(tmp_path, capsys):
+    assert main(["run", str(tmp_path / "absent.toml")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[problem\nname = 1")
+    assert main(["run", str(bad)]) == 2
+    assert "expected valid TOML" in capsys.readouterr().err
+
+
+def test_seed_override_changes_sampling_seeds():
+    a = load_problem(DATA / "small_strip.toml")
+    b = load_problem(DATA / "small_strip.toml", seed=11)
+    assert a.sampling.seeds == (3, 4) and b.sampling.seeds == (11, 12)
