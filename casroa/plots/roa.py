@@ -75,13 +75,18 @@ def plot_roa(problem: Problem, results: Sequence, path, *, trajectories: int = 6
             if sel.any():
                 ax.scatter(P[sel, 0], P[sel, 1], s=9, color=col, label=f"{o.name.lower()} ({pts_src.name})", zorder=3)
         f_cl = problem.closed_loop.function()
+        span = np.ptp(np.vstack([P, sl.centre2[None, :]]), axis=0).max()
+        arrow_len = 0.03 * span if span > 0 else 1.0
         for start in _pick_starts(P, O, trajectories):
             _, X = simulate_trajectory(problem.closed_loop, sl.lift(start)[0], problem.spec.simulation, problem.target)
             xy = X[:, list(sl.indices)]
             line, = ax.plot(xy[:, 0], xy[:, 1], lw=1, zorder=4)
             k = np.linspace(0, len(X) - 1, 12).astype(int)
             V = np.asarray(f_cl(X[k].T)).T[:, list(sl.indices)]
-            ax.quiver(xy[k, 0], xy[k, 1], V[:, 0], V[:, 1], color=line.get_color(), angles="xy", width=0.003, zorder=5)
+            # Arrows show the direction of the velocity; a fixed length keeps fast starts readable.
+            V = arrow_len * V / np.maximum(np.linalg.norm(V, axis=1, keepdims=True), 1e-300)
+            ax.quiver(xy[k, 0], xy[k, 1], V[:, 0], V[:, 1], color=line.get_color(), angles="xy",
+                      scale_units="xy", scale=1, width=0.003, zorder=5)
     ax.plot(*sl.centre2, "k*", ms=12, label="x*", zorder=6)
     ax.set_xlabel(sl.state_names[0])
     ax.set_ylabel(sl.state_names[1])
