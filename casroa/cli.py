@@ -92,7 +92,7 @@ def _cmd_list(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from casroa.plots.roa import plot_roa
+    from casroa.plots.roa import plot_comparison, plot_loss, plot_roa
     from casroa.report import markdown_table, problem_summary, to_json, write_text_atomic
     from casroa.runner import run_estimators
 
@@ -108,11 +108,32 @@ def _cmd_run(args) -> int:
     if args.jobs < 1:
         raise ProblemFileError(path, "--jobs", "an integer >= 1", args.jobs)
     out = Path(args.out) if args.out else Path("results") / spec.name
-    problem = build_problem(spec)
-    log.info("x* = %s (offset %s)", problem.equilibrium.x_star, problem.equilibrium.offset)
-
-    results, estimates = [], {}
     bar = ProgressBar()
+
+    def progress(label):
+        bar.close()
+        return bar
+
+    try:
+        problem = build_problem(spec, cache_dir=Path(args.cache_dir), retrain=args.retrain, jobs=args.jobs,
+                                progress=progress)
+    except KeyboardInterrupt:
+        bar.close()
+        print("interrupted while building the problem; nothing written", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    bar.close()
+    for v in problem.variants:
+        log.info("%s: x* = %s (offset %s)", v.name, v.equilibrium.x_star, v.equilibrium.offset)
+    if problem.learning is not None:
+        from casroa.nn.io import save_mlp
+
+        save_mlp(problem.learning.mlp, out / "network")
+        plot_loss(problem.learning.training, out / "loss.png")
+
+    results: dict[str, list] = {v.name: [] for v in problem.variants}
+    estimates: dict[str, dict] = {v.name: {} for v in problem.variants}
+    total = len(names) * len(problem.variants)
+    done = 0
 
     def save(status: str) -> dict:
         summary = problem_summary(problem, estimates=estimates, jobs=args.jobs, status=status)
@@ -121,23 +142,29 @@ def _cmd_run(args) -> int:
         return summary
 
     try:
-        for result in run_estimators(problem, names, jobs=args.jobs, progress=lambda name: bar):
+        for variant_name, result in run_estimators(problem, names, jobs=args.jobs, progress=progress):
             bar.close()
-            results.append(result)
-            estimates[result.name] = result.summary()
-            save(f"running: {len(results)} of {len(names)} estimators done")
-        plot_roa(problem, results, out / "roa.png", trajectories=spec.plot_trajectories)
+            results[variant_name].append(result)
+            estimates[variant_name][result.name] = result.summary()
+            done += 1
+            save(f"running: {done} of {total} estimates done")
+        if len(problem.variants) == 1:
+            plot_roa(problem.main, results[problem.main.name], out / "roa.png", settings=spec.simulation,
+                     trajectories=spec.plot_trajectories, title_prefix=spec.name)
+        else:
+            plot_comparison(problem, results, out / "roa.png")
         summary = save("complete")
     except KeyboardInterrupt:
         bar.close()
-        if results:
-            save(f"interrupted: {len(results)} of {len(names)} estimators done")
-            print(f"interrupted; the {len(results)} finished estimator(s) are saved in {out}", file=sys.stderr)
+        if done:
+            save(f"interrupted: {done} of {total} estimates done")
+            print(f"interrupted; the {done} finished estimate(s) are saved in {out}", file=sys.stderr)
         else:
             print("interrupted before any estimator finished; nothing written", file=sys.stderr)
         return EXIT_INTERRUPTED
     print(markdown_table(summary))
-    print(f"wrote {out / 'summary.json'}, {out / 'table.md'}, {out / 'roa.png'}")
+    written = ", ".join(str(out / f) for f in ("summary.json", "table.md", "roa.png"))
+    print(f"wrote {written}" + (f", {out / 'loss.png'}, {out / 'network.npz'}" if problem.learning else ""))
     return 0
 
 
@@ -151,6 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--estimators", help=f"comma-separated subset of {','.join(ESTIMATORS)} (default: the file's)")
     run.add_argument("--seed", type=int, help="base seed (overrides problem.seed)")
     run.add_argument("--jobs", type=int, default=1, help="threads for the batch simulation (default 1)")
+    run.add_argument("--retrain", action="store_true", help="retrain the learned model even if it is cached")
+    run.add_argument("--cache-dir", default=".casroa-cache",
+                     help="where trained networks are cached, by a hash of their inputs (default .casroa-cache)")
     run.add_argument("-v", "--verbose", action="store_true", help="log what is being done")
     run.set_defaults(func=_cmd_run)
     lst = sub.add_parser("list", help="list the shipped problems")

@@ -1,4 +1,4 @@
-"""Running a problem's estimators, one after another, handing back each result."""
+"""Running a problem's estimators on each controller variant, handing back each result."""
 
 from __future__ import annotations
 
@@ -24,12 +24,19 @@ ESTIMATORS: dict[str, tuple[Callable, str]] = {
 
 
 def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1,
-                   progress: Callable[[str], ProgressHook] | None = None) -> Iterator:
-    """Yield each estimator's result as it finishes (so a caller can save it at once)."""
-    sim = problem.simulator(jobs=jobs)
-    for name in names:
-        fn, attr = ESTIMATORS[name]
-        log.info("estimating '%s' with %s", name, getattr(problem.spec, attr))
-        result = fn(sim, problem.slice, getattr(problem.spec, attr), progress=None if progress is None else progress(name))
-        log.info("%s: area %.6g in %.1f s", name, result.area, result.wall_time)
-        yield result
+                   progress: Callable[[str], ProgressHook] | None = None) -> Iterator[tuple[str, object]]:
+    """Yield ``(variant name, result)`` as each estimator finishes, variant by variant,
+    all with the same settings (so a caller can save each one at once)."""
+    for variant in problem.variants:
+        if variant.failure is not None:
+            log.warning("skipping '%s': %s", variant.name, variant.failure)
+            continue
+        sim = variant.simulator(problem.spec.simulation, jobs=jobs)
+        for name in names:
+            fn, attr = ESTIMATORS[name]
+            settings = getattr(problem.spec, attr)
+            log.info("%s / %s with %s", variant.name, name, settings)
+            label = name if len(problem.variants) == 1 else f"{variant.name}/{name}"
+            result = fn(sim, variant.slice, settings, progress=None if progress is None else progress(label))
+            log.info("%s / %s: area %.6g in %.1f s", variant.name, name, result.area, result.wall_time)
+            yield variant.name, result

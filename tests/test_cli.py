@@ -59,7 +59,7 @@ def test_interrupt_keeps_finished_estimators(tmp_path, monkeypatch, capsys):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"].startswith("interrupted: 1 of 2")
     assert set(summary["estimates"]) == {"rays"}
-    assert "finished estimator(s) are saved" in capsys.readouterr().err
+    assert "finished estimate(s) are saved" in capsys.readouterr().err
 
 
 def test_bad_cli_arguments(tmp_path, capsys):

@@ -1,20 +1,35 @@
-"""The slice ROA figure, in the manner of the paper's Fig. 2."""
+"""Slice ROA figures in the manner of the paper's Fig. 2, and the training loss (Fig. 3)."""
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
-from casroa.problems.build import Problem
 from casroa.report.atomic import write_atomic
-from casroa.simulate.settings import Outcome
+from casroa.simulate.settings import Outcome, SimulationSettings
 from casroa.simulate.trajectory import simulate_trajectory
 
-__all__ = ["plot_roa"]
+__all__ = ["plot_comparison", "plot_loss", "plot_roa"]
 
 COLOURS = {Outcome.CONVERGED: "tab:green", Outcome.DIVERGED: "tab:red", Outcome.UNDECIDED: "0.55"}
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path):
+    plt = _pyplot()
+    try:
+        return write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    finally:
+        plt.close(fig)
 
 
 def _pick_starts(points: np.ndarray, outcomes: np.ndarray, n: int) -> np.ndarray:
@@ -33,18 +48,13 @@ def _pick_starts(points: np.ndarray, outcomes: np.ndarray, n: int) -> np.ndarray
     return conv[picks]
 
 
-def plot_roa(problem: Problem, results: Sequence, path, *, trajectories: int = 6, title: str | None = None) -> Path:
-    """Draw every estimator's boundary, the sampled points by outcome and a few
-    trajectories with velocity arrows; write the PNG atomically."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Circle, Rectangle
+def draw_roa(ax, variant, results: Sequence, settings: SimulationSettings, *, trajectories: int = 6,
+             legend: bool = True) -> None:
+    """Every estimator's boundary, sampled points by outcome, trajectories with velocity arrows."""
     from matplotlib.collections import PatchCollection
+    from matplotlib.patches import Circle, Rectangle
 
-    sl = problem.slice
-    fig, ax = plt.subplots(figsize=(7.5, 7))
+    sl = variant.slice
     by_name = {r.name: r for r in results}
     grid = by_name.get("grid")
     if grid is not None:
@@ -74,11 +84,11 @@ def plot_roa(problem: Problem, results: Sequence, path, *, trajectories: int = 6
             sel = O == o
             if sel.any():
                 ax.scatter(P[sel, 0], P[sel, 1], s=9, color=col, label=f"{o.name.lower()} ({pts_src.name})", zorder=3)
-        f_cl = problem.closed_loop.function()
+        f_cl = variant.closed_loop.function()
         span = np.ptp(np.vstack([P, sl.centre2[None, :]]), axis=0).max()
         arrow_len = 0.03 * span if span > 0 else 1.0
         for start in _pick_starts(P, O, trajectories):
-            _, X = simulate_trajectory(problem.closed_loop, sl.lift(start)[0], problem.spec.simulation, problem.target)
+            _, X = simulate_trajectory(variant.closed_loop, sl.lift(start)[0], settings, variant.target)
             xy = X[:, list(sl.indices)]
             line, = ax.plot(xy[:, 0], xy[:, 1], lw=1, zorder=4)
             k = np.linspace(0, len(X) - 1, 12).astype(int)
@@ -91,15 +101,59 @@ def plot_roa(problem: Problem, results: Sequence, path, *, trajectories: int = 6
     ax.set_xlabel(sl.state_names[0])
     ax.set_ylabel(sl.state_names[1])
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_title(title or f"{problem.spec.name}: ROA in the {sl.state_names[0]}-{sl.state_names[1]} slice through x*")
-    ax.legend(loc="upper left", fontsize=7, framealpha=0.85)
+    if legend:
+        ax.legend(loc="upper left", fontsize=7, framealpha=0.85)
     ax.grid(alpha=0.3)
+
+
+def plot_roa(variant, results: Sequence, path, *, settings: SimulationSettings, trajectories: int = 6,
+             title_prefix: str = ""):
+    """One variant's slice ROA figure, written atomically."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7.5, 7))
+    draw_roa(ax, variant, results, settings, trajectories=trajectories)
+    sl = variant.slice
+    ax.set_title(f"{title_prefix}: ROA in the {sl.state_names[0]}-{sl.state_names[1]} slice through x*")
     fig.tight_layout()
+    return _save(fig, path)
 
-    def _save(tmp: str) -> None:
-        fig.savefig(tmp, dpi=110, format="png")
 
-    try:
-        return write_atomic(path, _save)
-    finally:
-        plt.close(fig)
+def plot_comparison(problem, results: Mapping[str, Sequence], path):
+    """One panel per controller variant (the paper's Fig. 2(a)/(b) side by side)."""
+    plt = _pyplot()
+    n = len(problem.variants)
+    cols = min(n, 3)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 5.0 * rows), squeeze=False)
+    for ax, v in zip(axes.ravel(), problem.variants):
+        if v.failure is not None:
+            ax.text(0.5, 0.5, f"{v.name}:\nno stable equilibrium near x_des", ha="center", va="center",
+                    transform=ax.transAxes)
+            ax.set_axis_off()
+            continue
+        draw_roa(ax, v, results.get(v.name, ()), problem.spec.simulation,
+                 trajectories=problem.spec.plot_trajectories, legend=True)
+        off = v.equilibrium.offset
+        ax.set_title(f"{v.name}: x* offset {np.linalg.norm(off):.3g}", fontsize=10)
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
+    fig.suptitle(f"{problem.spec.name}: ROA of each controller on the same plant", fontsize=12)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_loss(training: Mapping, path):
+    """Training and validation loss per epoch (normalised MSE), like the paper's Fig. 3."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    tl, vl = np.asarray(training["train_loss"]), np.asarray(training["val_loss"])
+    ep = np.arange(1, tl.size + 1)
+    ax.semilogy(ep, tl, label="training")
+    ax.semilogy(ep, vl, label="validation")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("MSE (normalised outputs)")
+    ax.set_title("Learned disturbance: training and validation loss")
+    ax.legend()
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    return _save(fig, path)

@@ -1,41 +1,97 @@
-"""From a :class:`ProblemSpec` to the objects the estimators need."""
+"""From a :class:`ProblemSpec` to the objects the estimators need.
+
+A problem has one plant and one or more *variants*: controller designs closed
+around that plant (``[compare] controllers``), each with its own equilibrium,
+converged set and slice.  With a ``[learning]`` table the learned model is
+built first (data from the first variant's closed loop, a network trained on
+it, cached), so the recipes can use it.
+"""
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from casroa.control import (
-    ClosedLoop, Equilibrium, LinearStateFeedback, LQRDesign, NoInput, close_loop, design_lqr, find_equilibrium,
-    linearize, trim_input,
+    BUILTIN_RECIPES, ClosedLoop, Controller, DesignModels, Equilibrium, LQRDesign, NoInput, Recipe, close_loop,
+    design_controller, find_equilibrium,
 )
 from casroa.errors import CasroaError, ProblemFileError
-from casroa.problems.registry import BUILTIN_SYSTEMS, BUILTIN_TERMS, build_component
+from casroa.problems.registry import BUILTIN_SYSTEMS, BUILTIN_TERMS, build_component, resolve_factory
 from casroa.problems.spec import ProblemSpec
 from casroa.roa.slice import Slice2D
 from casroa.simulate import CasadiBatchSimulator, TargetSet, local_target
 from casroa.systems.base import AdditiveTerm, ControlSystem
 
-__all__ = ["Problem", "build_problem"]
+__all__ = ["Problem", "Variant", "build_problem", "build_variant"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Variant:
+    """One controller closed around the plant, with its x*, converged set and slice."""
+
+    name: str
+    recipe: Recipe | None
+    lqr: LQRDesign | None
+    u_eq: np.ndarray | None
+    closed_loop: ClosedLoop | None
+    equilibrium: Equilibrium | None
+    target: TargetSet | None
+    slice: Slice2D | None
+    failure: str | None = None  # why this design has no ROA to estimate (e.g. unstable x*)
+
+    def simulator(self, settings, *, jobs: int = 1) -> CasadiBatchSimulator:
+        return CasadiBatchSimulator(self.closed_loop, self.target, settings, jobs=jobs)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Problem:
-    """A problem ready to estimate: plant, controller, closed loop, x*, target set, slice."""
+    """Model, plant, optional learned model and the controller variants to estimate."""
 
     spec: ProblemSpec
     model: ControlSystem
     plant: ControlSystem
-    lqr: LQRDesign | None
-    u_eq: np.ndarray | None
-    closed_loop: ClosedLoop
-    equilibrium: Equilibrium
-    target: TargetSet
-    slice: Slice2D
+    variants: tuple[Variant, ...]
+    learned_model: ControlSystem | None = None
+    learning: object | None = None  # casroa.learning.pipeline.LearnedDisturbanceModel
+
+    # The first variant stands for the problem where one is enough (single-controller files).
+    @property
+    def main(self) -> Variant:
+        return self.variants[0]
+
+    @property
+    def lqr(self) -> LQRDesign | None:
+        return self.main.lqr
+
+    @property
+    def u_eq(self):
+        return self.main.u_eq
+
+    @property
+    def closed_loop(self) -> ClosedLoop:
+        return self.main.closed_loop
+
+    @property
+    def equilibrium(self) -> Equilibrium:
+        return self.main.equilibrium
+
+    @property
+    def target(self) -> TargetSet:
+        return self.main.target
+
+    @property
+    def slice(self) -> Slice2D:
+        return self.main.slice
 
     def simulator(self, *, jobs: int = 1) -> CasadiBatchSimulator:
-        return CasadiBatchSimulator(self.closed_loop, self.target, self.spec.simulation, jobs=jobs)
+        return self.main.simulator(self.spec.simulation, jobs=jobs)
 
 
 def _vec(spec: ProblemSpec, key: str, value, n: int, what: str):
@@ -46,48 +102,95 @@ def _vec(spec: ProblemSpec, key: str, value, n: int, what: str):
     return np.array(value, dtype=float)
 
 
-def _controller(spec: ProblemSpec, model: ControlSystem, plant: ControlSystem):
+def design_models(spec: ProblemSpec, model: ControlSystem, plant: ControlSystem,
+                  learned: ControlSystem | None) -> DesignModels:
     c = spec.controller
-    if c.kind == "none":
-        if plant.nu:
-            raise ProblemFileError(spec.path, "controller.kind", "'lqr' for a model with inputs", c.kind)
-        return NoInput(), None, None, np.zeros(plant.nx)
-    if plant.nu == 0:
-        raise ProblemFileError(spec.path, "controller.kind", "'none' for a model without inputs", c.kind)
     nx, nu = plant.nx, plant.nu
     x_des = _vec(spec, "x_des", c.x_des, nx, f"one per state {list(plant.state_names)}")
-    x_des = np.zeros(nx) if x_des is None else x_des
-    Q = _vec(spec, "Q", c.Q, nx, f"the diagonal of Q, one per state {list(plant.state_names)}")
-    R = _vec(spec, "R", c.R, nu, f"the diagonal of R, one per input {list(plant.input_names)}")
-    design = model if c.design_model == "nominal" else plant
-    u_eq = _vec(spec, "u_eq", c.u_eq, nu, f"one per input {list(plant.input_names)}")
-    if u_eq is None:
-        rows = c.trim_rows
+    rows = c.trim_rows
+    if c.u_eq is None:
         if rows is None:
             raise ProblemFileError(spec.path, "controller.trim_rows",
                                    f"{nu} state names whose rows fix the trim input (or give u_eq)")
-        if len(rows) != nu or any(r not in design.state_names for r in rows):
-            raise ProblemFileError(spec.path, "controller.trim_rows",
-                                   f"{nu} names from {list(design.state_names)}", list(rows))
-        guess = _vec(spec, "trim_guess", c.trim_guess, nu, "an initial guess per input")
-        try:
-            u_eq = trim_input(design, x_des, rows, guess=guess)
-        except CasroaError as exc:
-            raise ProblemFileError(spec.path, "controller.trim_rows", "rows with a trim solution", list(rows),
-                                   detail=str(exc)) from None
-    A, B = linearize(design, x_des, u_eq)
+        if len(rows) != nu or any(r not in plant.state_names for r in rows):
+            raise ProblemFileError(spec.path, "controller.trim_rows", f"{nu} names from {list(plant.state_names)}",
+                                   list(rows))
+    return DesignModels(
+        nominal=model, plant=plant, learned=learned,
+        x_des=np.zeros(nx) if x_des is None else x_des,
+        Q=_vec(spec, "Q", c.Q, nx, f"the diagonal of Q, one per state {list(plant.state_names)}"),
+        R=_vec(spec, "R", c.R, nu, f"the diagonal of R, one per input {list(plant.input_names)}"),
+        trim_rows=None if rows is None else tuple(rows),
+        trim_guess=_vec(spec, "trim_guess", c.trim_guess, nu, "an initial guess per input"),
+        u_eq=_vec(spec, "u_eq", c.u_eq, nu, f"one per input {list(plant.input_names)}"),
+        u_min=_vec(spec, "u_min", c.u_min, nu, "one per input"),
+        u_max=_vec(spec, "u_max", c.u_max, nu, "one per input"),
+    )
+
+
+def _finish_variant(spec: ProblemSpec, name: str, plant: ControlSystem, controller: Controller, x_des,
+                    recipe=None, lqr=None, u_eq=None) -> Variant:
+    cl = close_loop(plant, controller)
+    eq, target, failure = None, None, None
     try:
-        lqr = design_lqr(A, B, Q, R)
+        eq = find_equilibrium(cl, x_des)
+        target = local_target(cl, eq, safety_factor=spec.target_safety_factor, seed=spec.seed)
     except CasroaError as exc:
-        raise ProblemFileError(spec.path, "controller", "an LQR design that exists", detail=str(exc)) from None
-    ctrl = LinearStateFeedback(K=lqr.K, u_eq=u_eq, x_des=x_des,
-                               u_min=_vec(spec, "u_min", c.u_min, nu, "one per input"),
-                               u_max=_vec(spec, "u_max", c.u_max, nu, "one per input"))
-    return ctrl, lqr, u_eq, x_des
+        failure = str(exc)
+    if failure is not None and len(spec.controllers) == 1:
+        raise ProblemFileError(spec.path, "controller", f"a closed loop ('{name}') with a stable equilibrium near x_des",
+                               detail=failure)
+    if failure is not None:
+        # In a comparison an unstable design is a result, not an error: it is reported as such.
+        log.warning("controller '%s' has no stable equilibrium near x_des: %s", name, failure)
+        return Variant(name=name, recipe=recipe, lqr=lqr, u_eq=u_eq, closed_loop=cl, equilibrium=eq, target=None,
+                       slice=None, failure=failure)
+    try:
+        slice_ = Slice2D.through(spec.slice_states, plant.state_names, eq.x_star)
+    except CasroaError:
+        raise ProblemFileError(spec.path, "slice.states", f"two of {list(plant.state_names)}",
+                               list(spec.slice_states)) from None
+    return Variant(name=name, recipe=recipe, lqr=lqr, u_eq=u_eq, closed_loop=cl, equilibrium=eq, target=target,
+                   slice=slice_)
 
 
-def build_problem(spec: ProblemSpec) -> Problem:
-    """Build model, plant (model + disturbance), controller, x*, target set and slice."""
+def build_variant(spec: ProblemSpec, name: str, models: DesignModels | None, plant: ControlSystem) -> Variant:
+    """Design the controller ``name`` (a recipe, ``"main"``, or a custom recipe) and close the loop."""
+    c = spec.controller
+    if c.kind == "none":
+        return _finish_variant(spec, name, plant, NoInput(), np.zeros(plant.nx))
+    if name == "main":
+        recipe = Recipe(gains=c.design_model, trim=c.design_model)
+    elif name in BUILTIN_RECIPES:
+        recipe = BUILTIN_RECIPES[name]
+    else:
+        comp = spec.custom_recipes[name]
+        fn = resolve_factory(spec.path, comp, {}, "recipe")
+        try:
+            controller = fn(models)
+        except (CasroaError, ValueError, TypeError) as exc:
+            raise ProblemFileError(spec.path, f"{comp.key}.factory", "a recipe that designs a controller",
+                                   comp.factory, detail=f"{type(exc).__name__}: {exc}") from None
+        if not isinstance(controller, Controller):
+            raise ProblemFileError(spec.path, f"{comp.key}.factory", "a function returning a casroa Controller",
+                                   type(controller).__name__)
+        return _finish_variant(spec, name, plant, controller, models.x_des)
+    try:
+        design = design_controller(models, recipe)
+    except CasroaError as exc:
+        if len(spec.controllers) == 1:
+            raise ProblemFileError(spec.path, "controller", f"a controller design '{name}' that exists",
+                                   detail=str(exc)) from None
+        log.warning("controller '%s' could not be designed: %s", name, exc)
+        return Variant(name=name, recipe=recipe, lqr=None, u_eq=None, closed_loop=None, equilibrium=None,
+                       target=None, slice=None, failure=f"design failed: {exc}")
+    return _finish_variant(spec, name, plant, design.controller, models.x_des, recipe=design.recipe,
+                           lqr=design.lqr, u_eq=design.u_eq)
+
+
+def build_problem(spec: ProblemSpec, *, cache_dir: Path | None = None, retrain: bool = False, jobs: int = 1,
+                  progress: Callable | None = None) -> Problem:
+    """Build model, plant (model + disturbance), the learned model if any, and every variant."""
     model = build_component(spec.path, spec.model, BUILTIN_SYSTEMS, "system", ControlSystem)
     plant = model
     if spec.disturbance is not None:
@@ -97,18 +200,24 @@ def build_problem(spec: ProblemSpec) -> Problem:
         except CasroaError as exc:
             raise ProblemFileError(spec.path, spec.disturbance.key, "a term that fits the model",
                                    detail=str(exc)) from None
-    controller, lqr, u_eq, x_des = _controller(spec, model, plant)
-    cl = close_loop(plant, controller)
-    try:
-        eq = find_equilibrium(cl, x_des)
-        target = local_target(cl, eq, safety_factor=spec.target_safety_factor, seed=spec.seed)
-    except CasroaError as exc:
-        raise ProblemFileError(spec.path, "controller", "a closed loop with a stable equilibrium near x_des",
-                               detail=str(exc)) from None
-    try:
-        slice_ = Slice2D.through(spec.slice_states, plant.state_names, eq.x_star)
-    except CasroaError as exc:
-        raise ProblemFileError(spec.path, "slice.states", f"two of {list(plant.state_names)}",
-                               list(spec.slice_states)) from None
-    return Problem(spec=spec, model=model, plant=plant, lqr=lqr, u_eq=u_eq, closed_loop=cl, equilibrium=eq,
-                   target=target, slice=slice_)
+    c = spec.controller
+    if c.kind == "none" and plant.nu:
+        raise ProblemFileError(spec.path, "controller.kind", "'lqr' for a model with inputs", c.kind)
+    if c.kind != "none" and plant.nu == 0:
+        raise ProblemFileError(spec.path, "controller.kind", "'none' for a model without inputs", c.kind)
+    models = None if c.kind == "none" else design_models(spec, model, plant, None)
+    first = build_variant(spec, spec.controllers[0], models, plant) if spec.controllers[0] != "compensated" \
+        and spec.controllers[0] != "redesigned" else None
+    learned, learning = None, None
+    if spec.learning is not None:
+        from casroa.learning.pipeline import learn_disturbance
+
+        base = first or build_variant(spec, "nominal", models, plant)
+        learning = learn_disturbance(spec, model, base, cache_dir=cache_dir, retrain=retrain, jobs=jobs,
+                                     progress=progress)
+        learned = learning.model
+        models = design_models(spec, model, plant, learned)
+    variants = [first] if first is not None else []
+    variants += [build_variant(spec, n, models, plant) for n in spec.controllers[len(variants):]]
+    return Problem(spec=spec, model=model, plant=plant, variants=tuple(variants), learned_model=learned,
+                   learning=learning)

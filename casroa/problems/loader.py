@@ -15,7 +15,10 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 from casroa.errors import ProblemFileError
-from casroa.problems.spec import ESTIMATORS, ComponentSpec, ControllerSpec, ProblemSpec
+from casroa.control.recipes import BUILTIN_RECIPES
+from casroa.learning.dataset import DatasetSettings
+from casroa.nn.train import TrainingSettings
+from casroa.problems.spec import ESTIMATORS, ComponentSpec, ControllerSpec, LearningSpec, ProblemSpec
 from casroa.problems.toml_fields import TableReader, settings_from_table
 from casroa.roa.grid import GridSettings
 from casroa.roa.rays import RaySettings
@@ -24,7 +27,6 @@ from casroa.simulate.settings import SimulationSettings
 
 __all__ = ["load_problem"]
 
-TOP_LEVEL = {"problem", "model", "disturbance", "controller", "simulation", "target", "slice", "estimators", "plot"}
 
 
 def _component(reader: TableReader, builtin_key: str) -> ComponentSpec:
@@ -132,6 +134,9 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     grid = settings_from_table(GridSettings, est.subtable("grid") or TableReader(path, "estimators.grid", {}))
     est.finish()
 
+    learning = _learning(top.subtable("learning"), base_seed)
+    controllers, custom = _compare(top.subtable("compare"), learning is not None)
+
     plot = top.subtable("plot") or TableReader(path, "plot", {})
     n_traj = plot.number("trajectories", 6, integer=True)
     plot.finish()
@@ -140,5 +145,44 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
         path=path, name=name, description=description, seed=base_seed, model=model, disturbance=disturbance,
         controller=controller, simulation=simulation, target_safety_factor=safety, slice_states=tuple(states),
         estimators=tuple(run), rays=rays, sampling=sampling, n_sampling_seeds=n_seeds, grid=grid,
-        plot_trajectories=n_traj,
+        plot_trajectories=n_traj, learning=learning, controllers=controllers, custom_recipes=custom,
     )
+
+
+def _learning(reader: TableReader | None, seed: int) -> LearningSpec | None:
+    if reader is None:
+        return None
+    data = settings_from_table(DatasetSettings, reader.subtable("data") or TableReader(reader.path, "learning.data", {}),
+                               fixed={"seed": seed})
+    training = settings_from_table(TrainingSettings,
+                                   reader.subtable("training") or TableReader(reader.path, "learning.training", {}),
+                                   fixed={"seed": seed})
+    reader.finish()
+    return LearningSpec(data=data, training=training)
+
+
+def _compare(reader: TableReader | None, learned: bool):
+    if reader is None:
+        return ("main",), {}
+    custom = {}
+    raw = reader.raw("custom", [])
+    if not isinstance(raw, list):
+        raise reader.fail("custom", "an array of tables [[compare.custom]]", raw)
+    for i, entry in enumerate(raw):
+        sub = TableReader(reader.path, f"compare.custom[{i}]", entry)
+        name = sub.string("name", required=True)
+        if name in BUILTIN_RECIPES or name == "main":
+            raise sub.fail("name", f"a name other than the built-ins {sorted(BUILTIN_RECIPES)}", name)
+        sub.allowed = {"name"}
+        comp = _component(sub, "recipe")
+        custom[name] = comp
+    names = reader.strings("controllers", ["main"])
+    known = set(BUILTIN_RECIPES) | set(custom) | {"main"}
+    bad = [n for n in names if n not in known]
+    if bad or not names or len(set(names)) != len(names):
+        raise reader.fail("controllers", f"distinct names from {sorted(known)}", names)
+    needs_learning = [n for n in names if n in ("compensated", "redesigned")]
+    if needs_learning and not learned:
+        raise reader.fail("controllers", "a [learning] table for the learned controllers", needs_learning)
+    reader.finish()
+    return tuple(names), custom

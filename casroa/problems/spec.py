@@ -6,12 +6,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+from casroa.learning.dataset import DatasetSettings
+from casroa.nn.train import TrainingSettings
 from casroa.roa.grid import GridSettings
 from casroa.roa.rays import RaySettings
 from casroa.roa.sampling import SamplingSettings
 from casroa.simulate.settings import SimulationSettings
 
-__all__ = ["ComponentSpec", "ControllerSpec", "ProblemSpec", "ESTIMATORS"]
+__all__ = ["ComponentSpec", "ControllerSpec", "LearningSpec", "ProblemSpec", "ESTIMATORS"]
 
 ESTIMATORS = ("rays", "sampling", "grid")
 
@@ -47,6 +49,14 @@ class ControllerSpec:
 
 
 @dataclass(frozen=True, kw_only=True)
+class LearningSpec:
+    """Data from the nominal closed loop, a network trained on it, and the learned model."""
+
+    data: DatasetSettings
+    training: TrainingSettings
+
+
+@dataclass(frozen=True, kw_only=True)
 class ProblemSpec:
     path: Path
     name: str
@@ -64,3 +74,7 @@ class ProblemSpec:
     n_sampling_seeds: int
     grid: GridSettings
     plot_trajectories: int
+    learning: LearningSpec | None = None
+    # Controller designs to compare, by recipe name (built-in or from custom_recipes).
+    controllers: tuple[str, ...] = ("main",)
+    custom_recipes: Mapping[str, ComponentSpec] = field(default_factory=dict)

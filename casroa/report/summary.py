@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import json
 import platform
-from typing import Mapping
+from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 
 from casroa import __version__
-from casroa.problems.build import Problem
 
-__all__ = ["problem_summary", "markdown_table", "to_json"]
+if TYPE_CHECKING:  # the report reads a Problem; importing it here would be circular
+    from casroa.problems.build import Problem
+
+__all__ = ["comparison_table", "problem_summary", "markdown_table", "to_json"]
 
 
 def _jsonable(obj):
@@ -32,10 +34,34 @@ def to_json(summary: Mapping) -> str:
     return json.dumps(_jsonable(summary), indent=2) + "\n"
 
 
-def problem_summary(problem: Problem, *, estimates: Mapping[str, dict], jobs: int, status: str) -> dict:
-    """Everything a reader needs to interpret the areas: settings, x*, LQR, estimates."""
+def _variant_block(variant, estimates: Mapping[str, dict]) -> dict:
+    eq = variant.equilibrium
+    return {
+        "recipe": None if variant.recipe is None else {"gains": variant.recipe.gains, "trim": variant.recipe.trim},
+        "controller": None if variant.closed_loop is None else variant.closed_loop.controller.describe(),
+        "failure": variant.failure,
+        "equilibrium": None if eq is None else {"x_star": eq.x_star, "x_des": eq.x_des, "offset": eq.offset,
+                                                "residual": eq.residual, "poles": eq.poles, "stable": eq.stable},
+        "lqr": None if variant.lqr is None else {
+            "K": variant.lqr.K, "S": variant.lqr.S, "poles": variant.lqr.poles, "u_eq": variant.u_eq,
+            "A": variant.lqr.A, "B": variant.lqr.B,
+        },
+        "converged_set": None if variant.target is None else variant.target.describe(),
+        "estimates": dict(estimates),
+    }
+
+
+def problem_summary(problem: "Problem", *, estimates: Mapping[str, Mapping[str, dict]], jobs: int,
+                    status: str) -> dict:
+    """Everything a reader needs to interpret the areas: settings, x*, LQR, estimates.
+
+    ``estimates`` maps variant name -> estimator name -> that estimator's summary.
+    The first variant's blocks are also given at the top level.
+    """
     spec = problem.spec
-    eq = problem.equilibrium
+    main = problem.main
+    blocks = {v.name: _variant_block(v, estimates.get(v.name, {})) for v in problem.variants}
+    first = blocks[main.name]
     out = {
         "problem": {"name": spec.name, "description": spec.description, "file": spec.path.name, "seed": spec.seed},
         "status": status,
@@ -44,27 +70,22 @@ def problem_summary(problem: Problem, *, estimates: Mapping[str, dict], jobs: in
         "settings": {
             "plant": problem.plant.name,
             "plant_parameters": dict(problem.plant.parameters),
-            "controller": problem.closed_loop.controller.describe(),
+            "controller": main.closed_loop.controller.describe(),
             "simulation": {"dt": spec.simulation.dt, "horizon": spec.simulation.horizon,
                            "divergence_bound": spec.simulation.divergence_bound, "method": spec.simulation.method},
             "slice": {"states": list(spec.slice_states), "through": "x*"},
-            "converged_set": problem.target.describe(),
+            "converged_set": main.target.describe(),
             "area_units": "product of the slice states' units (m^2 for x, y)",
         },
-        "equilibrium": {
-            "state_names": list(problem.plant.state_names),
-            "x_star": eq.x_star,
-            "x_des": eq.x_des,
-            "offset": eq.offset,
-            "residual": eq.residual,
-            "poles": eq.poles,
-        },
-        "lqr": None if problem.lqr is None else {
-            "K": problem.lqr.K, "S": problem.lqr.S, "poles": problem.lqr.poles, "u_eq": problem.u_eq,
-            "A": problem.lqr.A, "B": problem.lqr.B,
-        },
-        "estimates": dict(estimates),
+        "equilibrium": {"state_names": list(problem.plant.state_names), **first["equilibrium"],
+                        "poles": main.equilibrium.poles},
+        "lqr": first["lqr"],
+        "estimates": first["estimates"],
     }
+    if len(problem.variants) > 1:
+        out["controllers"] = blocks
+    if problem.learning is not None:
+        out["learning"] = problem.learning.summary()
     return _jsonable(out)
 
 
@@ -117,4 +138,57 @@ def markdown_table(summary: Mapping) -> str:
             notes.append(f"- sampling: area is the mean over seeds of the convex hull of converged points "
                          f"({e['settings']['n_initial']} + {e['settings']['n_boundary']} per seed, box "
                          f"{e['settings']['box']}).")
-    return "\n".join(lines + [""] + notes) + "\n"
+    text = "\n".join(lines + [""] + notes) + "\n"
+    if "controllers" in summary:
+        text += "\n" + comparison_table(summary)
+    return text
+
+
+def _area_cell(e: Mapping | None) -> str:
+    if e is None:
+        return "-"
+    if "area_std" in e:
+        return f"{_fmt(e['area'])} ± {_fmt(e['area_std'])}"
+    if "area_lower" in e:
+        return f"{_fmt(e['area'])} [{_fmt(e['area_lower'])}, {_fmt(e['area_upper'])}]"
+    return _fmt(e["area"])
+
+
+def comparison_table(summary: Mapping) -> str:
+    """One row per controller design: where its gains and trim came from, x*, the areas, and K."""
+    names = summary["equilibrium"]["state_names"]
+    blocks = summary["controllers"]
+    est_names = []
+    for b in blocks.values():
+        est_names += [n for n in b["estimates"] if n not in est_names]
+    head = "| controller | gains from | trim from | x* offset | " + " | ".join(f"{n} area" for n in est_names) + \
+        " | undecided |"
+    lines = ["## Controllers compared on the same plant", "", head, "|" + "---|" * (5 + len(est_names))]
+    for name, b in blocks.items():
+        r = b["recipe"] or {"gains": "-", "trim": "-"}
+        if b["failure"]:
+            lines.append(f"| {name} | {r['gains']} | {r['trim']} | no stable x* near x_des | "
+                         + " | ".join("0 (no ROA)" for _ in est_names) + " | - |")
+            continue
+        off = ", ".join(f"{n} {o:+.3g}" for n, o in zip(names, b["equilibrium"]["offset"]) if abs(o) > 1e-6) or "0"
+        und = "/".join(str(e["counts"]["undecided"]) for e in b["estimates"].values()) or "-"
+        cells = " | ".join(_area_cell(b["estimates"].get(n)) for n in est_names)
+        lines.append(f"| {name} | {r['gains']} | {r['trim']} | {off} | {cells} | {und} |")
+    lines += ["", "Gains K (rows u1, u2; columns " + ", ".join(names) + ") and hover input u_eq:", ""]
+    for name, b in blocks.items():
+        if b["lqr"] is None:
+            continue
+        K = b["lqr"]["K"]
+        rows = "; ".join("[" + ", ".join(f"{k:+.4f}" for k in row) + "]" for row in K)
+        lines.append(f"- {name}: K = [{rows}], u_eq = [" + ", ".join(f"{u:.5f}" for u in b["lqr"]["u_eq"]) + "]")
+    if "learning" in summary:
+        L = summary["learning"]
+        t = L["training"]
+        lines += ["", "Learned disturbance: "
+                  f"{L['dataset']['n_samples']} samples from {L['dataset']['n_trajectories']} stable trajectories; "
+                  f"validation MSE {', '.join(f'{v:.3g}' for v in t['val_mse'])} (m/s^2)^2 against label variance "
+                  f"{', '.join(f'{v:.3g}' for v in t['label_variance'])} (ratio "
+                  f"{', '.join(f'{v:.2g}' for v in t['val_mse_over_variance'])}); normalised validation loss "
+                  f"{t['final_val_loss_normalised']:.3g}; trained in {t['wall_time_s']:.1f} s"
+                  + (" (reused from cache)" if L["reused_from_cache"] else "") + "."]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,122 @@
+"""The learned-disturbance chain: data -> training -> CasADi embedding -> learned model.
+
+Training is cached under ``cache_dir/<hash>/`` where the hash covers everything
+that determines the network (plant, controller, simulation, data and training
+settings, torch version); a rerun that only changes the ROA part reuses it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from casroa import __version__
+from casroa.learning.dataset import DisturbanceDataset, collect_dataset, load_dataset
+from casroa.nn.io import load_mlp, save_mlp
+from casroa.nn.mlp import MLP
+from casroa.nn.train import train_mlp
+from casroa.report.atomic import write_text_atomic
+from casroa.systems.base import ControlSystem
+from casroa.systems.learned import BODY_FEATURES, LABEL_ROWS, LearnedDisturbance
+
+__all__ = ["LearnedDisturbanceModel", "learn_disturbance", "training_key"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class LearnedDisturbanceModel:
+    """The learned model ``f + pi_hat``, its network, and how it was obtained."""
+
+    model: ControlSystem
+    mlp: MLP
+    dataset: DisturbanceDataset
+    training: dict  # TrainingResult.summary() plus per-epoch losses
+    key: str
+    cached: bool
+    cache_path: Path | None
+
+    def summary(self) -> dict:
+        t = {k: v for k, v in self.training.items() if k not in ("train_loss", "val_loss")}
+        lv = np.var(self.dataset.labels, axis=0)
+        return {"cache_key": self.key, "reused_from_cache": self.cached, "dataset": self.dataset.provenance,
+                "label_variance_all": lv.tolist(), "training": t, "architecture": self.mlp.architecture()}
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def training_key(spec, base_variant) -> str:
+    """Hash of everything that determines the dataset and the trained network."""
+    import torch
+
+    payload = {
+        "plant": base_variant.closed_loop.system.name,
+        "plant_parameters": dict(base_variant.closed_loop.system.parameters),
+        "controller": base_variant.closed_loop.controller.describe(),
+        "simulation": asdict(spec.simulation),
+        "target_level": base_variant.target.level,
+        "slice": list(spec.slice_states),
+        "data": asdict(spec.learning.data),
+        "training": asdict(spec.learning.training),
+        "torch": torch.__version__,
+        "casroa": __version__,
+    }
+    text = json.dumps(_jsonable(payload), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def learn_disturbance(spec, model: ControlSystem, base_variant, *, cache_dir: Path | None = None,
+                      retrain: bool = False, jobs: int = 1, progress: Callable | None = None) -> LearnedDisturbanceModel:
+    """Collect data under ``base_variant``'s controller, train (or reuse) the network, build ``f + pi_hat``."""
+    key = training_key(spec, base_variant)
+    folder = None if cache_dir is None else Path(cache_dir) / key
+    cached = folder is not None and not retrain and (folder / "training.json").is_file()
+    if cached:
+        log.info("reusing the trained network from %s", folder)
+        mlp = load_mlp(folder / "network")
+        dataset = load_dataset(folder / "dataset.npz")
+        training = json.loads((folder / "training.json").read_text())
+    else:
+        if folder is not None and not retrain and (folder / "dataset.npz").is_file():
+            dataset = load_dataset(folder / "dataset.npz")  # an earlier run was stopped while training
+        else:
+            sim = base_variant.simulator(spec.simulation, jobs=jobs)
+            if progress is not None:
+                progress("data").plan(None, "data")
+            dataset = collect_dataset(base_variant.closed_loop, model, sim, base_variant.slice, spec.learning.data,
+                                      problem_name=spec.name)
+            if folder is not None:
+                dataset.save(folder / "dataset.npz")
+        log.info("dataset: %d samples from %d trajectories", dataset.labels.shape[0],
+                 dataset.provenance["n_trajectories"])
+        hook = None
+        if progress is not None:
+            bar = progress("training")
+            bar.plan(spec.learning.training.epochs, "training")
+            hook = lambda epoch, tl, vl: bar.advance(1)  # noqa: E731
+        result = train_mlp(dataset.features, dataset.labels, spec.learning.training, input_names=BODY_FEATURES,
+                           output_names=LABEL_ROWS, progress=hook)
+        mlp = result.mlp
+        training = _jsonable({**result.summary(), "train_loss": result.train_loss, "val_loss": result.val_loss})
+        if folder is not None:
+            save_mlp(mlp, folder / "network")
+            write_text_atomic(folder / "training.json", json.dumps(training, indent=2) + "\n")
+    learned = model.add(LearnedDisturbance(mlp=mlp))
+    return LearnedDisturbanceModel(model=learned, mlp=mlp, dataset=dataset, training=training, key=key,
+                                   cached=cached, cache_path=folder)
