@@ -5,13 +5,17 @@ from __future__ import annotations
 import logging
 from typing import Callable, Iterator, Sequence
 
-from casroa.problems.build import Problem
+
+from casroa.control import close_loop, find_equilibrium
+from casroa.errors import CasroaError
+from casroa.problems.build import Problem, Variant
 from casroa.roa.grid import estimate_grid
 from casroa.roa.progress import ProgressHook
 from casroa.roa.rays import estimate_rays
 from casroa.roa.sampling import estimate_sampling
+from casroa.sos.certify import SosResult, certify_roa
 
-__all__ = ["ESTIMATORS", "run_estimators"]
+__all__ = ["ESTIMATORS", "estimate_sos", "run_estimators"]
 
 log = logging.getLogger(__name__)
 
@@ -21,6 +25,30 @@ ESTIMATORS: dict[str, tuple[Callable, str]] = {
     "sampling": (estimate_sampling, "sampling"),
     "grid": (estimate_grid, "grid"),
 }
+
+
+def estimate_sos(problem: Problem, variant: Variant) -> SosResult:
+    """The SOS certificate for one variant (``V`` from its LQR's S), as an estimator result.
+
+    A model that is not polynomial is a result (status ``not_polynomial``), not an error.
+    """
+    spec = problem.spec.sos
+    loop = variant.closed_loop
+    x_star = variant.equilibrium.x_star
+    if spec.model == "nominal":
+        loop = close_loop(problem.model, variant.closed_loop.controller)
+        x_star = find_equilibrium(loop, variant.equilibrium.x_des).x_star
+    # V = x^T S x with the LQR's S; without an LQR, the P of the linearisation's Lyapunov equation.
+    S = variant.lqr.S if variant.lqr is not None else variant.target.P
+    try:
+        return certify_roa(loop, x_star, S, spec.settings, slice_indices=variant.slice.indices)
+    except CasroaError as exc:
+        log.warning("%s / sos: %s", variant.name, exc)
+        return SosResult(levels=(), rho=0.0, verified=False, rho_upper=float("nan"), upper_point=None, S=S,
+                         centre=x_star, slice_indices=variant.slice.indices, area=float("nan"),
+                         approximation="", polynomial_error=float("nan"), equilibrium_residual=float("nan"),
+                         symmetry=[], wall_time=0.0, settings=spec.settings,
+                         status="not_polynomial" if "polynomial" in str(exc) else "failed", message=str(exc))
 
 
 def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1,
@@ -33,6 +61,15 @@ def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1,
             continue
         sim = variant.simulator(problem.spec.simulation, jobs=jobs)
         for name in names:
+            if name == "sos":
+                wanted = problem.spec.sos.controllers
+                if wanted and variant.name not in wanted:
+                    continue
+                result = estimate_sos(problem, variant)
+                log.info("%s / sos: rho %.6g (%s) in %.1f s", variant.name, result.rho, result.status,
+                         result.wall_time)
+                yield variant.name, result
+                continue
             fn, attr = ESTIMATORS[name]
             settings = getattr(problem.spec, attr)
             log.info("%s / %s with %s", variant.name, name, settings)

@@ -1,6 +1,7 @@
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import casroa
@@ -93,3 +94,15 @@ def test_atomic_write_keeps_old_file_on_failure(tmp_path):
         write_atomic(target, broken)
     assert target.read_text() == "old"
     assert [p.name for p in tmp_path.iterdir()] == ["summary.json"]
+
+
+def test_sos_estimator_in_a_run(tmp_path):
+    out = tmp_path / "res"
+    assert cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(out), "--estimators", "rays,sos"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    sos = summary["estimates"]["sos"]
+    # No LQR here: V = x^T P x with J^T P + P J = -I, J = -I, so P = I/2 and rho* = V(1, 0) = 1/2.
+    assert sos["verified"] and sos["rho"] == pytest.approx(0.5, abs=1e-3)
+    assert sos["rho_upper"] == pytest.approx(0.5, abs=1e-6)
+    assert sos["area"] == pytest.approx(np.pi * sos["rho"] / 0.5, rel=1e-9)
+    assert "| sos |" in (out / "table.md").read_text() and "lambda degree" in (out / "table.md").read_text()

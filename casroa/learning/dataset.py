@@ -22,6 +22,7 @@ import numpy as np
 from casroa.control.controllers import ClosedLoop
 from casroa.errors import ModelError
 from casroa.report.atomic import write_atomic
+from casroa.roa.geometry import validated_box
 from casroa.roa.slice import Slice2D
 from casroa.simulate.batch import BatchSimulator
 from casroa.simulate.settings import Outcome
@@ -41,10 +42,7 @@ class DatasetSettings:
     seed: int = 0
 
     def __post_init__(self):
-        box = tuple(tuple(float(v) for v in side) for side in self.box)
-        if len(box) != 2 or any(len(side) != 2 or not side[0] < side[1] for side in box):
-            raise ModelError(f"box must be [[lo, hi], [lo, hi]] with lo < hi, got {self.box!r}")
-        object.__setattr__(self, "box", box)
+        object.__setattr__(self, "box", validated_box(self.box))
         if not (isinstance(self.n_trajectories, int) and self.n_trajectories >= 1):
             raise ModelError(f"n_trajectories must be an integer >= 1, got {self.n_trajectories!r}")
         if not self.sample_period > 0:

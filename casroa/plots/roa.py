@@ -70,6 +70,11 @@ def draw_roa(ax, variant, results: Sequence, settings: SimulationSettings, *, tr
         b = np.vstack([rays.boundary, rays.boundary[:1]])
         ax.plot(b[:, 0], b[:, 1], "-", color="tab:blue", lw=1.5, label=f"rays boundary (area {rays.area:,.4g})")
         ax.add_patch(Circle(sl.centre2, rays.settings.max_radius, fill=False, ls=":", color="tab:blue", lw=0.8))
+    sos = by_name.get("sos")
+    if sos is not None and sos.verified:
+        e = sos.boundary()
+        ax.plot(e[:, 0], e[:, 1], "-", color="tab:purple", lw=1.5,
+                label=f"SOS certified V <= {sos.rho:.4g} (area {sos.area:,.4g})")
     samp = by_name.get("sampling")
     pts_src = samp if samp is not None else (rays if rays is not None else grid)
     if samp is not None and samp.boundary.shape[0] >= 3:

@@ -18,7 +18,8 @@ from casroa.errors import ProblemFileError
 from casroa.control.recipes import BUILTIN_RECIPES
 from casroa.learning.dataset import DatasetSettings
 from casroa.nn.train import TrainingSettings
-from casroa.problems.spec import ESTIMATORS, ComponentSpec, ControllerSpec, LearningSpec, ProblemSpec
+from casroa.problems.spec import ESTIMATORS, ComponentSpec, ControllerSpec, LearningSpec, ProblemSpec, SosSpec
+from casroa.sos.certify import SosSettings
 from casroa.problems.toml_fields import TableReader, settings_from_table
 from casroa.roa.grid import GridSettings
 from casroa.roa.rays import RaySettings
@@ -96,6 +97,9 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     name = problem.string("name", path.stem)
     description = problem.string("description", "")
     file_seed = problem.number("seed", 0, integer=True)
+    paper = problem.raw("paper_table", False)
+    if not isinstance(paper, bool):
+        raise problem.fail("paper_table", "true or false", paper)
     problem.finish()
 
     model = _component(top.subtable("model", required=True), "system")
@@ -132,10 +136,21 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     sampling = settings_from_table(SamplingSettings, samp_reader,
                                    fixed={"seeds": tuple(range(base_seed, base_seed + n_seeds))})
     grid = settings_from_table(GridSettings, est.subtable("grid") or TableReader(path, "estimators.grid", {}))
+    sos_reader = est.subtable("sos") or TableReader(path, "estimators.sos", {})
+    sos_model = sos_reader.string("model", "plant", choices=("plant", "nominal"))
+    sos_controllers = tuple(sos_reader.strings("controllers", []))
+    sos_bool = sos_reader.raw("use_symmetry", True)
+    if not isinstance(sos_bool, bool):
+        raise sos_reader.fail("use_symmetry", "true or false", sos_bool)
+    sos_settings = settings_from_table(SosSettings, sos_reader, fixed={"seed": base_seed, "use_symmetry": sos_bool})
+    sos = SosSpec(settings=sos_settings, model=sos_model, controllers=sos_controllers)
     est.finish()
 
     learning = _learning(top.subtable("learning"), base_seed)
     controllers, custom = _compare(top.subtable("compare"), learning is not None)
+    unknown = [c for c in sos.controllers if c not in controllers]
+    if unknown:
+        raise ProblemFileError(path, "estimators.sos.controllers", f"names from {list(controllers)}", unknown)
 
     plot = top.subtable("plot") or TableReader(path, "plot", {})
     n_traj = plot.number("trajectories", 6, integer=True)
@@ -145,7 +160,7 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
         path=path, name=name, description=description, seed=base_seed, model=model, disturbance=disturbance,
         controller=controller, simulation=simulation, target_safety_factor=safety, slice_states=tuple(states),
         estimators=tuple(run), rays=rays, sampling=sampling, n_sampling_seeds=n_seeds, grid=grid,
-        plot_trajectories=n_traj, learning=learning, controllers=controllers, custom_recipes=custom,
+        plot_trajectories=n_traj, sos=sos, paper_table=paper, learning=learning, controllers=controllers, custom_recipes=custom,
     )
 
 

@@ -11,11 +11,12 @@ from casroa.nn.train import TrainingSettings
 from casroa.roa.grid import GridSettings
 from casroa.roa.rays import RaySettings
 from casroa.roa.sampling import SamplingSettings
+from casroa.sos.certify import SosSettings
 from casroa.simulate.settings import SimulationSettings
 
-__all__ = ["ComponentSpec", "ControllerSpec", "LearningSpec", "ProblemSpec", "ESTIMATORS"]
+__all__ = ["ComponentSpec", "ControllerSpec", "LearningSpec", "ProblemSpec", "SosSpec", "ESTIMATORS"]
 
-ESTIMATORS = ("rays", "sampling", "grid")
+ESTIMATORS = ("rays", "sampling", "grid", "sos")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -57,6 +58,18 @@ class LearningSpec:
 
 
 @dataclass(frozen=True, kw_only=True)
+class SosSpec:
+    """The SOS estimator: ``model = "plant"`` certifies the variant's own closed loop;
+    ``"nominal"`` closes the variant's controller around the model without the
+    disturbance (the paper's Lyapunov row).  ``controllers``: the variants to certify
+    (empty: all)."""
+
+    settings: SosSettings = field(default_factory=SosSettings)
+    model: str = "plant"
+    controllers: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, kw_only=True)
 class ProblemSpec:
     path: Path
     name: str
@@ -74,6 +87,8 @@ class ProblemSpec:
     n_sampling_seeds: int
     grid: GridSettings
     plot_trajectories: int
+    sos: SosSpec = field(default_factory=SosSpec)
+    paper_table: bool = False  # append the paper's Table I beside ours to table.md
     learning: LearningSpec | None = None
     # Controller designs to compare, by recipe name (built-in or from custom_recipes).
     controllers: tuple[str, ...] = ("main",)

@@ -63,7 +63,8 @@ def problem_summary(problem: "Problem", *, estimates: Mapping[str, Mapping[str, 
     blocks = {v.name: _variant_block(v, estimates.get(v.name, {})) for v in problem.variants}
     first = blocks[main.name]
     out = {
-        "problem": {"name": spec.name, "description": spec.description, "file": spec.path.name, "seed": spec.seed},
+        "problem": {"name": spec.name, "description": spec.description, "file": spec.path.name, "seed": spec.seed,
+                    "paper_table": spec.paper_table},
         "status": status,
         "casroa_version": __version__,
         "machine": {"python": platform.python_version(), "jobs": jobs},
@@ -75,6 +76,7 @@ def problem_summary(problem: "Problem", *, estimates: Mapping[str, Mapping[str, 
                            "divergence_bound": spec.simulation.divergence_bound, "method": spec.simulation.method},
             "slice": {"states": list(spec.slice_states), "through": "x*"},
             "converged_set": main.target.describe(),
+            "sos_model": spec.sos.model,
             "area_units": "product of the slice states' units (m^2 for x, y)",
         },
         "equilibrium": {"state_names": list(problem.plant.state_names), **first["equilibrium"],
@@ -113,7 +115,9 @@ def markdown_table(summary: Mapping) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     for name, e in summary["estimates"].items():
-        if "area_lower" in e:
+        if "rho" in e:
+            spread = _sos_cell(e)
+        elif "area_lower" in e:
             spread = f"[{_fmt(e['area_lower'])}, {_fmt(e['area_upper'])}]"
         elif "area_std" in e:
             spread = f"± {_fmt(e['area_std'])} (sd over {len(e['areas_by_seed'])} seeds; " \
@@ -134,6 +138,8 @@ def markdown_table(summary: Mapping) -> str:
             clip = e["settings"]["clip_radius"]
             notes.append(f"- grid: finest cell {e['finest_cell']:.4g}, {e['n_boundary_cells']} boundary cells"
                          + (f", clipped to radius {clip}" if clip else "") + ".")
+        if name == "sos":
+            notes.append(sos_levels_note(e))
         if name == "sampling":
             notes.append(f"- sampling: area is the mean over seeds of the convex hull of converged points "
                          f"({e['settings']['n_initial']} + {e['settings']['n_boundary']} per seed, box "
@@ -141,12 +147,41 @@ def markdown_table(summary: Mapping) -> str:
     text = "\n".join(lines + [""] + notes) + "\n"
     if "controllers" in summary:
         text += "\n" + comparison_table(summary)
+    if summary["problem"].get("paper_table"):
+        from casroa.report.paper import paper_table
+
+        text += "\n" + paper_table(summary)
     return text
+
+
+def _sos_cell(e: Mapping) -> str:
+    if e["status"] in ("not_polynomial", "failed"):
+        return f"not certified: {e['status']}"
+    up = e["rho_upper"]
+    ratio = e.get("rho_over_rho_upper")
+    return (f"rho = {e['rho']:.5g} ({'verified' if e['verified'] else 'unverified'}); "
+            f"rho* <= {up:.5g}" + (f", rho/rho* >= {ratio:.3g}" if ratio else ""))
+
+
+def sos_levels_note(e: Mapping) -> str:
+    """The SOS levels tried: multiplier degree vs rho vs time."""
+    if not e["levels"]:
+        return f"- sos: {e['status']}: {e['message']}"
+    rows = [f"- sos ({e['approximation']}; symmetry generators {e['symmetry_generators']}):", "",
+            "  | lambda degree | rho (kept) | SDP optimum | verified | sampled Vdot>=0 | Gram blocks | "
+            "build (s) | solve (s) |", "  |---|---|---|---|---|---|---|---|"]
+    for lv in e["levels"]:
+        rows.append(f"  | {lv['lambda_degree']} | {lv['rho']:.6g} | {lv['rho_opt']:.6g} | {lv['verified']} | "
+                    f"{lv['sampled_violations']} of {lv['sampled_points']} | {lv['blocks']} | "
+                    f"{lv['build_time_s']:.2f} | {lv['solve_time_s']:.1f} |")
+    return "\n".join(rows)
 
 
 def _area_cell(e: Mapping | None) -> str:
     if e is None:
         return "-"
+    if "rho" in e:
+        return f"{_fmt(e['area'])} (rho {e['rho']:.4g})" if e["verified"] else f"0 ({e['status']})"
     if "area_std" in e:
         return f"{_fmt(e['area'])} ± {_fmt(e['area_std'])}"
     if "area_lower" in e:

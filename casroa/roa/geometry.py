@@ -5,7 +5,20 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
-__all__ = ["convex_hull", "polygon_area"]
+from casroa.errors import ModelError
+
+__all__ = ["convex_hull", "polygon_area", "validated_box"]
+
+
+def validated_box(box) -> tuple[tuple[float, float], tuple[float, float]]:
+    """``[[lo, hi], [lo, hi]]`` as floats, or an error saying what a box is."""
+    try:
+        out = tuple(tuple(float(v) for v in side) for side in box)
+    except (TypeError, ValueError):
+        raise ModelError(f"box must be [[lo, hi], [lo, hi]] of numbers, got {box!r}") from None
+    if len(out) != 2 or any(len(side) != 2 or not side[0] < side[1] for side in out):
+        raise ModelError(f"box must be [[lo, hi], [lo, hi]] with lo < hi, got {box!r}")
+    return out
 
 
 def polygon_area(vertices) -> float:

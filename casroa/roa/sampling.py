@@ -8,7 +8,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from casroa.errors import ModelError
-from casroa.roa.geometry import convex_hull
+from casroa.roa.geometry import convex_hull, validated_box
 from casroa.roa.progress import ProgressHook, advance_fn
 from casroa.roa.slice import Slice2D
 from casroa.simulate.batch import BatchSimulator
@@ -35,10 +35,7 @@ class SamplingSettings:
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
 
     def __post_init__(self):
-        box = tuple(tuple(float(v) for v in side) for side in self.box)
-        if len(box) != 2 or any(len(side) != 2 or not side[0] < side[1] for side in box):
-            raise ModelError(f"box must be [[lo, hi], [lo, hi]] with lo < hi, got {self.box!r}")
-        object.__setattr__(self, "box", box)
+        object.__setattr__(self, "box", validated_box(self.box))
         object.__setattr__(self, "seeds", tuple(int(v) for v in self.seeds))
         if not self.seeds:
             raise ModelError("seeds must hold at least one seed")

@@ -1,0 +1,111 @@
+"""CasADi SX expression -> exact polynomial coefficients, by interpreting its algorithm.
+
+Every instruction of the expression's SX Function is replayed on
+:class:`Polynomial` values.  Only polynomial operations are accepted (+, -, *,
+squaring, integer powers, division by a constant); anything else (sin, |v|,
+if_else, ...) raises :class:`~casroa.errors.NonPolynomialError` naming it.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from casroa.errors import NonPolynomialError
+from casroa.poly.polynomial import Polynomial
+
+__all__ = ["to_polynomials", "check_polynomials", "taylor_polynomials"]
+
+_OP_NAMES = {getattr(ca, n): n[3:].lower() for n in dir(ca) if n.startswith("OP_")}
+
+
+def _const_int(p: Polynomial, what: str) -> int:
+    if not p.is_constant():
+        raise NonPolynomialError(f"{what} with a non-constant exponent is not polynomial")
+    v = p.constant_value()
+    if v < 0 or v != int(v):
+        raise NonPolynomialError(f"{what} with exponent {v} is not polynomial (needs a non-negative integer)")
+    return int(v)
+
+
+def to_polynomials(expr: ca.SX, variables: ca.SX) -> list[Polynomial]:
+    """One :class:`Polynomial` per entry of ``expr`` (column), in the symbols of ``variables``."""
+    expr = ca.SX(expr)
+    n = variables.numel()
+    f = ca.Function("poly_extract", [variables], [ca.densify(expr)])
+    work: dict[int, Polynomial] = {}
+    out: list[Polynomial | None] = [None] * expr.numel()
+    zero = Polynomial(n, {})
+    for k in range(f.n_instructions()):
+        op = f.instruction_id(k)
+        i = f.instruction_input(k)
+        o = f.instruction_output(k)
+        if op == ca.OP_INPUT:
+            work[o[0]] = Polynomial.variable(n, i[1])
+        elif op == ca.OP_OUTPUT:
+            out[o[1]] = work[i[0]]
+        elif op == ca.OP_CONST:
+            work[o[0]] = Polynomial.constant(n, f.instruction_constant(k))
+        elif op == ca.OP_ADD:
+            work[o[0]] = work[i[0]] + work[i[1]]
+        elif op == ca.OP_SUB:
+            work[o[0]] = work[i[0]] - work[i[1]]
+        elif op == ca.OP_MUL:
+            work[o[0]] = work[i[0]] * work[i[1]]
+        elif op == ca.OP_NEG:
+            work[o[0]] = -work[i[0]]
+        elif op == ca.OP_TWICE:
+            work[o[0]] = work[i[0]].scale(2.0)
+        elif op == ca.OP_SQ:
+            work[o[0]] = work[i[0]] * work[i[0]]
+        elif op == ca.OP_ASSIGN:
+            work[o[0]] = work[i[0]]
+        elif op == ca.OP_DIV:
+            den = work[i[1]]
+            if not den.is_constant() or den.constant_value() == 0:
+                raise NonPolynomialError("division by a non-constant expression is not polynomial")
+            work[o[0]] = work[i[0]].scale(1.0 / den.constant_value())
+        elif op in (ca.OP_POW, ca.OP_CONSTPOW):
+            work[o[0]] = work[i[0]] ** _const_int(work[i[1]], "power")
+        else:
+            raise NonPolynomialError(f"operation '{_OP_NAMES.get(op, op)}' is not polynomial, so the expression is "
+                                     "not a polynomial in the states (polynomial models need trig = 'taylor3' and "
+                                     "no |v| or sign terms); taylor_polynomials() offers an explicit truncation")
+    return [zero if p is None else p for p in out]
+
+
+def check_polynomials(polys: list[Polynomial], expr: ca.SX, variables: ca.SX, *, n_points: int = 200,
+                      scale: float = 1.0, seed: int = 0) -> float:
+    """Largest relative difference between the polynomials and CasADi's evaluation at random points."""
+    f = ca.Function("poly_check", [variables], [ca.densify(ca.SX(expr))])
+    X = np.random.default_rng(seed).normal(scale=scale, size=(n_points, variables.numel()))
+    ref = np.asarray(f.map(n_points)(X.T)).T.reshape(n_points, -1)
+    mine = np.column_stack([p(X) for p in polys])
+    return float(np.max(np.abs(mine - ref) / np.maximum(1.0, np.abs(ref))))
+
+
+def taylor_polynomials(expr: ca.SX, variables: ca.SX, point, degree: int) -> list[Polynomial]:
+    """Taylor truncation of ``expr`` at ``point`` to total degree ``degree``, in the shifted
+    variables ``variables - point``.  An explicit approximation: the result is *not* the model."""
+    from itertools import combinations_with_replacement
+    from math import factorial
+
+    n = variables.numel()
+    point = np.asarray(point, dtype=float).ravel()
+    expr = ca.SX(expr)
+    polys = []
+    for r in range(expr.numel()):
+        terms: dict = {}
+        derivs = {(): expr[r]}
+        for d in range(degree + 1):
+            for combo in combinations_with_replacement(range(n), d):
+                if combo not in derivs:
+                    derivs[combo] = ca.gradient(derivs[combo[:-1]], variables)[combo[-1]]
+                e = [0] * n
+                for c in combo:
+                    e[c] += 1
+                val = float(ca.Function("taylor_coef", [variables], [derivs[combo]])(point))
+                if val != 0:
+                    terms[tuple(e)] = val / np.prod([factorial(k) for k in e])
+        polys.append(Polynomial(n, terms))
+    return polys

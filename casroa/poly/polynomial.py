@@ -1,0 +1,113 @@
+"""Sparse multivariate polynomials with float coefficients (exact monomial bookkeeping)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping
+
+import numpy as np
+
+__all__ = ["Polynomial"]
+
+Exponent = tuple[int, ...]
+
+
+@dataclass(frozen=True, eq=False)
+class Polynomial:
+    """``sum_a c_a x^a`` in ``nvars`` variables; ``terms`` maps exponent tuples to coefficients."""
+
+    nvars: int
+    terms: Mapping[Exponent, float]
+
+    @classmethod
+    def constant(cls, nvars: int, c: float) -> "Polynomial":
+        return cls(nvars, {(0,) * nvars: float(c)} if c != 0 else {})
+
+    @classmethod
+    def variable(cls, nvars: int, i: int) -> "Polynomial":
+        e = [0] * nvars
+        e[i] = 1
+        return cls(nvars, {tuple(e): 1.0})
+
+    @classmethod
+    def quadratic_form(cls, P: np.ndarray) -> "Polynomial":
+        n = P.shape[0]
+        terms: dict = {}
+        for i in range(n):
+            for j in range(n):
+                if P[i, j] != 0:
+                    e = [0] * n
+                    e[i] += 1
+                    e[j] += 1
+                    terms[tuple(e)] = terms.get(tuple(e), 0.0) + float(P[i, j])
+        return cls(n, {k: v for k, v in terms.items() if v != 0})
+
+    def is_constant(self) -> bool:
+        return all(sum(e) == 0 for e in self.terms)
+
+    def constant_value(self) -> float:
+        return float(self.terms.get((0,) * self.nvars, 0.0))
+
+    @property
+    def degree(self) -> int:
+        return max((sum(e) for e in self.terms), default=0)
+
+    def __add__(self, other: "Polynomial") -> "Polynomial":
+        out = dict(self.terms)
+        for e, c in other.terms.items():
+            v = out.get(e, 0.0) + c
+            if v == 0:
+                out.pop(e, None)
+            else:
+                out[e] = v
+        return Polynomial(self.nvars, out)
+
+    def __neg__(self) -> "Polynomial":
+        return Polynomial(self.nvars, {e: -c for e, c in self.terms.items()})
+
+    def __sub__(self, other: "Polynomial") -> "Polynomial":
+        return self + (-other)
+
+    def scale(self, a: float) -> "Polynomial":
+        if a == 0:
+            return Polynomial(self.nvars, {})
+        return Polynomial(self.nvars, {e: a * c for e, c in self.terms.items()})
+
+    def __mul__(self, other: "Polynomial") -> "Polynomial":
+        out: dict = {}
+        for e1, c1 in self.terms.items():
+            for e2, c2 in other.terms.items():
+                e = tuple(a + b for a, b in zip(e1, e2))
+                out[e] = out.get(e, 0.0) + c1 * c2
+        return Polynomial(self.nvars, {e: c for e, c in out.items() if c != 0})
+
+    def __pow__(self, k: int) -> "Polynomial":
+        out = Polynomial.constant(self.nvars, 1.0)
+        base = self
+        while k:
+            if k & 1:
+                out = out * base
+            base = base * base
+            k >>= 1
+        return out
+
+    def derivative(self, i: int) -> "Polynomial":
+        out = {}
+        for e, c in self.terms.items():
+            if e[i]:
+                d = list(e)
+                d[i] -= 1
+                out[tuple(d)] = c * e[i]
+        return Polynomial(self.nvars, out)
+
+    def __call__(self, X) -> np.ndarray:
+        """Evaluate at the rows of ``X`` (shape (N, nvars))."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        if not self.terms:
+            return np.zeros(X.shape[0])
+        E = np.array(list(self.terms), dtype=float)
+        c = np.array(list(self.terms.values()))
+        return np.prod(X[:, None, :] ** E[None, :, :], axis=2) @ c
+
+    def exponents(self) -> list[Exponent]:
+        return sorted(self.terms)

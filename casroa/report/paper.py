@@ -1,0 +1,101 @@
+"""The paper's comparison table (its Table I) beside what casroa measured."""
+
+from __future__ import annotations
+
+from typing import Mapping
+
+__all__ = ["PAPER_AREAS", "paper_table"]
+
+# m^2, from the paper's Table I (one random draw of 150 points, settings not given).
+PAPER_AREAS = {
+    "graphical, with disturbance estimation": 88426.0145,
+    "graphical, without disturbance estimation": 81763.019,
+    "Lyapunov analysis": 12.715,
+}
+LEARNED = ("compensated", "redesigned")
+
+
+def _est(block: Mapping, name: str) -> Mapping | None:
+    return block["estimates"].get(name) if block else None
+
+
+def _graphical_cells(block: Mapping | None) -> list[str]:
+    out = []
+    s = _est(block, "sampling")
+    out.append(f"{s['area']:,.0f} ± {s['area_std']:,.0f}" if s else "-")
+    r = _est(block, "rays")
+    out.append(f"{r['area']:,.0f} [{r['area_lower']:,.0f}, {r['area_upper']:,.0f}]" if r else "-")
+    g = _est(block, "grid")
+    out.append(f"{g['area']:,.0f} [{g['area_lower']:,.0f}, {g['area_upper']:,.0f}]" if g else "-")
+    return out
+
+
+def _verdict(ok: bool | None) -> str:
+    return "not measured" if ok is None else ("holds" if ok else "does not hold")
+
+
+def paper_table(summary: Mapping) -> str:
+    """Markdown: the paper's three areas beside ours, and the paper's two orderings tested."""
+    blocks = summary.get("controllers") or {"nominal": {"estimates": summary["estimates"]}}
+    nominal = blocks.get("nominal") or next(iter(blocks.values()))
+    lines = ["## The paper's Table I beside casroa", "",
+             "Ours: `sampling` is the paper's graphical method (mean ± sd of the convex-hull area over seeds, "
+             "same box); `rays` and `grid` resolve the same slice finely, inside their max radius. "
+             "All on the true payload plant.", "",
+             "| technique | paper (m^2) | casroa controller | sampling | rays [bracket] | grid [bounds] |",
+             "|---|---|---|---|---|---|"]
+    lines.append(f"| graphical, without disturbance estimation | {PAPER_AREAS['graphical, without disturbance estimation']:,.3f} "
+                 f"| nominal | " + " | ".join(_graphical_cells(nominal)) + " |")
+    for name in LEARNED:
+        if name in blocks:
+            lines.append(f"| graphical, with disturbance estimation | "
+                         f"{PAPER_AREAS['graphical, with disturbance estimation']:,.4f} | {name} | "
+                         + " | ".join(_graphical_cells(blocks[name])) + " |")
+    for name, b in blocks.items():
+        if name.startswith("oracle"):
+            lines.append(f"| (oracle: the true disturbance model) | - | {name} | "
+                         + " | ".join(_graphical_cells(b)) + " |")
+    sos = None
+    for name, b in blocks.items():
+        if _est(b, "sos"):
+            sos = (name, _est(b, "sos"))
+            break
+    if sos is not None:
+        name, e = sos
+        levels = "; ".join(f"lambda degree {lv['lambda_degree']}: rho {lv['rho']:.4g}"
+                           f"{'' if lv['verified'] else ' (unverified)'}" for lv in e["levels"])
+        lines.append(f"| Lyapunov analysis (SOS) | {PAPER_AREAS['Lyapunov analysis']:.3f} | {name} "
+                     f"(model: {summary['settings'].get('sos_model', 'plant')}) | certified area "
+                     f"{e['area']:.4g} m^2 ({levels}); rho* <= {e['rho_upper']:.4g} | - | - |")
+    lines += ["", "The paper's 12.715 m^2 is exactly the slice of {V <= 100} for the nominal S "
+              "(pi 100 / sqrt(det S_xy) = 12.715)."]
+    if sos is not None:
+        e = sos[1]
+        lines.append(f"Our certified rho is {e['rho']:.4g}: "
+                     + ("below 100, so {V <= 100} is not certified by our SOS program" if e["rho"] < 100 else
+                        "at least 100, so {V <= 100} is certified")
+                     + f"; any certificate for this V is bounded by rho* <= {e['rho_upper']:.4g} "
+                     + ("(so {V <= 100} contains no point with Vdot >= 0 that the search found)."
+                        if e["rho_upper"] > 100 else "(so {V <= 100} contains points with Vdot >= 0)."))
+    # The orderings the paper claims.
+    lines += ["", "The paper's claims, tested:", ""]
+    nom_s = _est(nominal, "sampling")
+    if sos is not None and nom_s:
+        lines.append(f"- Lyapunov far below graphical: {_verdict(sos[1]['area'] < 0.01 * nom_s['area'])} "
+                     f"({sos[1]['area']:.4g} vs {nom_s['area']:,.0f} m^2).")
+    for name in LEARNED:
+        if name not in blocks:
+            continue
+        for est in ("sampling", "rays", "grid"):
+            a, b = _est(nominal, est), _est(blocks[name], est)
+            if not (a and b):
+                continue
+            spread = a.get("area_std", 0.0) + b.get("area_std", 0.0)
+            diff = b["area"] - a["area"]
+            if "area_std" in a:
+                verdict = _verdict(diff > 0) + (" (within the seed spread)" if abs(diff) <= spread else "")
+            else:
+                verdict = _verdict(b["area_lower"] > a["area_upper"]) if "area_lower" in a else _verdict(diff > 0)
+            lines.append(f"- learned ({name}) above nominal, by {est}: {verdict} "
+                         f"({b['area']:,.0f} vs {a['area']:,.0f} m^2, {100 * diff / a['area']:+.1f} %).")
+    return "\n".join(lines) + "\n"

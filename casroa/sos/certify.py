@@ -1,0 +1,243 @@
+"""The certified ROA: ``{V <= rho}``, ``V = (x-x*)^T S (x-x*)``, by SOS, checked twice,
+with an upper bound on what any certificate for this ``V`` could reach."""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from casroa.control.controllers import ClosedLoop
+from casroa.errors import CasroaError, ModelError
+from casroa.poly.extract import check_polynomials, taylor_polynomials, to_polynomials
+from casroa.poly.polynomial import Polynomial
+from casroa.sos.check import check_certificate
+from casroa.sos.program import build_program
+from casroa.sos.solve import solve_program
+
+__all__ = ["SosSettings", "SosLevel", "SosResult", "certify_roa", "level_upper_bound", "sample_check"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SosSettings:
+    """``lambda_degrees``: multiplier degrees to try (each is one SDP).  ``taylor_degree``:
+    if set, a non-polynomial closed loop is replaced by its Taylor truncation at x*
+    (an explicit approximation, reported as such); otherwise it is refused."""
+
+    lambda_degrees: tuple[int, ...] = (1,)
+    solver: str = "CLARABEL"
+    backoff: float = 5e-4
+    use_symmetry: bool = True
+    n_check_points: int = 100_000
+    n_starts: int = 40
+    taylor_degree: int | None = None
+    seed: int = 0
+
+    def __post_init__(self):
+        object.__setattr__(self, "lambda_degrees", tuple(int(d) for d in self.lambda_degrees))
+        if not self.lambda_degrees or min(self.lambda_degrees) < 0:
+            raise ModelError(f"lambda_degrees must be a non-empty list of degrees >= 0, got {self.lambda_degrees!r}")
+        if self.solver not in ("CLARABEL", "SCS"):
+            raise ModelError(f"solver must be 'CLARABEL' or 'SCS', got {self.solver!r}")
+        if not 0 <= self.backoff < 0.5:
+            raise ModelError(f"backoff must be in [0, 0.5), got {self.backoff!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SosLevel:
+    """One multiplier degree: the SDP optimum, the kept level, the checks and the costs."""
+
+    lambda_degree: int
+    d: int
+    rho_opt: float
+    rho: float
+    verified: bool
+    check: dict
+    sampled_points: int
+    sampled_violations: int
+    basis_size: int
+    basis_size_full: int
+    blocks: list
+    n_lambda_terms: int
+    n_constraints: int
+    build_time_s: float
+    solve_time_s: float
+    solver: str
+    status: str
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class SosResult:
+    levels: tuple[SosLevel, ...]
+    rho: float
+    verified: bool
+    rho_upper: float
+    upper_point: np.ndarray | None
+    S: np.ndarray
+    centre: np.ndarray
+    slice_indices: tuple[int, int] | None
+    area: float
+    approximation: str
+    polynomial_error: float
+    equilibrium_residual: float
+    symmetry: list
+    wall_time: float
+    settings: SosSettings
+    status: str = "ok"
+    message: str = ""
+
+    name = "sos"
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return {"undecided": 0, "converged": 0, "diverged": 0}
+
+    def boundary(self, n: int = 400) -> np.ndarray:
+        """The slice of ``{V <= rho}`` as a closed polygon (empty if none)."""
+        if self.slice_indices is None or not self.rho > 0:
+            return np.zeros((0, 2))
+        i, j = self.slice_indices
+        Sxy = self.S[np.ix_([i, j], [i, j])]
+        L = np.linalg.cholesky(Sxy)
+        t = np.linspace(0, 2 * np.pi, n)
+        circle = np.vstack([np.cos(t), np.sin(t)]) * np.sqrt(self.rho)
+        return (np.linalg.solve(L.T, circle).T + self.centre[[i, j]])
+
+    def summary(self) -> dict:
+        return {
+            "area": self.area,
+            "status": self.status,
+            "message": self.message,
+            "rho": self.rho,
+            "verified": self.verified,
+            "rho_upper": self.rho_upper,
+            "rho_over_rho_upper": self.rho / self.rho_upper if self.rho_upper and np.isfinite(self.rho_upper) else None,
+            "upper_point": None if self.upper_point is None else self.upper_point.tolist(),
+            "approximation": self.approximation,
+            "polynomial_error": self.polynomial_error,
+            "equilibrium_residual": self.equilibrium_residual,
+            "symmetry_generators": self.symmetry,
+            "levels": [asdict(lv) for lv in self.levels],
+            "counts": self.counts,
+            "n_simulated": 0,
+            "wall_time_s": self.wall_time,
+            "settings": asdict(self.settings),
+        }
+
+
+def shifted_polynomials(closed_loop: ClosedLoop, x_star: np.ndarray, taylor_degree: int | None):
+    """The closed loop in ``z = x - x*`` as polynomials, its extraction error, and what was approximated."""
+    z = ca.SX.sym("z", closed_loop.nx)
+    rhs = ca.substitute(closed_loop.rhs, closed_loop.x, ca.DM(x_star) + z)
+    try:
+        polys = to_polynomials(rhs, z)
+        approx = "none: the closed loop is polynomial"
+    except CasroaError:
+        if taylor_degree is None:
+            raise
+        polys = taylor_polynomials(rhs, z, np.zeros(closed_loop.nx), taylor_degree)
+        approx = f"Taylor truncation of degree {taylor_degree} at x* (an approximation of the model)"
+    err = check_polynomials(polys, rhs, z, scale=1.0) if approx.startswith("none") else float("nan")
+    # f(x*) is zero up to the root-finder's rounding; the certificate is about the equilibrium itself.
+    residual = max((abs(p.constant_value()) for p in polys), default=0.0)
+    polys = [Polynomial(p.nvars, {e: c for e, c in p.terms.items() if sum(e) > 0}) for p in polys]
+    return polys, err, approx, residual
+
+
+def sample_check(closed_loop: ClosedLoop, x_star, S, rho: float, n: int, seed: int) -> int:
+    """How many of ``n`` uniform points of ``{V <= rho}`` have ``Vdot >= 0`` (nonlinear model)."""
+    if not rho > 0 or n <= 0:
+        return 0
+    rng = np.random.default_rng(seed)
+    nx = len(x_star)
+    d = rng.normal(size=(n, nx))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    r = rng.uniform(size=(n, 1)) ** (1 / nx)
+    L = np.linalg.cholesky(S)
+    Z = np.linalg.solve(L.T, (np.sqrt(rho) * r * d).T).T
+    F = np.asarray(closed_loop.function().map(n)((x_star + Z).T)).T
+    vdot = 2 * np.einsum("ni,ij,nj->n", Z, S, F)
+    return int(np.sum(vdot >= 0))
+
+
+def level_upper_bound(closed_loop: ClosedLoop, x_star, S, *, guess_level: float, n_starts: int, seed: int):
+    """Smallest ``V`` found (multi-start IPOPT) with ``Vdot >= 0`` away from x*: an upper
+    bound on the level any certificate for this ``V`` can reach.
+
+    Points are written ``z = s L^-T w`` with ``|w| = 1`` (``S = L L^T``), so ``V = s^2``;
+    the constraint ``Vdot / s^2 >= 0`` keeps the solver away from ``z = 0``, where
+    ``Vdot / s^2`` tends to a negative value.
+    """
+    nx = closed_loop.nx
+    L = np.linalg.cholesky(S)
+    M = ca.DM(np.linalg.inv(L.T))
+    w = ca.SX.sym("w", nx)
+    sc = ca.SX.sym("s")
+    z = sc * ca.mtimes(M, w)
+    f = ca.substitute(closed_loop.rhs, closed_loop.x, ca.DM(x_star) + z)
+    vdot = 2 * ca.dot(ca.mtimes(ca.DM(S), z), f)
+    nlp = {"x": ca.vertcat(w, sc), "f": sc**2, "g": ca.vertcat(ca.dot(w, w) - 1, vdot / sc**2)}
+    solver = ca.nlpsol("roa_level_bound", "ipopt", nlp,
+                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 1000})
+    rng = np.random.default_rng(seed)
+    best, best_z = np.inf, None
+    lbx = [-np.inf] * nx + [1e-9]
+    for _ in range(n_starts):
+        d = rng.normal(size=nx)
+        d /= np.linalg.norm(d)
+        x0 = np.concatenate([d, [np.sqrt(guess_level * rng.uniform(1.0, 4.0))]])
+        sol = solver(x0=x0, lbx=lbx, ubx=[np.inf] * (nx + 1), lbg=[0.0, 0.0], ubg=[0.0, np.inf])
+        xs = np.asarray(sol["x"]).ravel()
+        zs = xs[-1] * np.linalg.solve(L.T, xs[:-1])
+        # Accept only what re-evaluates as feasible on the model itself, to IPOPT's tolerance
+        # (relative 1e-7 of V: the bound is then exact to that tolerance).
+        F = np.asarray(closed_loop.function()(x_star + zs)).ravel()
+        if solver.stats()["success"] and 2 * zs @ S @ F >= -1e-7 * float(zs @ S @ zs):
+            val = float(zs @ S @ zs)
+            if val < best:
+                best, best_z = val, zs
+    return best, (None if best_z is None else best_z + x_star)
+
+
+def certify_roa(closed_loop: ClosedLoop, x_star, S, settings: SosSettings = SosSettings(), *,
+                slice_indices: tuple[int, int] | None = None) -> SosResult:
+    """Build, solve and check the SOS program for each multiplier degree; keep the best verified level."""
+    t0 = time.perf_counter()
+    x_star = np.asarray(x_star, dtype=float)
+    S = np.asarray(S, dtype=float)
+    polys, err, approx, eq_res = shifted_polynomials(closed_loop, x_star, settings.taylor_degree)
+    levels = []
+    gens = []
+    for deg in settings.lambda_degrees:
+        prog = build_program(polys, S, lambda_degree=deg, use_symmetry=settings.use_symmetry)
+        gens = [g.tolist() for g in prog.generators]
+        sol = solve_program(prog, solver=settings.solver, backoff=settings.backoff)
+        chk = check_certificate(polys, S, prog, sol.rho, sol.lam, sol.grams)
+        bad = sample_check(closed_loop, x_star, S, sol.rho, settings.n_check_points, settings.seed)
+        levels.append(SosLevel(
+            lambda_degree=deg, d=prog.d, rho_opt=sol.rho_opt, rho=sol.rho, verified=chk.verified and bad == 0,
+            check=asdict(chk), sampled_points=settings.n_check_points, sampled_violations=bad,
+            basis_size=prog.basis_size, basis_size_full=prog.n_basis_full, blocks=[len(b) for b in prog.blocks],
+            n_lambda_terms=len(prog.lambda_basis), n_constraints=len(prog.support), build_time_s=prog.build_time,
+            solve_time_s=sol.solve_time, solver=sol.solver, status=sol.status))
+        log.info("lambda degree %d: rho %.6g (optimum %.6g), verified %s, %s", deg, sol.rho, sol.rho_opt,
+                 levels[-1].verified, chk.reason)
+    verified = [lv for lv in levels if lv.verified]
+    best = max(verified, key=lambda lv: lv.rho) if verified else max(levels, key=lambda lv: lv.rho)
+    rho_upper, upper_point = level_upper_bound(closed_loop, x_star, S, guess_level=max(best.rho, 1e-9),
+                                               n_starts=settings.n_starts, seed=settings.seed)
+    area = float("nan")
+    if slice_indices is not None:
+        i, j = slice_indices
+        area = float(np.pi * best.rho / np.sqrt(np.linalg.det(S[np.ix_([i, j], [i, j])]))) if best.verified else 0.0
+    return SosResult(levels=tuple(levels), rho=best.rho if best.verified else 0.0, verified=best.verified,
+                     rho_upper=rho_upper, upper_point=upper_point, S=S, centre=x_star, slice_indices=slice_indices,
+                     area=area, approximation=approx, polynomial_error=err, equilibrium_residual=eq_res,
+                     symmetry=gens, wall_time=time.perf_counter() - t0, settings=settings,
+                     status="verified" if best.verified else "unverified",
+                     message="" if best.verified else "no multiplier degree gave a verified certificate")

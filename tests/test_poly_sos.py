@@ -1,0 +1,131 @@
+"""Polynomial extraction and the SOS certificate."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from casroa.control import NoInput, close_loop, find_equilibrium
+from casroa.errors import NonPolynomialError
+from casroa.poly import Polynomial, check_polynomials, taylor_polynomials, to_polynomials
+from casroa.problems import build_problem, load_problem
+from casroa.sos import SosSettings, build_program, certify_roa, check_certificate, solve_program
+from casroa.sos.certify import shifted_polynomials
+from casroa.sos.symmetry import sign_symmetries
+from casroa.systems import ControlSystem, cubic_strip
+
+
+def test_exact_coefficients():
+    x = ca.SX.sym("x", 2)
+    e = ca.vertcat(3 * x[0] ** 3 - 2 * x[0] * x[1] / 4 + (x[1] - 1) ** 2, -x[0] / 2)
+    p, q = to_polynomials(e, x)
+    assert dict(p.terms) == {(3, 0): 3.0, (1, 1): -0.5, (0, 2): 1.0, (0, 1): -2.0, (0, 0): 1.0}
+    assert dict(q.terms) == {(1, 0): -0.5}
+    assert check_polynomials([p, q], e, x) < 1e-14
+
+
+@pytest.mark.parametrize("expr,op", [(lambda x: ca.sin(x[0]), "sin"), (lambda x: ca.fabs(x[0]) * x[1], "fabs"),
+                                     (lambda x: x[0] / x[1], "division"), (lambda x: x[0] ** 0.5, "sqrt|power")])
+def test_non_polynomial_operations_are_refused_by_name(expr, op):
+    x = ca.SX.sym("x", 2)
+    with pytest.raises(NonPolynomialError, match=op):
+        to_polynomials(expr(x), x)
+
+
+def test_payload_and_exact_trig_are_refused_and_taylor_is_explicit():
+    payload = build_problem(load_problem("problems/planar_quadrotor_payload.toml"))
+    with pytest.raises(NonPolynomialError, match="operation 'fabs' is not polynomial"):
+        certify_roa(payload.closed_loop, payload.equilibrium.x_star, payload.lqr.S)
+    x = ca.SX.sym("x", 1)
+    (t,) = taylor_polynomials(ca.sin(x[0]), x, [0.0], 5)
+    assert t.terms == pytest.approx({(1,): 1.0, (3,): -1 / 6, (5,): 1 / 120})
+    _, _, approx, _ = shifted_polynomials(payload.closed_loop, payload.equilibrium.x_star, 3)
+    assert approx.startswith("Taylor truncation of degree 3")
+
+
+def one_d_cubic():
+    x = ca.SX.sym("x", 1)
+    sys_ = ControlSystem(name="cubic1d", state_names=("x",), input_names=(), x=x, u=ca.SX(0, 1), rhs=-x + x**3)
+    return close_loop(sys_, NoInput())
+
+
+def test_known_level_is_certified_to_1e_3():
+    # x' = -x + x^3, V = x^2: Vdot = -2 x^2 (1 - x^2) >= 0 first at |x| = 1, so rho* = 1.
+    res = certify_roa(one_d_cubic(), [0.0], np.eye(1), SosSettings(lambda_degrees=(2,), n_starts=5))
+    assert res.verified and res.rho == pytest.approx(1.0, abs=1e-3) and res.rho <= 1.0
+    assert res.rho_upper == pytest.approx(1.0, abs=1e-6)
+    # 2-D: the strip system with V = x^2 + y^2 reaches the unstable point (1, 0) first: rho* = 1.
+    cl = close_loop(cubic_strip(), NoInput())
+    res2 = certify_roa(cl, [0.0, 0.0], np.eye(2), SosSettings(lambda_degrees=(2,), n_starts=5), slice_indices=(0, 1))
+    assert res2.verified and res2.rho == pytest.approx(1.0, abs=1e-3)
+    assert res2.area == pytest.approx(np.pi * res2.rho)
+
+
+def test_a_tampered_certificate_fails_the_check():
+    cl = one_d_cubic()
+    polys, _, _, _ = shifted_polynomials(cl, np.zeros(1), None)
+    prog = build_program(polys, np.eye(1), lambda_degree=2)
+    sol = solve_program(prog)
+    good = check_certificate(polys, np.eye(1), prog, sol.rho, sol.lam, sol.grams)
+    assert good.verified
+    tampered = [G.copy() for G in sol.grams]
+    tampered[0][0, -1] += 1e-3
+    tampered[0][-1, 0] += 1e-3
+    bad = check_certificate(polys, np.eye(1), prog, sol.rho, sol.lam, tampered)
+    assert not bad.verified and bad.residual_max > 1e-4
+    # Claiming a larger level than was certified also fails.
+    assert not check_certificate(polys, np.eye(1), prog, sol.rho * 1.1, sol.lam, sol.grams).verified
+
+
+def test_symmetry_is_detected_from_the_model():
+    nominal = build_problem(load_problem("problems/planar_quadrotor_nominal.toml"))
+    polys, _, _, residual = shifted_polynomials(nominal.closed_loop, nominal.equilibrium.x_star, None)
+    assert residual < 1e-12
+    gens = sign_symmetries(polys, nominal.lqr.S)
+    assert [g.tolist() for g in gens] == [[-1, -1, 1, 1, -1, -1]]
+    # A field without the symmetry: add y to the x-row.
+    broken = [polys[0] + Polynomial.variable(6, 2)] + polys[1:]
+    assert sign_symmetries(broken, nominal.lqr.S) == []
+    prog = build_program(polys, nominal.lqr.S, lambda_degree=1)
+    assert [len(b) for b in prog.blocks] == [44, 39] and len(prog.lambda_basis) == 3
+    full = build_program(polys, nominal.lqr.S, lambda_degree=1, use_symmetry=False)
+    assert [len(b) for b in full.blocks] == [83] and len(full.lambda_basis) == 7
+
+
+@pytest.fixture(scope="module")
+def nominal_quadrotor():
+    return build_problem(load_problem("problems/planar_quadrotor_nominal.toml"))
+
+
+def test_quadrotor_degree_one_certificate(nominal_quadrotor):
+    import time
+    p = nominal_quadrotor
+    t0 = time.perf_counter()
+    res = certify_roa(p.closed_loop, p.equilibrium.x_star, p.lqr.S,
+                      SosSettings(lambda_degrees=(1,), n_check_points=20000, n_starts=10), slice_indices=(0, 2))
+    assert time.perf_counter() - t0 < 60  # build + solve + checks (the SDP alone: ~10 s here)
+    (lv,) = res.levels
+    assert res.verified and lv.check["unplaced_monomials"] == 0 and lv.sampled_violations == 0
+    assert lv.blocks == [44, 39]
+    assert lv.rho <= lv.rho_opt and lv.rho == pytest.approx(lv.rho_opt, rel=1e-3)
+    assert lv.build_time_s + lv.solve_time_s <= 15
+    assert 20 < res.rho < 30
+    # The upper bound: a point with Vdot >= 0 at a level well above what degree 1 certifies.
+    assert res.rho < res.rho_upper < 400
+    x = res.upper_point
+    f = np.asarray(p.closed_loop.function()(x)).ravel()
+    z = x - p.equilibrium.x_star
+    assert 2 * z @ p.lqr.S @ f >= -1e-6 * (z @ p.lqr.S @ z)
+    S_xy = p.lqr.S[np.ix_([0, 2], [0, 2])]
+    assert res.area == pytest.approx(np.pi * res.rho / np.sqrt(np.linalg.det(S_xy)))
+    # The paper's 12.715 m^2 is the slice of {V <= 100}.
+    assert np.pi * 100 / np.sqrt(np.linalg.det(S_xy)) == pytest.approx(12.715, abs=5e-4)
+
+
+def test_second_formulation_agrees(nominal_quadrotor):
+    """The same SDP without the symmetry reduction (one 83x83 Gram block, 7 multiplier
+    terms) must reach the same optimum: the reduction is exact."""
+    p = nominal_quadrotor
+    polys, _, _, _ = shifted_polynomials(p.closed_loop, p.equilibrium.x_star, None)
+    reduced = solve_program(build_program(polys, p.lqr.S, lambda_degree=1), backoff=0)
+    full = solve_program(build_program(polys, p.lqr.S, lambda_degree=1, use_symmetry=False), backoff=0)
+    assert full.rho_opt == pytest.approx(reduced.rho_opt, rel=1e-2)
