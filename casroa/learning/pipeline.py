@@ -22,6 +22,7 @@ from casroa.nn.io import load_mlp, save_mlp
 from casroa.nn.mlp import MLP
 from casroa.nn.train import train_mlp
 from casroa.report.atomic import write_text_atomic
+from casroa.report.summary import jsonable
 from casroa.systems.base import ControlSystem
 from casroa.systems.learned import BODY_FEATURES, LABEL_ROWS, LearnedDisturbance
 
@@ -49,18 +50,6 @@ class LearnedDisturbanceModel:
                 "label_variance_all": lv.tolist(), "training": t, "architecture": self.mlp.architecture()}
 
 
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
-
-
 def training_key(spec, base_variant) -> str:
     """Hash of everything that determines the dataset and the trained network."""
     import torch
@@ -77,7 +66,7 @@ def training_key(spec, base_variant) -> str:
         "torch": torch.__version__,
         "casroa": __version__,
     }
-    text = json.dumps(_jsonable(payload), sort_keys=True)
+    text = json.dumps(jsonable(payload), sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -113,7 +102,7 @@ def learn_disturbance(spec, model: ControlSystem, base_variant, *, cache_dir: Pa
         result = train_mlp(dataset.features, dataset.labels, spec.learning.training, input_names=BODY_FEATURES,
                            output_names=LABEL_ROWS, progress=hook)
         mlp = result.mlp
-        training = _jsonable({**result.summary(), "train_loss": result.train_loss, "val_loss": result.val_loss})
+        training = jsonable({**result.summary(), "train_loss": result.train_loss, "val_loss": result.val_loss})
         if folder is not None:
             save_mlp(mlp, folder / "network")
             write_text_atomic(folder / "training.json", json.dumps(training, indent=2) + "\n")

@@ -13,16 +13,17 @@ from casroa import __version__
 if TYPE_CHECKING:  # the report reads a Problem; importing it here would be circular
     from casroa.problems.build import Problem
 
-__all__ = ["comparison_table", "problem_summary", "markdown_table", "to_json"]
+__all__ = ["comparison_table", "jsonable", "problem_summary", "markdown_table", "to_json"]
 
 
-def _jsonable(obj):
+def jsonable(obj):
+    """Numpy arrays, scalars and complex numbers as plain JSON types."""
     if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
+        return jsonable(obj.tolist())
     if isinstance(obj, complex) or isinstance(obj, np.complexfloating):
         return {"re": float(obj.real), "im": float(obj.imag)}
     if isinstance(obj, np.generic):
@@ -31,7 +32,7 @@ def _jsonable(obj):
 
 
 def to_json(summary: Mapping) -> str:
-    return json.dumps(_jsonable(summary), indent=2) + "\n"
+    return json.dumps(jsonable(summary), indent=2) + "\n"
 
 
 def _variant_block(variant, estimates: Mapping[str, dict]) -> dict:
@@ -88,7 +89,7 @@ def problem_summary(problem: "Problem", *, estimates: Mapping[str, Mapping[str, 
         out["controllers"] = blocks
     if problem.learning is not None:
         out["learning"] = problem.learning.summary()
-    return _jsonable(out)
+    return jsonable(out)
 
 
 def _fmt(v: float) -> str:
