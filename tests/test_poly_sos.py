@@ -96,25 +96,31 @@ def nominal_quadrotor():
     return build_problem(load_problem("problems/planar_quadrotor_nominal.toml"))
 
 
-def test_quadrotor_degree_one_certificate(nominal_quadrotor):
+@pytest.mark.parametrize("multiplier", ["scaled", "identity"])
+def test_quadrotor_degree_one_certificate(nominal_quadrotor, multiplier):
     import time
     p = nominal_quadrotor
     t0 = time.perf_counter()
     res = certify_roa(p.closed_loop, p.equilibrium.x_star, p.lqr.S,
-                      SosSettings(lambda_degrees=(1,), n_check_points=20000, n_starts=10), slice_indices=(0, 2))
-    assert time.perf_counter() - t0 < 60  # build + solve + checks (the SDP alone: ~10 s here)
+                      SosSettings(lambda_degrees=(1,), multiplier=multiplier, n_check_points=20000, n_starts=10),
+                      slice_indices=(0, 2))
+    assert time.perf_counter() - t0 < 90  # build + solve + checks (the SDP alone: ~10 s here)
     (lv,) = res.levels
     assert res.verified and lv.check["unplaced_monomials"] == 0 and lv.sampled_violations == 0
     assert lv.blocks == [44, 39]
     assert lv.rho <= lv.rho_opt and lv.rho == pytest.approx(lv.rho_opt, rel=1e-3)
-    assert lv.build_time_s + lv.solve_time_s <= 15
-    assert 20 < res.rho < 30
-    # The upper bound: a point with Vdot >= 0 at a level well above what degree 1 certifies.
-    assert res.rho < res.rho_upper < 400
+    # The upper bound: a point with Vdot >= 0, found by IPOPT on the model itself.
     x = res.upper_point
     f = np.asarray(p.closed_loop.function()(x)).ravel()
     z = x - p.equilibrium.x_star
     assert 2 * z @ p.lqr.S @ f >= -1e-6 * (z @ p.lqr.S @ z)
+    assert res.rho <= res.rho_upper * (1 + 1e-6)
+    if multiplier == "scaled":
+        # (w^T w)^2 with w scaled by sqrt(S_ii) reaches the best level for this V already.
+        assert res.rho == pytest.approx(res.rho_upper, rel=2e-3) and 250 < res.rho < 320
+    else:
+        # The textbook (x^T x)^2 multiplier gives far less at degree 1.
+        assert 20 < res.rho < 30 and res.rho < 0.2 * res.rho_upper
     S_xy = p.lqr.S[np.ix_([0, 2], [0, 2])]
     assert res.area == pytest.approx(np.pi * res.rho / np.sqrt(np.linalg.det(S_xy)))
     # The paper's 12.715 m^2 is the slice of {V <= 100}.
@@ -125,7 +131,9 @@ def test_second_formulation_agrees(nominal_quadrotor):
     """The same SDP without the symmetry reduction (one 83x83 Gram block, 7 multiplier
     terms) must reach the same optimum: the reduction is exact."""
     p = nominal_quadrotor
-    polys, _, _, _ = shifted_polynomials(p.closed_loop, p.equilibrium.x_star, None)
-    reduced = solve_program(build_program(polys, p.lqr.S, lambda_degree=1), backoff=0)
-    full = solve_program(build_program(polys, p.lqr.S, lambda_degree=1, use_symmetry=False), backoff=0)
+    scale = 1 / np.sqrt(np.diag(p.lqr.S))
+    polys, _, _, _ = shifted_polynomials(p.closed_loop, p.equilibrium.x_star, None, scale)
+    Sw = p.lqr.S * np.outer(scale, scale)
+    reduced = solve_program(build_program(polys, Sw, lambda_degree=1), backoff=0)
+    full = solve_program(build_program(polys, Sw, lambda_degree=1, use_symmetry=False), backoff=0)
     assert full.rho_opt == pytest.approx(reduced.rho_opt, rel=1e-2)

@@ -93,3 +93,26 @@ def test_seed_override_changes_sampling_seeds():
     a = load_problem(DATA / "small_strip.toml")
     b = load_problem(DATA / "small_strip.toml", seed=11)
     assert a.sampling.seeds == (3, 4) and b.sampling.seeds == (11, 12)
+
+
+@pytest.mark.parametrize("name", ["planar_quadrotor_learned", "paper", "planar_quadrotor_sos"])
+def test_chained_problems_load(name):
+    spec = load_problem(ROOT / "problems" / f"{name}.toml")
+    if name != "planar_quadrotor_sos":
+        assert spec.learning is not None and spec.learning.data.n_trajectories == 50
+        assert spec.learning.training.hidden == (30, 15) and spec.learning.training.epochs == 100
+        assert {"nominal", "compensated", "redesigned"} <= set(spec.controllers)
+    if name == "paper":
+        assert spec.paper_table and spec.sos.model == "nominal" and spec.sos.controllers == ("nominal",)
+        assert set(spec.estimators) == {"rays", "sampling", "grid", "sos"}
+    if name == "planar_quadrotor_sos":
+        assert spec.estimators == ("sos",) and spec.sos.settings.lambda_degrees == (1, 3)
+
+
+def test_sos_table_errors(tmp_path):
+    path = edit(tmp_path, "small_strip.toml", "lambda_degrees = [2]", "lambda_degrees = [-1]")
+    with pytest.raises(ProblemFileError, match="lambda_degrees must be a non-empty list"):
+        load_problem(path)
+    path = edit(tmp_path, "small_strip.toml", "lambda_degrees = [2]", 'lambda_degrees = [2]\nsolver = "MOSEK"')
+    with pytest.raises(ProblemFileError, match="key 'estimators.sos.solver'"):
+        load_problem(path)

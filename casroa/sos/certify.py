@@ -25,11 +25,16 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True, kw_only=True)
 class SosSettings:
-    """``lambda_degrees``: multiplier degrees to try (each is one SDP).  ``taylor_degree``:
+    """``lambda_degrees``: multiplier degrees to try (each is one SDP).  ``multiplier``: the
+    positive factor on ``V - rho`` is ``(w^T w)^d`` with ``w = diag(sqrt(S_ii)) (x - x*)``
+    (``"scaled"``, so every state counts at the scale V gives it) or ``(x^T x)^d``
+    (``"identity"``, the textbook form); both give valid certificates, and on the
+    quadrotor ``"scaled"`` reaches rho* already with a degree-1 lambda.  ``taylor_degree``:
     if set, a non-polynomial closed loop is replaced by its Taylor truncation at x*
     (an explicit approximation, reported as such); otherwise it is refused."""
 
     lambda_degrees: tuple[int, ...] = (1,)
+    multiplier: str = "scaled"
     solver: str = "CLARABEL"
     backoff: float = 5e-4
     use_symmetry: bool = True
@@ -42,6 +47,8 @@ class SosSettings:
         object.__setattr__(self, "lambda_degrees", tuple(int(d) for d in self.lambda_degrees))
         if not self.lambda_degrees or min(self.lambda_degrees) < 0:
             raise ModelError(f"lambda_degrees must be a non-empty list of degrees >= 0, got {self.lambda_degrees!r}")
+        if self.multiplier not in ("scaled", "identity"):
+            raise ModelError(f"multiplier must be 'scaled' or 'identity', got {self.multiplier!r}")
         if self.solver not in ("CLARABEL", "SCS"):
             raise ModelError(f"solver must be 'CLARABEL' or 'SCS', got {self.solver!r}")
         if not 0 <= self.backoff < 0.5:
@@ -130,19 +137,22 @@ class SosResult:
         }
 
 
-def shifted_polynomials(closed_loop: ClosedLoop, x_star: np.ndarray, taylor_degree: int | None):
-    """The closed loop in ``z = x - x*`` as polynomials, its extraction error, and what was approximated."""
-    z = ca.SX.sym("z", closed_loop.nx)
-    rhs = ca.substitute(closed_loop.rhs, closed_loop.x, ca.DM(x_star) + z)
+def shifted_polynomials(closed_loop: ClosedLoop, x_star: np.ndarray, taylor_degree: int | None, scale=None):
+    """The closed loop in ``w = D^-1 (x - x*)`` (``D = diag(scale)``, identity if None) as
+    polynomials, its extraction error, what was approximated, and ``|f(x*)|``."""
+    nx = closed_loop.nx
+    D = np.ones(nx) if scale is None else np.asarray(scale, dtype=float)
+    w = ca.SX.sym("w", nx)
+    rhs = ca.substitute(closed_loop.rhs, closed_loop.x, ca.DM(x_star) + ca.DM(D) * w) / ca.DM(D)
     try:
-        polys = to_polynomials(rhs, z)
+        polys = to_polynomials(rhs, w)
         approx = "none: the closed loop is polynomial"
     except CasroaError:
         if taylor_degree is None:
             raise
-        polys = taylor_polynomials(rhs, z, np.zeros(closed_loop.nx), taylor_degree)
+        polys = taylor_polynomials(rhs, w, np.zeros(nx), taylor_degree)
         approx = f"Taylor truncation of degree {taylor_degree} at x* (an approximation of the model)"
-    err = check_polynomials(polys, rhs, z, scale=1.0) if approx.startswith("none") else float("nan")
+    err = check_polynomials(polys, rhs, w, scale=1.0) if approx.startswith("none") else float("nan")
     # f(x*) is zero up to the root-finder's rounding; the certificate is about the equilibrium itself.
     residual = max((abs(p.constant_value()) for p in polys), default=0.0)
     polys = [Polynomial(p.nvars, {e: c for e, c in p.terms.items() if sum(e) > 0}) for p in polys]
@@ -210,14 +220,17 @@ def certify_roa(closed_loop: ClosedLoop, x_star, S, settings: SosSettings = SosS
     t0 = time.perf_counter()
     x_star = np.asarray(x_star, dtype=float)
     S = np.asarray(S, dtype=float)
-    polys, err, approx, eq_res = shifted_polynomials(closed_loop, x_star, settings.taylor_degree)
+    # In w = D^-1 (x - x*), V = w^T (D S D) w: the same level sets, the same rho.
+    scale = 1 / np.sqrt(np.diag(S)) if settings.multiplier == "scaled" else np.ones(len(x_star))
+    polys, err, approx, eq_res = shifted_polynomials(closed_loop, x_star, settings.taylor_degree, scale)
+    Sw = S * np.outer(scale, scale)
     levels = []
     gens = []
     for deg in settings.lambda_degrees:
-        prog = build_program(polys, S, lambda_degree=deg, use_symmetry=settings.use_symmetry)
+        prog = build_program(polys, Sw, lambda_degree=deg, use_symmetry=settings.use_symmetry)
         gens = [g.tolist() for g in prog.generators]
         sol = solve_program(prog, solver=settings.solver, backoff=settings.backoff)
-        chk = check_certificate(polys, S, prog, sol.rho, sol.lam, sol.grams)
+        chk = check_certificate(polys, Sw, prog, sol.rho, sol.lam, sol.grams)
         bad = sample_check(closed_loop, x_star, S, sol.rho, settings.n_check_points, settings.seed)
         levels.append(SosLevel(
             lambda_degree=deg, d=prog.d, rho_opt=sol.rho_opt, rho=sol.rho, verified=chk.verified and bad == 0,
