@@ -32,9 +32,11 @@ class ProgressBar:
         self.done = 0
         self.label = ""
         self.t0 = time.perf_counter()
+        self.last_draw = 0.0
 
     def plan(self, total, label):
         self.total, self.label, self.done, self.t0 = total, label, 0, time.perf_counter()
+        self.last_draw = 0.0
         self._draw()
 
     def advance(self, n):
@@ -42,9 +44,11 @@ class ProgressBar:
         self._draw()
 
     def _draw(self):
-        if not self.enabled:
-            return
-        el = time.perf_counter() - self.t0
+        now = time.perf_counter()
+        if not self.enabled or (now - self.last_draw < 0.2 and self.done != self.total):
+            return  # a terminal redraw every chunk would be mostly noise
+        self.last_draw = now
+        el = now - self.t0
         if self.total:
             frac = min(self.done / self.total, 1.0)
             bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
@@ -56,8 +60,11 @@ class ProgressBar:
 
     def close(self):
         if self.enabled and self.label:
+            self.last_draw = 0.0
+            self._draw()
             self.stream.write("\n")
             self.stream.flush()
+        self.label = ""
 
 
 def problem_dirs() -> list[Path]:
