@@ -106,3 +106,9 @@ def test_sos_estimator_in_a_run(tmp_path):
     assert sos["rho_upper"] == pytest.approx(0.5, abs=1e-6)
     assert sos["area"] == pytest.approx(np.pi * sos["rho"] / 0.5, rel=1e-9)
     assert "| sos |" in (out / "table.md").read_text() and "lambda degree" in (out / "table.md").read_text()
+
+
+def test_results_are_readable_by_others(tmp_path):
+    from casroa.report import write_text_atomic
+    path = write_text_atomic(tmp_path / "table.md", "x")
+    assert path.stat().st_mode & 0o044 == 0o044
