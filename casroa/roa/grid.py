@@ -19,7 +19,7 @@ from casroa.errors import ModelError
 from casroa.roa.progress import ProgressHook, advance_fn
 from casroa.roa.slice import Slice2D
 from casroa.simulate.batch import BatchSimulator
-from casroa.simulate.settings import Outcome
+from casroa.simulate.settings import Outcome, count_outcomes
 
 __all__ = ["GridSettings", "GridResult", "estimate_grid", "CLIPPED"]
 
@@ -73,7 +73,7 @@ class GridResult:
 
     @property
     def counts(self) -> dict[str, int]:
-        return {o.name.lower(): int(np.sum(self.outcomes == o)) for o in Outcome}
+        return count_outcomes(self.outcomes)
 
     def summary(self) -> dict:
         mixed = (self.cells[:, 3] > 0) & (self.cells[:, 3] < 4)

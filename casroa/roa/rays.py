@@ -12,7 +12,7 @@ from casroa.roa.geometry import polygon_area
 from casroa.roa.progress import ProgressHook, advance_fn
 from casroa.roa.slice import Slice2D
 from casroa.simulate.batch import BatchSimulator
-from casroa.simulate.settings import Outcome
+from casroa.simulate.settings import Outcome, count_outcomes
 
 __all__ = ["RaySettings", "RaysResult", "estimate_rays"]
 
@@ -70,7 +70,7 @@ class RaysResult:
 
     @property
     def counts(self) -> dict[str, int]:
-        return {o.name.lower(): int(np.sum(self.outcomes == o)) for o in Outcome}
+        return count_outcomes(self.outcomes)
 
     def summary(self) -> dict:
         return {

@@ -12,7 +12,7 @@ from casroa.roa.geometry import convex_hull, validated_box
 from casroa.roa.progress import ProgressHook, advance_fn
 from casroa.roa.slice import Slice2D
 from casroa.simulate.batch import BatchSimulator
-from casroa.simulate.settings import Outcome
+from casroa.simulate.settings import Outcome, count_outcomes
 
 __all__ = ["SamplingSettings", "SamplingResult", "SamplingDraw", "estimate_sampling"]
 
@@ -92,8 +92,7 @@ class SamplingResult:
 
     @property
     def counts(self) -> dict[str, int]:
-        allo = np.concatenate([d.outcomes for d in self.draws])
-        return {o.name.lower(): int(np.sum(allo == o)) for o in Outcome}
+        return count_outcomes(np.concatenate([d.outcomes for d in self.draws]))
 
     def summary(self) -> dict:
         a = self.areas

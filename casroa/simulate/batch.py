@@ -24,7 +24,7 @@ import numpy as np
 from casroa.control.controllers import ClosedLoop
 from casroa.errors import ModelError
 from casroa.simulate.rk4 import rk4_step
-from casroa.simulate.settings import Outcome, SimulationSettings
+from casroa.simulate.settings import Outcome, SimulationSettings, count_outcomes
 from casroa.simulate.target import TargetSet
 
 __all__ = ["BatchResult", "BatchSimulator", "CasadiBatchSimulator"]
@@ -47,7 +47,7 @@ class BatchResult:
         return self.outcome == Outcome.CONVERGED
 
     def counts(self) -> dict[str, int]:
-        return {o.name.lower(): int(np.sum(self.outcome == o)) for o in Outcome}
+        return count_outcomes(self.outcome)
 
 
 class BatchSimulator(abc.ABC):

@@ -6,9 +6,11 @@ import enum
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from casroa.errors import ModelError
 
-__all__ = ["Outcome", "SimulationSettings"]
+__all__ = ["Outcome", "SimulationSettings", "count_outcomes"]
 
 
 class Outcome(enum.IntEnum):
@@ -17,6 +19,12 @@ class Outcome(enum.IntEnum):
     UNDECIDED = 0  # still outside the target and inside the bound at the horizon
     CONVERGED = 1  # entered the known-inside neighbourhood of x*
     DIVERGED = 2  # left the bound or became non-finite
+
+
+def count_outcomes(codes) -> dict[str, int]:
+    """``{"undecided": n0, "converged": n1, "diverged": n2}`` for an array of outcome codes."""
+    codes = np.asarray(codes)
+    return {o.name.lower(): int(np.sum(codes == o)) for o in Outcome}
 
 
 @dataclass(frozen=True, kw_only=True)
