@@ -1,4 +1,4 @@
-"""Command line: ``casroa run PROBLEM``, ``casroa list``, ``casroa --version``.
+"""Command line: ``casroa run PROBLEM``, ``casroa report DIR``, ``casroa list``, ``casroa --version``.
 
 Thin by design: argv -> problem spec -> library calls -> files.
 """
@@ -175,6 +175,24 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _cmd_report(args) -> int:
+    """Rewrite table.md from a results folder's summary.json (no simulation)."""
+    import json
+
+    from casroa.report import markdown_table, write_text_atomic
+
+    folder = Path(args.results)
+    try:
+        summary = json.loads((folder / "summary.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise ProblemFileError(folder / "summary.json", "", "a summary.json written by casroa run",
+                               detail=str(exc)) from None
+    text = markdown_table(summary)
+    write_text_atomic(folder / "table.md", text)
+    print(text)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="casroa", description="Regions of attraction of controlled systems.")
     parser.add_argument("--version", action="version", version=f"casroa {__version__}")
@@ -190,6 +208,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="where trained networks are cached, by a hash of their inputs (default .casroa-cache)")
     run.add_argument("-v", "--verbose", action="store_true", help="log what is being done")
     run.set_defaults(func=_cmd_run)
+    rep = sub.add_parser("report", help="rewrite a results folder's table.md from its summary.json")
+    rep.add_argument("results", help="a folder written by casroa run")
+    rep.set_defaults(func=_cmd_report)
     lst = sub.add_parser("list", help="list the shipped problems")
     lst.set_defaults(func=_cmd_list)
     return parser

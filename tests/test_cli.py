@@ -112,3 +112,14 @@ def test_results_are_readable_by_others(tmp_path):
     from casroa.report import write_text_atomic
     path = write_text_atomic(tmp_path / "table.md", "x")
     assert path.stat().st_mode & 0o044 == 0o044
+
+
+def test_report_rewrites_the_table_from_the_summary(tmp_path, capsys):
+    out = tmp_path / "res"
+    assert cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(out), "--estimators", "rays"]) == 0
+    first = (out / "table.md").read_text()
+    (out / "table.md").write_text("stale")
+    assert cli.main(["report", str(out)]) == 0
+    assert (out / "table.md").read_text() == first
+    assert cli.main(["report", str(tmp_path / "nothing")]) == 2
+    assert "summary.json" in capsys.readouterr().err

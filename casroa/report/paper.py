@@ -71,12 +71,14 @@ def paper_table(summary: Mapping) -> str:
               "(pi 100 / sqrt(det S_xy) = 12.715)."]
     if sos is not None:
         e = sos[1]
-        lines.append(f"Our certified rho is {e['rho']:.4g}: "
-                     + ("below 100, so {V <= 100} is not certified by our SOS program" if e["rho"] < 100 else
-                        "at least 100, so {V <= 100} is certified")
-                     + f"; any certificate for this V is bounded by rho* <= {e['rho_upper']:.4g} "
-                     + ("(so {V <= 100} contains no point with Vdot >= 0 that the search found)."
-                        if e["rho_upper"] > 100 else "(so {V <= 100} contains points with Vdot >= 0)."))
+        if e["rho"] >= 100:
+            lines.append(f"Our certified rho is {e['rho']:.4g}: at least 100, so the paper's {{V <= 100}} is "
+                         f"certified, and our certified set is {e['rho'] / 100:.2f}x its level; no certificate "
+                         f"for this V can pass rho* <= {e['rho_upper']:.4g}.")
+        else:
+            lines.append(f"Our certified rho is {e['rho']:.4g}: below 100, so our SOS program does not certify "
+                         f"the paper's {{V <= 100}}; no certificate for this V can pass rho* <= "
+                         f"{e['rho_upper']:.4g}.")
     # The orderings the paper claims.
     lines += ["", "The paper's claims, tested:", ""]
     nom_s = _est(nominal, "sampling")

@@ -161,7 +161,7 @@ def _sos_cell(e: Mapping) -> str:
     up = e["rho_upper"]
     ratio = e.get("rho_over_rho_upper")
     return (f"rho = {e['rho']:.5g} ({'verified' if e['verified'] else 'unverified'}); "
-            f"rho* <= {up:.5g}" + (f", rho/rho* >= {ratio:.3g}" if ratio else ""))
+            f"rho* <= {up:.5g}" + (f", rho/rho* >= {ratio:.4f}" if ratio else ""))
 
 
 def sos_levels_note(e: Mapping) -> str:
