@@ -158,3 +158,13 @@ def test_custom_recipes_and_unstable_designs_are_reported(tmp_path):
     assert c["bad"]["failure"] and "not locally stable" in c["bad"]["failure"]
     assert c["bad"]["estimates"] == {}
     assert "| bad | - | - | no stable x* near x_des |" in (out / "table.md").read_text()
+
+
+def test_training_data_come_from_the_nominal_controller_whatever_the_order(tmp_path, learned):
+    problem, cache = learned
+    path = edited(tmp_path, [
+        ('controllers = ["nominal", "compensated", "redesigned", "oracle_compensated", "oracle_redesigned"]',
+         'controllers = ["oracle_redesigned", "redesigned"]')])
+    other = build_problem(load_problem(path), cache_dir=cache)
+    assert [v.name for v in other.variants] == ["oracle_redesigned", "redesigned"]
+    assert other.learning.key == problem.learning.key and other.learning.cached

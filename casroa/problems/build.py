@@ -206,18 +206,17 @@ def build_problem(spec: ProblemSpec, *, cache_dir: Path | None = None, retrain: 
     if c.kind != "none" and plant.nu == 0:
         raise ProblemFileError(spec.path, "controller.kind", "'none' for a model without inputs", c.kind)
     models = None if c.kind == "none" else design_models(spec, model, plant, None)
-    first = build_variant(spec, spec.controllers[0], models, plant) if spec.controllers[0] != "compensated" \
-        and spec.controllers[0] != "redesigned" else None
+    built: dict[str, Variant] = {}
     learned, learning = None, None
     if spec.learning is not None:
         from casroa.learning.pipeline import learn_disturbance
 
-        base = first or build_variant(spec, "nominal", models, plant)
-        learning = learn_disturbance(spec, model, base, cache_dir=cache_dir, retrain=retrain, jobs=jobs,
+        # SPEC.md: the training data come from the nominal controller, whatever is compared.
+        built["nominal"] = build_variant(spec, "nominal", models, plant)
+        learning = learn_disturbance(spec, model, built["nominal"], cache_dir=cache_dir, retrain=retrain, jobs=jobs,
                                      progress=progress)
         learned = learning.model
         models = design_models(spec, model, plant, learned)
-    variants = [first] if first is not None else []
-    variants += [build_variant(spec, n, models, plant) for n in spec.controllers[len(variants):]]
+    variants = [built.get(n) or build_variant(spec, n, models, plant) for n in spec.controllers]
     return Problem(spec=spec, model=model, plant=plant, variants=tuple(variants), learned_model=learned,
                    learning=learning)
