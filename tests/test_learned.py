@@ -159,6 +159,17 @@ def test_custom_recipes_and_unstable_designs_are_reported(tmp_path):
     assert c["bad"]["estimates"] == {}
     assert "| bad | - | - | no stable x* near x_des |" in (out / "table.md").read_text()
 
+    # A failed design listed first: the top level of the summary is the first design that has a ROA.
+    text = path.read_text().replace('controllers = ["nominal", "half", "bad"]', 'controllers = ["bad", "half"]')
+    path.write_text(text)
+    out2 = tmp_path / "out2"
+    assert cli.main(["run", str(path), "--out", str(out2), "--cache-dir", str(tmp_path / "cache")]) == 0
+    s2 = json.loads((out2 / "summary.json").read_text())
+    assert s2["controllers"]["bad"]["failure"] and s2["estimates"]["rays"]["area"] > 0
+    assert s2["settings"]["controller"]["K"] == s2["controllers"]["half"]["controller"]["K"]
+    path.write_text(text.replace('controllers = ["bad", "half"]', 'controllers = ["bad"]'))
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "out3"), "--cache-dir", str(tmp_path / "cache")]) == 2
+
 
 def test_training_data_come_from_the_nominal_controller_whatever_the_order(tmp_path, learned):
     problem, cache = learned

@@ -61,10 +61,11 @@ class Problem:
     learned_model: ControlSystem | None = None
     learning: object | None = None  # casroa.learning.pipeline.LearnedDisturbanceModel
 
-    # The first variant stands for the problem where one is enough (single-controller files).
+    # The first variant with a ROA stands for the problem where one is enough
+    # (single-controller files, the top level of summary.json).
     @property
     def main(self) -> Variant:
-        return self.variants[0]
+        return next(v for v in self.variants if v.failure is None)
 
     @property
     def lqr(self) -> LQRDesign | None:
@@ -218,5 +219,8 @@ def build_problem(spec: ProblemSpec, *, cache_dir: Path | None = None, retrain: 
         learned = learning.model
         models = design_models(spec, model, plant, learned)
     variants = [built.get(n) or build_variant(spec, n, models, plant) for n in spec.controllers]
+    if all(v.failure is not None for v in variants):
+        raise ProblemFileError(spec.path, "compare.controllers", "at least one design with a stable equilibrium",
+                               list(spec.controllers), detail="; ".join(f"{v.name}: {v.failure}" for v in variants))
     return Problem(spec=spec, model=model, plant=plant, variants=tuple(variants), learned_model=learned,
                    learning=learning)
