@@ -40,9 +40,7 @@ def _component(reader: TableReader, builtin_key: str) -> ComponentSpec:
     if module is not None and factory is None:
         raise reader.fail("factory", "the name of a function in the module", detail="the key is missing")
     params = reader.subtable("parameters")
-    values = dict(params.table) if params else {}
-    if params:
-        params._seen.update(values)  # parameters are checked by the factory itself
+    values = params.accept_all() if params else {}  # the factory checks its own parameters
     reader.finish()
     return ComponentSpec(name=name, module=module, factory=factory, parameters=values, key=reader.prefix)
 

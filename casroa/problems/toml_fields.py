@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
 import typing
 from pathlib import Path
 from typing import Any, Mapping
@@ -31,6 +32,11 @@ class TableReader:
 
     def key(self, name: str) -> str:
         return f"{self.prefix}.{name}" if self.prefix else name
+
+    def accept_all(self) -> dict:
+        """Take every key as read (a table passed on whole, e.g. a factory's parameters)."""
+        self._seen.update(self.table)
+        return dict(self.table)
 
     def has(self, name: str) -> bool:
         return name in self.table
@@ -118,7 +124,7 @@ def settings_from_table(cls, reader: TableReader, *, fixed: Mapping[str, Any] | 
         hint = hints[f.name]
         args = typing.get_args(hint)
         base = typing.get_origin(hint) or hint
-        if base in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        if base in (typing.Union, types.UnionType):
             inner = [a for a in args if a is not type(None)]
             hint = inner[0]
             base = typing.get_origin(hint) or hint

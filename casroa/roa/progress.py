@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Callable, Protocol
 
-__all__ = ["ProgressHook", "NullProgress"]
+__all__ = ["ProgressHook", "advance_fn"]
 
 
 class ProgressHook(Protocol):
@@ -13,14 +13,6 @@ class ProgressHook(Protocol):
     def plan(self, total: int | None, label: str) -> None: ...
 
     def advance(self, n: int) -> None: ...
-
-
-class NullProgress:
-    def plan(self, total: int | None, label: str) -> None:
-        pass
-
-    def advance(self, n: int) -> None:
-        pass
 
 
 def advance_fn(hook: ProgressHook | None) -> Callable[[int], None] | None:
