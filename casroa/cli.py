@@ -6,6 +6,7 @@ Thin by design: argv -> problem spec -> library calls -> files.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import sys
 import time
@@ -14,7 +15,9 @@ from pathlib import Path
 from casroa import __version__
 from casroa.errors import CasroaError, ProblemFileError
 from casroa.problems import build_problem, load_problem
+from casroa.backends import BACKENDS, make_backend
 from casroa.problems.spec import ESTIMATORS
+from casroa.simulate.settings import ENGINES
 
 log = logging.getLogger("casroa")
 
@@ -99,9 +102,7 @@ def _cmd_list(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from casroa.plots.roa import plot_comparison, plot_loss, plot_roa
-    from casroa.report import markdown_table, problem_summary, to_json, write_text_atomic
-    from casroa.runner import run_estimators
+    from casroa.plots.roa import plot_loss
 
     path = resolve_problem(args.problem)
     spec = load_problem(path, seed=args.seed)
@@ -114,6 +115,8 @@ def _cmd_run(args) -> int:
                                    args.estimators)
     if args.jobs < 1:
         raise ProblemFileError(path, "--jobs", "an integer >= 1", args.jobs)
+    if args.engine:
+        spec = dataclasses.replace(spec, simulation=dataclasses.replace(spec.simulation, engine=args.engine))
     out = Path(args.out) if args.out else Path("results") / spec.name
     bar = ProgressBar()
 
@@ -137,19 +140,35 @@ def _cmd_run(args) -> int:
         save_mlp(problem.learning.mlp, out / "network")
         plot_loss(problem.learning.training, out / "loss.png")
 
+    kind = args.backend or ("dask" if args.scheduler else "pool" if args.jobs > 1 else "inprocess")
+    if args.scheduler and kind != "dask":
+        raise ProblemFileError(path, "--scheduler", "to be used with --backend dask", args.scheduler)
+    with make_backend(kind, jobs=args.jobs, scheduler=args.scheduler) as backend:
+        return _run_estimates(args, spec, problem, names, out, bar, progress, backend)
+
+
+def _run_estimates(args, spec, problem, names, out, bar, progress, backend) -> int:
+    """Run and save the estimates; the caller owns the backend."""
+    from casroa.plots.roa import plot_comparison, plot_roa
+    from casroa.report import markdown_table, problem_summary, to_json, write_text_atomic
+    from casroa.runner import run_estimators
+
     results: dict[str, list] = {v.name: [] for v in problem.variants}
     estimates: dict[str, dict] = {v.name: {} for v in problem.variants}
     total = len(names) * len(problem.variants)
     done = 0
 
     def save(status: str) -> dict:
-        summary = problem_summary(problem, estimates=estimates, jobs=args.jobs, status=status)
+        summary = problem_summary(problem, estimates=estimates, jobs=args.jobs, status=status,
+                                  backend=backend.describe())
         write_text_atomic(out / "summary.json", to_json(summary))
         write_text_atomic(out / "table.md", markdown_table(summary))
         return summary
 
     try:
-        for variant_name, result in run_estimators(problem, names, jobs=args.jobs, progress=progress):
+        for variant_name, result in run_estimators(problem, names, jobs=args.jobs, backend=backend,
+                                                   progress=progress, checkpoint_dir=out / "checkpoints",
+                                                   resume=args.resume):
             bar.close()
             results[variant_name].append(result)
             estimates[variant_name][result.name] = result.summary()
@@ -202,7 +221,16 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", help="output folder (default results/<problem name>)")
     run.add_argument("--estimators", help=f"comma-separated subset of {','.join(ESTIMATORS)} (default: the file's)")
     run.add_argument("--seed", type=int, help="base seed (overrides problem.seed)")
-    run.add_argument("--jobs", type=int, default=1, help="threads for the batch simulation (default 1)")
+    run.add_argument("--jobs", type=int, default=1,
+                     help="workers for the batch simulation: threads, or Dask LocalCluster processes (default 1)")
+    run.add_argument("--backend", choices=BACKENDS,
+                     help="where batches run (default: pool with --jobs > 1, dask with --scheduler, else inprocess)")
+    run.add_argument("--scheduler", metavar="ADDRESS",
+                     help="a running Dask scheduler, e.g. tcp://host:8786 (default with --backend dask: a "
+                          "LocalCluster of --jobs processes)")
+    run.add_argument("--engine", choices=ENGINES, help="override [simulation] engine: auto, compiled or casadi")
+    run.add_argument("--resume", action="store_true",
+                     help="continue an interrupted grid estimate from its checkpoint in OUT/checkpoints")
     run.add_argument("--retrain", action="store_true", help="retrain the learned model even if it is cached")
     run.add_argument("--cache-dir", default=".casroa-cache",
                      help="where trained networks are cached, by a hash of their inputs (default .casroa-cache)")

@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
+from dataclasses import asdict
+from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
+from casroa.backends import Backend
 
 from casroa.control import close_loop, find_equilibrium
 from casroa.errors import CasroaError
 from casroa.problems.build import Problem, Variant
+from casroa.roa.checkpoint import PointCheckpoint
 from casroa.roa.grid import estimate_grid
 from casroa.roa.progress import ProgressHook
 from casroa.roa.rays import estimate_rays
@@ -51,15 +57,31 @@ def estimate_sos(problem: Problem, variant: Variant) -> SosResult:
                          status="not_polynomial" if "polynomial" in str(exc) else "failed", message=str(exc))
 
 
-def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1,
-                   progress: Callable[[str], ProgressHook] | None = None) -> Iterator[tuple[str, object]]:
+def grid_fingerprint(problem: Problem, variant: Variant) -> str:
+    """A hash of everything that decides a grid point's outcome, to tag its checkpoint."""
+    text = json.dumps({
+        "grid": asdict(problem.spec.grid), "simulation": asdict(problem.spec.simulation),
+        "slice": [list(variant.slice.indices), variant.slice.centre.tolist()],
+        "target": variant.target.describe(), "rhs": str(variant.closed_loop.rhs),
+    }, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, backend: Backend | None = None,
+                   progress: Callable[[str], ProgressHook] | None = None, checkpoint_dir: Path | None = None,
+                   resume: bool = False) -> Iterator[tuple[str, object]]:
     """Yield ``(variant name, result)`` as each estimator finishes, variant by variant,
-    all with the same settings (so a caller can save each one at once)."""
+    all with the same settings (so a caller can save each one at once).
+
+    With ``checkpoint_dir`` the grid estimator saves its finished tiles there (removed
+    when it completes); ``resume`` continues from them instead of starting afresh.
+    """
     for variant in problem.variants:
         if variant.failure is not None:
             log.warning("skipping '%s': %s", variant.name, variant.failure)
             continue
-        sim = variant.simulator(problem.spec.simulation, jobs=jobs)
+        sim = variant.simulator(problem.spec.simulation, jobs=jobs, backend=backend)
+        log.info("%s: simulating with %s", variant.name, sim.describe())
         for name in names:
             if name == "sos":
                 wanted = problem.spec.sos.controllers
@@ -74,6 +96,15 @@ def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1,
             settings = getattr(problem.spec, attr)
             log.info("%s / %s with %s", variant.name, name, settings)
             label = name if len(problem.variants) == 1 else f"{variant.name}/{name}"
-            result = fn(sim, variant.slice, settings, progress=None if progress is None else progress(label))
+            extra = {}
+            if name == "grid" and checkpoint_dir is not None:
+                extra["checkpoint"] = PointCheckpoint(Path(checkpoint_dir) / f"{variant.name}-grid.npz",
+                                                      grid_fingerprint(problem, variant))
+                if not resume:
+                    extra["checkpoint"].remove()
+            result = fn(sim, variant.slice, settings, progress=None if progress is None else progress(label),
+                        **extra)
+            if "checkpoint" in extra:
+                extra["checkpoint"].remove()
             log.info("%s / %s: area %.6g in %.1f s", variant.name, name, result.area, result.wall_time)
             yield variant.name, result

@@ -24,7 +24,9 @@ from casroa.errors import CasroaError, ProblemFileError
 from casroa.problems.registry import BUILTIN_SYSTEMS, BUILTIN_TERMS, build_component, resolve_factory
 from casroa.problems.spec import ProblemSpec
 from casroa.roa.slice import Slice2D
-from casroa.simulate import CasadiBatchSimulator, TargetSet, local_target
+from casroa.backends import Backend
+from casroa.engines import make_simulator
+from casroa.simulate import BatchSimulator, TargetSet, local_target
 from casroa.systems.base import AdditiveTerm, ControlSystem
 
 __all__ = ["Problem", "Variant", "build_problem", "build_variant"]
@@ -46,8 +48,9 @@ class Variant:
     slice: Slice2D | None
     failure: str | None = None  # why this design has no ROA to estimate (e.g. unstable x*)
 
-    def simulator(self, settings, *, jobs: int = 1) -> CasadiBatchSimulator:
-        return CasadiBatchSimulator(self.closed_loop, self.target, settings, jobs=jobs)
+    def simulator(self, settings, *, jobs: int = 1, backend: Backend | None = None) -> BatchSimulator:
+        """The batch simulator ``settings`` asks for (see :func:`casroa.engines.make_simulator`)."""
+        return make_simulator(self.closed_loop, self.target, settings, jobs=jobs, backend=backend)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -91,8 +94,8 @@ class Problem:
     def slice(self) -> Slice2D:
         return self.main.slice
 
-    def simulator(self, *, jobs: int = 1) -> CasadiBatchSimulator:
-        return self.main.simulator(self.spec.simulation, jobs=jobs)
+    def simulator(self, *, jobs: int = 1, backend: Backend | None = None) -> BatchSimulator:
+        return self.main.simulator(self.spec.simulation, jobs=jobs, backend=backend)
 
 
 def _vec(spec: ProblemSpec, key: str, value, n: int, what: str):

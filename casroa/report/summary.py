@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import platform
 from typing import TYPE_CHECKING, Mapping
 
@@ -53,7 +54,7 @@ def _variant_block(variant, estimates: Mapping[str, dict]) -> dict:
 
 
 def problem_summary(problem: "Problem", *, estimates: Mapping[str, Mapping[str, dict]], jobs: int,
-                    status: str) -> dict:
+                    status: str, backend: Mapping | None = None) -> dict:
     """Everything a reader needs to interpret the areas: settings, x*, LQR, estimates.
 
     ``estimates`` maps variant name -> estimator name -> that estimator's summary.
@@ -68,13 +69,15 @@ def problem_summary(problem: "Problem", *, estimates: Mapping[str, Mapping[str, 
                     "paper_table": spec.paper_table},
         "status": status,
         "casroa_version": __version__,
-        "machine": {"python": platform.python_version(), "jobs": jobs},
+        "machine": {"python": platform.python_version(), "jobs": jobs, "cores": os.cpu_count(),
+                    **(dict(backend) if backend else {})},
         "settings": {
             "plant": problem.plant.name,
             "plant_parameters": dict(problem.plant.parameters),
             "controller": main.closed_loop.controller.describe(),
             "simulation": {"dt": spec.simulation.dt, "horizon": spec.simulation.horizon,
-                           "divergence_bound": spec.simulation.divergence_bound, "method": spec.simulation.method},
+                           "divergence_bound": spec.simulation.divergence_bound, "method": spec.simulation.method,
+                           "engine": spec.simulation.engine, "fast_math": spec.simulation.fast_math},
             "slice": {"states": list(spec.slice_states), "through": "x*"},
             "converged_set": main.target.describe(),
             "sos_model": spec.sos.model,

@@ -16,6 +16,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from casroa.errors import ModelError
+from casroa.roa.checkpoint import PointCheckpoint
 from casroa.roa.progress import ProgressHook, advance_fn
 from casroa.roa.slice import Slice2D
 from casroa.simulate.batch import BatchSimulator
@@ -91,8 +92,14 @@ class GridResult:
 
 
 def estimate_grid(simulator: BatchSimulator, slice_: Slice2D, settings: GridSettings = GridSettings(), *,
-                  progress: ProgressHook | None = None) -> GridResult:
-    """Classify the slice on a quadtree refined along the boundary."""
+                  progress: ProgressHook | None = None, checkpoint: PointCheckpoint | None = None,
+                  tile_size: int = 2048) -> GridResult:
+    """Classify the slice on a quadtree refined along the boundary.
+
+    The corners of each refinement level are simulated in tiles of ``tile_size``
+    points; with a ``checkpoint`` every finished tile is saved, and points already
+    in it are not simulated again (so a run interrupted at any tile resumes there).
+    """
     t0 = time.perf_counter()
     s = settings
     unit = 2**s.max_depth  # fine lattice units per initial cell
@@ -102,22 +109,24 @@ def estimate_grid(simulator: BatchSimulator, slice_: Slice2D, settings: GridSett
     if progress is not None:
         progress.plan(None, "grid")
     adv = advance_fn(progress)
-    known: dict[tuple[int, int], int] = {}
-    pts, outs = [], []
+    known: dict[tuple[int, int], int] = {} if checkpoint is None else checkpoint.load()
+    visited: list[tuple[int, int]] = []  # in the order a fresh run would simulate them
 
     def classify(corners: set[tuple[int, int]]) -> None:
-        new = np.array(sorted(c for c in corners if c not in known), dtype=np.int64).reshape(-1, 2)
-        if new.size == 0:
-            return
-        P = origin + new * h
-        code = np.full(len(new), CLIPPED, dtype=np.int8)
-        inside = np.ones(len(new), bool) if s.clip_radius is None else \
-            np.linalg.norm(P - slice_.centre2, axis=1) <= s.clip_radius
-        if inside.any():
-            code[inside] = simulator.run(slice_.lift(P[inside]), progress=adv).outcome
-            pts.append(P[inside])
-            outs.append(code[inside])
-        known.update(zip(map(tuple, new.tolist()), code.tolist()))
+        ordered = sorted(corners - set(visited))
+        visited.extend(ordered)
+        new = np.array([c for c in ordered if c not in known], dtype=np.int64).reshape(-1, 2)
+        for a in range(0, len(new), tile_size):
+            tile = new[a:a + tile_size]
+            P = origin + tile * h
+            code = np.full(len(tile), CLIPPED, dtype=np.int8)
+            inside = np.ones(len(tile), bool) if s.clip_radius is None else \
+                np.linalg.norm(P - slice_.centre2, axis=1) <= s.clip_radius
+            if inside.any():
+                code[inside] = simulator.run(slice_.lift(P[inside]), progress=adv).outcome
+            known.update(zip(map(tuple, tile.tolist()), code.tolist()))
+            if checkpoint is not None:
+                checkpoint.save(known)
 
     g = np.arange(s.initial_cells) * unit
     cells = [(int(i), int(j), unit) for i in g for j in g]
@@ -141,7 +150,7 @@ def estimate_grid(simulator: BatchSimulator, slice_: Slice2D, settings: GridSett
     upper = float(area_cell[L[:, 3] > 0].sum())
     estimate = float((area_cell * np.where(L[:, 3] == 4, 1.0, np.where(L[:, 3] > 0, frac, 0.0))).sum())
     cells_xy = np.column_stack([origin + L[:, :2] * h, L[:, 2] * h, L[:, 3]])
-    return GridResult(settings=s, slice=slice_, cells=cells_xy,
-                      points=np.vstack(pts) if pts else np.zeros((0, 2)),
-                      outcomes=np.concatenate(outs) if outs else np.zeros(0, np.int8),
+    lattice = np.array([c for c in visited if known[c] != CLIPPED], dtype=np.int64).reshape(-1, 2)
+    return GridResult(settings=s, slice=slice_, cells=cells_xy, points=origin + lattice * h,
+                      outcomes=np.array([known[c] for c in map(tuple, lattice.tolist())], dtype=np.int8),
                       area=estimate, area_lower=lower, area_upper=upper, wall_time=time.perf_counter() - t0)

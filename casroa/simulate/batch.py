@@ -1,14 +1,12 @@
 """Batch rollouts with classification and early termination.
 
-Every estimator simulates through a :class:`BatchSimulator`; a faster backend
-(compiled C, a cluster) implements the same ``run`` and nothing else changes.
-
-The CasADi backend builds one step of the augmented state ``z = [x; k]`` (``k``
-counts steps taken) that *freezes* once the trajectory has entered the target,
-left the bound, gone non-finite or used up the horizon.  So the outcome is
-decided at the exact step it happens, even though Python only looks at the
-batch every ``chunk_steps`` steps, and finished trajectories are dropped from
-the batch between chunks.
+Every estimator simulates through a :class:`BatchSimulator`.  An *engine*
+(CasADi's VM here, compiled C in :mod:`casroa.compiled`) evaluates the
+stepper of :mod:`casroa.simulate.steppers`, whose step freezes a trajectory
+once it is decided, so the outcome is exact to the step however rarely the
+engine looks; a *backend* (:mod:`casroa.backends`) decides where the pieces of
+a batch run.  The CasADi engine looks every ``chunk_steps`` steps and drops
+finished trajectories from the batch then.
 """
 
 from __future__ import annotations
@@ -21,13 +19,14 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
+from casroa.backends import Backend, InProcess
 from casroa.control.controllers import ClosedLoop
 from casroa.errors import ModelError
-from casroa.simulate.rk4 import rk4_step
+from casroa.simulate.steppers import build_stepper
 from casroa.simulate.settings import Outcome, SimulationSettings, count_outcomes
 from casroa.simulate.target import TargetSet
 
-__all__ = ["BatchResult", "BatchSimulator", "CasadiBatchSimulator"]
+__all__ = ["BatchResult", "BatchSimulator", "CasadiBatchSimulator", "run_piece"]
 
 log = logging.getLogger(__name__)
 
@@ -50,16 +49,61 @@ class BatchResult:
         return count_outcomes(self.outcome)
 
 
+def run_piece(simulator: "BatchSimulator", Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Module-level so a backend can ship it (Dask pickles the function by reference)."""
+    return simulator.simulate_piece(Z)
+
+
 class BatchSimulator(abc.ABC):
-    """Simulates many initial states of one closed loop and classifies them."""
+    """Simulates many initial states of one closed loop and classifies them.
+
+    ``run`` cuts a batch into pieces, hands them to the backend and reassembles
+    the results in order; an engine implements ``simulate_piece`` on augmented
+    states (see :mod:`casroa.simulate.steppers`).
+    """
 
     settings: SimulationSettings
     target: TargetSet
     nx: int
+    backend: Backend
+    max_piece: int = 1024
+    min_piece: int = 16
 
     @abc.abstractmethod
+    def initial(self, X0: np.ndarray) -> np.ndarray:
+        """Augmented initial states (rows)."""
+
+    @abc.abstractmethod
+    def simulate_piece(self, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Final augmented states and outcome codes of the rows of ``Z``."""
+
+    @property
+    @abc.abstractmethod
+    def steps_index(self) -> int:
+        """Column of the augmented state that counts steps."""
+
+    def describe(self) -> dict:
+        return {"engine": type(self).__name__, "method": self.settings.method, **self.backend.describe()}
+
+    def _pieces(self, n: int) -> list[tuple[int, int]]:
+        size = int(np.clip(-(-n // (4 * self.backend.workers)), self.min_piece, self.max_piece))
+        return [(a, min(a + size, n)) for a in range(0, n, size)]
+
     def run(self, X0, *, progress: Progress | None = None) -> BatchResult:
         """Simulate the rows of ``X0`` (shape ``(N, nx)``)."""
+        X0 = self._check(X0)
+        n = X0.shape[0]
+        Z = self.initial(X0)
+        outcome = np.zeros(n, dtype=np.int8)
+        spans = self._pieces(n)
+        for i, (Zf, code) in self.backend.imap(run_piece, self, [Z[a:b] for a, b in spans]):
+            a, b = spans[i]
+            Z[a:b] = Zf
+            outcome[a:b] = code
+            if progress is not None:
+                progress(b - a)
+        return BatchResult(outcome=outcome, final=Z[:, :self.nx].copy(),
+                           steps=np.rint(Z[:, self.steps_index]).astype(np.int64))
 
     def _check(self, X0) -> np.ndarray:
         X0 = np.asarray(X0, dtype=float)
@@ -71,46 +115,44 @@ class BatchSimulator(abc.ABC):
 
 
 class CasadiBatchSimulator(BatchSimulator):
-    """RK4 in CasADi's SX virtual machine, mapped over a batch in ``jobs`` threads."""
+    """The stepper in CasADi's SX virtual machine, mapped over a batch in ``jobs`` threads.
+
+    The reference engine, and the fallback where no C compiler works.
+    """
 
     def __init__(self, closed_loop: ClosedLoop, target: TargetSet, settings: SimulationSettings, *,
-                 jobs: int = 1, batch_size: int = 256):
+                 jobs: int = 1, batch_size: int = 256, backend: Backend | None = None):
         if jobs < 1 or batch_size < 1:
             raise ModelError(f"jobs and batch_size must be >= 1, got {jobs}, {batch_size}")
-        self.closed_loop = closed_loop
         self.target = target
         self.settings = settings
         self.nx = closed_loop.nx
         self.jobs = jobs
         self.batch_size = batch_size
+        self.backend = backend or InProcess()
+        self.stepper = build_stepper(closed_loop, target, settings)
         self._chunk = self._build_chunk()
         self._mapped: dict[int, ca.Function] = {}
+        self.max_piece = max(self.max_piece, batch_size * jobs)
 
     def _build_chunk(self) -> ca.Function:
-        s = self.settings
-        nx = self.nx
-        f = self.closed_loop.function()
-        z = ca.SX.sym("z", nx + 1)
-        x, k = z[:nx], z[nx]
-        v = self.target.expression(x)
-        finite = 1
-        for i in range(nx):
-            finite = finite * (x[i] - x[i] == 0)  # false for NaN and +-inf
-        inside_bound = finite * (ca.mmax(ca.fabs(x)) <= s.divergence_bound)
-        active = (v > self.target.level) * inside_bound * (k < s.n_steps)
-        step = ca.Function("rk4_freeze_step", [z], [ca.vertcat(ca.if_else(active, rk4_step(f, x, s.dt), x), k + active)],
-                           ["z"], ["z_next"])
-        zc = ca.SX.sym("z", nx + 1)
-        out = step.mapaccum("rk4_chunk_accum", s.chunk_steps)(zc)[:, -1]
-        xo, ko = out[:nx], out[nx]
-        fin = 1
-        for i in range(nx):
-            fin = fin * (xo[i] - xo[i] == 0)
-        conv = fin * (self.target.expression(xo) <= self.target.level)
-        div = 1 - fin * (ca.mmax(ca.fabs(xo)) <= s.divergence_bound)
-        running = (1 - conv) * (1 - div) * (ko < s.n_steps)
-        code = ca.if_else(conv, float(Outcome.CONVERGED), ca.if_else(div, float(Outcome.DIVERGED), float(Outcome.UNDECIDED)))
-        return ca.Function("rk4_chunk", [zc], [out, code, running], ["z0"], ["z", "outcome", "running"])
+        st = self.stepper
+        zc = ca.SX.sym("z", st.nz)
+        out = st.step.mapaccum("casroa_chunk_accum", self.settings.chunk_steps)(zc)[0][:, -1]
+        code, running = st.status(out)
+        return ca.Function("casroa_chunk", [zc], [out, code, running], ["z0"], ["z", "outcome", "running"])
+
+    def initial(self, X0):
+        return self.stepper.initial(X0)
+
+    @property
+    def steps_index(self) -> int:
+        return self.stepper.steps_index
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_mapped"] = {}
+        return state
 
     def _mapped_chunk(self, n: int) -> ca.Function:
         if n not in self._mapped:
@@ -118,10 +160,9 @@ class CasadiBatchSimulator(BatchSimulator):
             self._mapped[n] = self._chunk.map(n, mode, self.jobs) if mode == "thread" else self._chunk.map(n)
         return self._mapped[n]
 
-    def run(self, X0, *, progress: Progress | None = None) -> BatchResult:
-        X0 = self._check(X0)
-        n = X0.shape[0]
-        Z = np.hstack([X0, np.zeros((n, 1))]).T.copy()  # columns are trajectories
+    def simulate_piece(self, Z):
+        Z = np.array(Z, dtype=float).T  # columns are trajectories
+        n = Z.shape[1]
         outcome = np.zeros(n, dtype=np.int8)
         running = np.ones(n, dtype=bool)
         B = self.batch_size
@@ -136,8 +177,5 @@ class CasadiBatchSimulator(BatchSimulator):
                 zo, code, run = self._mapped_chunk(width)(Zin)
                 Z[:, sel] = np.asarray(zo)[:, :sel.size]
                 outcome[sel] = np.asarray(code).ravel()[:sel.size]
-                still = np.asarray(run).ravel()[:sel.size] > 0.5
-                if progress is not None and (~still).any():
-                    progress(int((~still).sum()))
-                running[sel] = still
-        return BatchResult(outcome=outcome, final=Z[:-1].T.copy(), steps=Z[-1].astype(np.int64))
+                running[sel] = np.asarray(run).ravel()[:sel.size] > 0.5
+        return Z.T, outcome

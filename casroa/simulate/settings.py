@@ -10,7 +10,10 @@ import numpy as np
 
 from casroa.errors import ModelError
 
-__all__ = ["Outcome", "SimulationSettings", "count_outcomes"]
+__all__ = ["ENGINES", "METHODS", "Outcome", "SimulationSettings", "count_outcomes"]
+
+METHODS = ("rk4", "dopri5", "cvodes")
+ENGINES = ("auto", "compiled", "casadi")
 
 
 class Outcome(enum.IntEnum):
@@ -39,8 +42,24 @@ class SimulationSettings:
         Final time (s); trajectories still undecided then are counted as such.
     divergence_bound : float
         A trajectory diverges when any ``|state|`` exceeds this.
-    method : {"rk4"}
-        The integrator used by every estimator.
+    method : {"rk4", "dopri5", "cvodes"}
+        The integrator used by every estimator: fixed-step RK4 (the reference),
+        adaptive Dormand-Prince 5(4) with step ``dt`` as its first guess, or
+        SUNDIALS CVODES (BDF, for stiff models; one trajectory at a time).
+    rtol, atol : float
+        Error tolerances of ``dopri5`` and ``cvodes``.
+    max_dt : float
+        Largest step ``dopri5`` may take (s).
+    max_steps : int or None
+        Step attempts after which a ``dopri5`` trajectory counts as undecided
+        (default ten times the fixed-step count).
+    engine : {"auto", "compiled", "casadi"}
+        Where RK4/dopri5 batches are evaluated: C generated from the closed loop
+        and compiled with gcc (``auto`` falls back to CasADi's VM, with a
+        warning, when no compiler works), or CasADi's VM.
+    fast_math : bool
+        Compile with fast-math style flags (see ``casroa.compiled.build``); off,
+        the compiled kernel reproduces CasADi's VM bit for bit, 5-10x slower.
     chunk_steps : int
         Steps done per call into CasADi between checks for finished
         trajectories; a speed knob only, results do not depend on it.
@@ -50,6 +69,12 @@ class SimulationSettings:
     horizon: float = 300.0
     divergence_bound: float = 1e4
     method: str = "rk4"
+    rtol: float = 1e-6
+    atol: float = 1e-6
+    max_dt: float = 1.0
+    max_steps: int | None = None
+    engine: str = "auto"
+    fast_math: bool = True
     chunk_steps: int = 100
 
     def __post_init__(self):
@@ -59,11 +84,23 @@ class SimulationSettings:
             raise ModelError(f"horizon must be >= dt ({self.dt}), got {self.horizon!r}")
         if not self.divergence_bound > 0:
             raise ModelError(f"divergence_bound must be > 0, got {self.divergence_bound!r}")
-        if self.method not in ("rk4",):
-            raise ModelError(f"method must be 'rk4', got {self.method!r}")
+        if self.method not in METHODS:
+            raise ModelError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.engine not in ENGINES:
+            raise ModelError(f"engine must be one of {', '.join(ENGINES)}, got {self.engine!r}")
+        for name in ("rtol", "atol", "max_dt"):
+            if not getattr(self, name) > 0:
+                raise ModelError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if self.max_steps is not None and not (isinstance(self.max_steps, int) and self.max_steps >= 1):
+            raise ModelError(f"max_steps must be a positive integer or absent, got {self.max_steps!r}")
         if not (isinstance(self.chunk_steps, int) and self.chunk_steps >= 1):
             raise ModelError(f"chunk_steps must be a positive integer, got {self.chunk_steps!r}")
 
     @property
     def n_steps(self) -> int:
         return int(round(self.horizon / self.dt))
+
+    @property
+    def step_limit(self) -> int:
+        """Step attempts allowed to an adaptive trajectory."""
+        return 10 * self.n_steps if self.max_steps is None else self.max_steps

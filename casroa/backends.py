@@ -1,0 +1,144 @@
+"""Where batches of trajectories run: in this process, in a local thread pool, or on a Dask cluster.
+
+A simulator cuts every batch into independent pieces and hands them to a
+:class:`Backend`; every trajectory is computed by the same code whatever runs
+it, so every backend gives bit-identical results.  The thread pool is real
+parallelism for the compiled engine (ctypes releases the GIL during a call).
+For Dask, the simulator is sent to each worker once (it pickles as its C source
+and rebuilds from the kernel cache there).
+"""
+
+from __future__ import annotations
+
+import abc
+import concurrent.futures as cf
+import logging
+from typing import Callable, Iterator, Sequence
+
+from casroa.errors import CasroaError
+
+__all__ = ["BACKENDS", "Backend", "BackendError", "DaskBackend", "InProcess", "ThreadPool", "make_backend"]
+
+log = logging.getLogger(__name__)
+
+BACKENDS = ("inprocess", "pool", "dask")
+
+
+class BackendError(CasroaError, RuntimeError):
+    """A backend could not be started (e.g. dask.distributed missing, scheduler unreachable)."""
+
+
+class Backend(abc.ABC):
+    """Runs ``fn(payload, item)`` for each item; yields ``(index, result)`` as they finish."""
+
+    workers: int = 1
+
+    @abc.abstractmethod
+    def imap(self, fn: Callable, payload, items: Sequence) -> Iterator[tuple[int, object]]:
+        ...
+
+    def close(self) -> None:
+        """Release workers (idempotent)."""
+
+    def describe(self) -> dict:
+        return {"backend": type(self).__name__, "workers": self.workers}
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class InProcess(Backend):
+    """In the calling thread, in order."""
+
+    def imap(self, fn, payload, items):
+        for i, item in enumerate(items):
+            yield i, fn(payload, item)
+
+
+class ThreadPool(Backend):
+    """``workers`` threads of this process."""
+
+    def __init__(self, workers: int):
+        if workers < 1:
+            raise BackendError(f"a thread pool needs at least 1 worker, got {workers}")
+        self.workers = workers
+        self._pool = cf.ThreadPoolExecutor(max_workers=workers, thread_name_prefix="casroa")
+
+    def imap(self, fn, payload, items):
+        futures = {self._pool.submit(fn, payload, item): i for i, item in enumerate(items)}
+        try:
+            for fut in cf.as_completed(futures):
+                yield futures[fut], fut.result()
+        finally:
+            for fut in futures:  # interrupted: do not start the pieces still queued
+                fut.cancel()
+
+    def close(self):
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+class DaskBackend(Backend):
+    """A ``dask.distributed`` cluster: the scheduler at ``address``, or a LocalCluster of
+    ``workers`` single-threaded processes started for the run (and closed with it)."""
+
+    def __init__(self, address: str | None = None, *, workers: int = 2):
+        try:
+            from dask.distributed import Client, LocalCluster
+        except ImportError as exc:  # optional dependency
+            raise BackendError("the dask backend needs dask.distributed: pip install 'casroa[cluster]'") from exc
+        self._cluster = None
+        try:
+            if address is None:
+                self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                             dashboard_address=None, host="127.0.0.1")
+                self._client = Client(self._cluster)
+            else:
+                self._client = Client(address, timeout=30)
+        except (OSError, TimeoutError) as exc:
+            if self._cluster is not None:
+                self._cluster.close()
+            raise BackendError(f"cannot reach the Dask scheduler {address or '(local cluster)'}: {exc}") from exc
+        self.address = address
+        self.workers = max(1, sum(self._client.nthreads().values()))
+        self._scattered: dict[int, object] = {}
+
+    def imap(self, fn, payload, items):
+        from dask.distributed import as_completed
+
+        key = id(payload)
+        if key not in self._scattered:
+            # Each worker unpickles the payload (the simulator) once, not once per piece.
+            self._scattered = {key: self._client.scatter(payload, broadcast=True)}
+        remote = self._scattered[key]
+        futures = self._client.map(fn, [remote] * len(items), list(items), pure=False)
+        index = {f.key: i for i, f in enumerate(futures)}
+        try:
+            for fut in as_completed(futures):
+                yield index[fut.key], fut.result()
+        finally:
+            self._client.cancel(futures)
+
+    def describe(self):
+        return {"backend": "dask", "workers": self.workers, "scheduler": self.address or "LocalCluster"}
+
+    def close(self):
+        if getattr(self, "_client", None) is not None:
+            self._client.close()
+            self._client = None
+        if self._cluster is not None:
+            self._cluster.close()
+            self._cluster = None
+
+
+def make_backend(kind: str = "inprocess", *, jobs: int = 1, scheduler: str | None = None) -> Backend:
+    """``inprocess``, ``pool`` (``jobs`` threads) or ``dask`` (``scheduler`` address or a LocalCluster)."""
+    if kind == "inprocess":
+        return InProcess()
+    if kind == "pool":
+        return ThreadPool(jobs)
+    if kind == "dask":
+        return DaskBackend(scheduler, workers=jobs)
+    raise BackendError(f"backend must be one of {', '.join(BACKENDS)}, got {kind!r}")

@@ -1,0 +1,106 @@
+"""Compiling generated C into a shared library, cached by a hash of source, flags and compiler.
+
+The cache lives in ``$CASROA_KERNEL_CACHE`` or else ``$XDG_CACHE_HOME/casroa/kernels``
+(``~/.cache/casroa/kernels``).  A library is compiled to a temporary name and
+renamed into place, so concurrent builds (Dask workers on one host) never load a
+half-written file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from casroa.errors import CasroaError
+
+__all__ = ["CompileError", "FAST_FLAGS", "STRICT_FLAGS", "Library", "build_library", "find_compiler",
+           "kernel_cache_dir"]
+
+log = logging.getLogger(__name__)
+
+# Fast-math style, minus -ffinite-math-only (the NaN/inf test must survive) and with
+# sin/cos kept apart (gcc would fuse them into a sincos call it cannot vectorise).
+# tests/test_compiled.py shows these do not change any classification against STRICT_FLAGS
+# and CasADi's VM on the reference problems (the median final state moves by ~5e-16, the worst,
+# on trajectories that nearly leave the ROA, by ~2e-6).  gcc caps the preferred vector width at
+# what -march=native has: 512 bits was 1.3x faster than 256 on an AVX-512 core, same on AVX2.
+FAST_FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fopenmp-simd", "-fno-math-errno",
+              "-fno-trapping-math", "-fno-signed-zeros", "-fassociative-math", "-freciprocal-math",
+              "-ffp-contract=fast", "-fno-builtin-sin", "-fno-builtin-cos", "-DCASROA_SIMD_MATH")
+# IEEE evaluation in source order, no fused multiply-add: the reference for FAST_FLAGS.
+STRICT_FLAGS = ("-O2", "-ffp-contract=off", "-fno-fast-math")
+
+
+class CompileError(CasroaError, RuntimeError):
+    """No working C compiler, or the generated source did not compile."""
+
+
+@dataclass(frozen=True)
+class Library:
+    """A compiled shared library and how long getting it took (0 when it was cached)."""
+
+    path: Path
+    compile_seconds: float
+    cached: bool
+
+
+def find_compiler() -> str | None:
+    """``$CC`` if set (empty means none), else ``gcc`` or ``cc`` on the PATH."""
+    cc = os.environ.get("CC")
+    if cc is not None:
+        return shutil.which(cc) if cc else None
+    return shutil.which("gcc") or shutil.which("cc")
+
+
+def kernel_cache_dir() -> Path:
+    env = os.environ.get("CASROA_KERNEL_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "casroa" / "kernels"
+
+
+def _compiler_identity(cc: str) -> str:
+    try:
+        return subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30).stdout
+    except (OSError, subprocess.SubprocessError) as exc:
+        raise CompileError(f"the C compiler '{cc}' does not run: {exc}") from exc
+
+
+def build_library(source: str, name: str, flags: tuple[str, ...] = FAST_FLAGS, *,
+                  cache_dir: Path | None = None, compiler: str | None = None) -> Library:
+    """Compile ``source`` into ``<cache>/<name>-<hash>.so`` unless it is there already."""
+    cc = compiler or find_compiler()
+    if cc is None:
+        raise CompileError("no C compiler found (set CC or install gcc)")
+    cache = Path(cache_dir) if cache_dir is not None else kernel_cache_dir()
+    ident = _compiler_identity(cc)
+    key = hashlib.sha256("\0".join([source, " ".join(flags), ident]).encode()).hexdigest()[:20]
+    path = cache / f"{name}-{key}.so"
+    if path.exists():
+        return Library(path, 0.0, True)
+    cache.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(dir=cache, prefix=".build-") as tmp:
+        src = Path(tmp) / f"{name}.c"
+        src.write_text(source)
+        out = Path(tmp) / f"{name}.so"
+        cmd = [cc, *flags, "-fPIC", "-shared", "-o", str(out), str(src), "-lm"]
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        except (OSError, subprocess.SubprocessError) as exc:
+            raise CompileError(f"compiling {name} failed to run: {exc}") from exc
+        if proc.returncode != 0:
+            raise CompileError(f"compiling {name} failed ({' '.join(cmd[:1] + list(flags))}):\n"
+                               f"{proc.stderr.strip()[-2000:]}")
+        os.replace(out, path)
+    seconds = time.perf_counter() - t0
+    log.info("compiled %s in %.2f s", path.name, seconds)
+    return Library(path, seconds, False)

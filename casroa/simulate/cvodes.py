@@ -1,0 +1,103 @@
+"""Batches through SUNDIALS CVODES (BDF), for stiff closed loops, one trajectory at a time.
+
+The state is checked on the fixed-step grid (every ``dt``), as for RK4, so the
+three methods decide outcomes at the same instants; the solver chooses its own
+internal steps, which are what ``steps`` counts.  CVODES is kept out of threads
+(CasADi reports crashes with it inside threaded maps): a thread-pool backend
+runs these pieces one after another; Dask workers are processes and are fine.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import casadi as ca
+import numpy as np
+
+from casroa.backends import Backend, InProcess, ThreadPool
+from casroa.control.controllers import ClosedLoop
+from casroa.simulate.batch import BatchSimulator
+from casroa.simulate.settings import Outcome, SimulationSettings
+from casroa.simulate.target import TargetSet
+
+__all__ = ["CvodesBatchSimulator"]
+
+log = logging.getLogger(__name__)
+
+
+class CvodesBatchSimulator(BatchSimulator):
+    """Augmented state ``[x; t; solver steps]``; outcome decided on the ``dt`` grid."""
+
+    def __init__(self, closed_loop: ClosedLoop, target: TargetSet, settings: SimulationSettings, *,
+                 backend: Backend | None = None):
+        if isinstance(backend, ThreadPool):
+            log.warning("CVODES is not run in threads: the thread pool is replaced by in-process runs")
+            backend = None
+        self.backend = backend or InProcess()
+        self.settings = settings
+        self.target = target
+        self.nx = closed_loop.nx
+        self._dae = {"x": closed_loop.x, "ode": closed_loop.rhs}
+        self._integrator = None
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_integrator"] = None
+        state["backend"] = None
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self.backend = InProcess()
+
+    @property
+    def steps_index(self) -> int:
+        return self.nx + 1
+
+    def initial(self, X0):
+        Z = np.zeros((X0.shape[0], self.nx + 2))
+        Z[:, :self.nx] = X0
+        return Z
+
+    def _chunk(self) -> ca.Function:
+        if self._integrator is None:
+            s = self.settings
+            grid = s.dt * np.arange(1, s.chunk_steps + 1)
+            self._integrator = ca.integrator("casroa_cvodes", "cvodes", self._dae, 0.0, grid,
+                                             {"reltol": s.rtol, "abstol": s.atol, "max_num_steps": 10**6})
+        return self._integrator
+
+    def _codes(self, X: np.ndarray) -> np.ndarray:
+        inside = np.all(np.abs(X) <= self.settings.divergence_bound, axis=1)  # False for NaN
+        conv = np.zeros(len(X), bool)
+        conv[inside] = self.target.contains(X[inside])
+        return np.where(conv, Outcome.CONVERGED, np.where(inside, Outcome.UNDECIDED, Outcome.DIVERGED))
+
+    def _one(self, x0: np.ndarray) -> tuple[np.ndarray, int, int, float]:
+        s = self.settings
+        F = self._chunk()
+        x, k, steps = x0.copy(), 0, 0
+        code = int(self._codes(x[None, :])[0])
+        while code == Outcome.UNDECIDED and k < s.n_steps:
+            try:
+                X = np.asarray(F(x0=x)["xf"]).T
+                steps += int(F.stats()["nsteps"])
+            except RuntimeError:  # the solver gave up: the state ran away
+                return x, int(Outcome.DIVERGED), steps, k
+            X = X[:s.n_steps - k]
+            codes = self._codes(X)
+            hit = np.flatnonzero(codes != Outcome.UNDECIDED)
+            last = hit[0] if hit.size else len(X) - 1
+            x, k, code = X[last], k + last + 1, int(codes[last])
+        return x, code, steps, k
+
+    def simulate_piece(self, Z):
+        Z = np.array(Z, dtype=float)
+        codes = np.zeros(len(Z), dtype=np.int8)
+        for r in range(len(Z)):
+            x, code, steps, k = self._one(Z[r, :self.nx])
+            Z[r, :self.nx] = x
+            Z[r, self.nx] = k * self.settings.dt
+            Z[r, self.nx + 1] = steps
+            codes[r] = code
+        return Z, codes
