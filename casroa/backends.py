@@ -84,7 +84,7 @@ class DaskBackend(Backend):
     """A ``dask.distributed`` cluster: the scheduler at ``address``, or a LocalCluster of
     ``workers`` single-threaded processes started for the run (and closed with it)."""
 
-    def __init__(self, address: str | None = None, *, workers: int = 2):
+    def __init__(self, address: str | None = None, *, workers: int = 2, timeout: float = 30.0):
         try:
             from dask.distributed import Client, LocalCluster
         except ImportError as exc:  # optional dependency
@@ -96,7 +96,7 @@ class DaskBackend(Backend):
                                              dashboard_address=None, host="127.0.0.1")
                 self._client = Client(self._cluster)
             else:
-                self._client = Client(address, timeout=30)
+                self._client = Client(address, timeout=timeout)
         except (OSError, TimeoutError) as exc:
             if self._cluster is not None:
                 self._cluster.close()

@@ -1,4 +1,5 @@
-"""Command line: ``casroa run PROBLEM``, ``casroa report DIR``, ``casroa list``, ``casroa --version``.
+"""Command line: ``casroa run PROBLEM``, ``casroa codegen PROBLEM --out DIR``, ``casroa report DIR``,
+``casroa list``, ``casroa --version``.
 
 Thin by design: argv -> problem spec -> library calls -> files.
 """
@@ -194,6 +195,18 @@ def _run_estimates(args, spec, problem, names, out, bar, progress, backend) -> i
     return 0
 
 
+def _cmd_codegen(args) -> int:
+    """Write self-contained C of the problem's closed loops (and network) into --out."""
+    from casroa.compiled.export import export_problem
+
+    path = resolve_problem(args.problem)
+    spec = load_problem(path)
+    problem = build_problem(spec, cache_dir=Path(args.cache_dir))
+    for p in export_problem(problem, Path(args.out)):
+        print(f"wrote {p}")
+    return 0
+
+
 def _cmd_report(args) -> int:
     """Rewrite table.md from a results folder's summary.json (no simulation)."""
     import json
@@ -236,6 +249,12 @@ def build_parser() -> argparse.ArgumentParser:
                      help="where trained networks are cached, by a hash of their inputs (default .casroa-cache)")
     run.add_argument("-v", "--verbose", action="store_true", help="log what is being done")
     run.set_defaults(func=_cmd_run)
+    gen = sub.add_parser("codegen", help="write the problem's closed loops as self-contained C (libm only)")
+    gen.add_argument("problem", help="a problem file, or the name of a shipped problem")
+    gen.add_argument("--out", required=True, help="folder for the .c, .h and README.md")
+    gen.add_argument("--cache-dir", default=".casroa-cache", help="where trained networks are cached")
+    gen.add_argument("-v", "--verbose", action="store_true", help="log what is being done")
+    gen.set_defaults(func=_cmd_codegen)
     rep = sub.add_parser("report", help="rewrite a results folder's table.md from its summary.json")
     rep.add_argument("results", help="a folder written by casroa run")
     rep.set_defaults(func=_cmd_report)

@@ -22,3 +22,18 @@ def payload_loop(nominal_lqr):
     plant = model.add(PayloadDragDisturbance(dm=0.1))
     cl = close_loop(plant, LinearStateFeedback(K=lqr.K, u_eq=u_eq, x_des=np.zeros(6)))
     return cl, find_equilibrium(cl, np.zeros(6))
+
+
+@pytest.fixture(scope="session", autouse=True)
+def kernel_cache(tmp_path_factory):
+    """Compiled kernels go to a fresh cache, so the tests also cover cold compiles."""
+    import os
+
+    path = tmp_path_factory.mktemp("kernels")
+    old = os.environ.get("CASROA_KERNEL_CACHE")
+    os.environ["CASROA_KERNEL_CACHE"] = str(path)
+    yield path
+    if old is None:
+        os.environ.pop("CASROA_KERNEL_CACHE", None)
+    else:
+        os.environ["CASROA_KERNEL_CACHE"] = old

@@ -123,3 +123,56 @@ def test_report_rewrites_the_table_from_the_summary(tmp_path, capsys):
     assert (out / "table.md").read_text() == first
     assert cli.main(["report", str(tmp_path / "nothing")]) == 2
     assert "summary.json" in capsys.readouterr().err
+
+
+def test_grid_interrupted_then_resumed(tmp_path, monkeypatch):
+    from casroa import runner
+    from casroa.roa import grid
+
+    real = runner.ESTIMATORS["grid"]
+
+    def small_tiles_then_stop(sim, slice_, settings, *, checkpoint=None, **kw):
+        calls = {"n": 0}
+        real_run = sim.run
+
+        def run(X0, **k):
+            calls["n"] += 1
+            if calls["n"] == 3:
+                raise KeyboardInterrupt
+            return real_run(X0, **k)
+
+        monkeypatch.setattr(sim, "run", run)
+        return grid.estimate_grid(sim, slice_, settings, checkpoint=checkpoint, tile_size=8, **kw)
+
+    monkeypatch.setitem(runner.ESTIMATORS, "grid", (small_tiles_then_stop, real[1]))
+    out = tmp_path / "res"
+    args = ["run", str(DATA / "small_strip.toml"), "--out", str(out), "--estimators", "grid"]
+    assert cli.main(args) == 130
+    ck = out / "checkpoints" / "main-grid.npz"
+    assert ck.is_file()
+    with np.load(ck) as data:
+        assert len(data["codes"]) == 16  # two finished tiles of 8
+    monkeypatch.setitem(runner.ESTIMATORS, "grid", real)
+    assert cli.main(args + ["--resume"]) == 0
+    assert not ck.exists()  # removed once the grid completed
+    resumed = json.loads((out / "summary.json").read_text())["estimates"]["grid"]
+    assert cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(tmp_path / "fresh"),
+                     "--estimators", "grid"]) == 0
+    fresh = json.loads((tmp_path / "fresh" / "summary.json").read_text())["estimates"]["grid"]
+    assert resumed["area"] == fresh["area"] and resumed["counts"] == fresh["counts"]
+
+
+def test_backends_from_the_command_line(tmp_path, capsys):
+    base = ["run", str(DATA / "small_strip.toml"), "--estimators", "rays"]
+    areas = {}
+    for extra in (["--jobs", "1"], ["--jobs", "2", "--backend", "pool"], ["--jobs", "2", "--backend", "dask"],
+                  ["--engine", "casadi"]):
+        out = tmp_path / "-".join(extra)
+        assert cli.main(base + ["--out", str(out)] + extra) == 0
+        summary = json.loads((out / "summary.json").read_text())
+        areas[" ".join(extra)] = summary["estimates"]["rays"]["area"]
+    assert summary["settings"]["simulation"]["engine"] == "casadi"
+    assert len(set(areas.values())) == 1, areas
+    capsys.readouterr()
+    assert cli.main(base + ["--out", str(tmp_path / "x"), "--backend", "pool", "--scheduler", "tcp://h:1"]) == 2
+    assert "--scheduler" in capsys.readouterr().err

@@ -1,0 +1,128 @@
+"""Every backend gives the same results, including a real Dask LocalCluster on loopback;
+the grid checkpoint resumes an interrupted run to the same result."""
+
+import pickle
+
+import numpy as np
+import pytest
+
+from casroa.backends import BackendError, DaskBackend, InProcess, ThreadPool, make_backend
+from casroa.compiled.simulator import CompiledBatchSimulator
+from casroa.engines import make_simulator
+from casroa.roa import GridSettings, RaySettings, estimate_grid, estimate_rays
+from casroa.roa.checkpoint import PointCheckpoint
+from casroa.roa.slice import Slice2D
+from casroa.simulate import CasadiBatchSimulator, SimulationSettings, local_target
+
+SETTINGS = SimulationSettings(dt=0.01, horizon=300.0)
+RAYS = RaySettings(n_rays=24, tolerance=1.0, max_radius=400.0, n_scan=8)
+
+
+@pytest.fixture(scope="module")
+def case(payload_loop):
+    cl, eq = payload_loop
+    target = local_target(cl, eq)
+    slice_ = Slice2D.through(["x", "y"], cl.state_names, eq.x_star)
+    X0 = slice_.lift(eq.x_star[[0, 2]] + np.random.default_rng(4).uniform(-350, 350, (200, 2)))
+    return cl, target, slice_, X0
+
+
+def _run_all(sim_factory, case):
+    cl, target, slice_, X0 = case
+    outs = {}
+    backends = {"inprocess": InProcess(), "pool": ThreadPool(2)}
+    try:
+        backends["dask"] = DaskBackend(workers=2)
+    except BackendError as exc:  # pragma: no cover - dask is a test dependency
+        pytest.fail(str(exc))
+    try:
+        for name, b in backends.items():
+            sim = sim_factory(b)
+            outs[name] = (sim.run(X0), estimate_rays(sim, slice_, RAYS))
+    finally:
+        for b in backends.values():
+            b.close()
+    return outs
+
+
+def test_compiled_results_identical_on_every_backend(case):
+    cl, target, slice_, X0 = case
+    outs = _run_all(lambda b: make_simulator(cl, target, SETTINGS, backend=b), case)
+    ref_batch, ref_rays = outs["inprocess"]
+    assert len(set(ref_batch.outcome.tolist())) >= 2
+    for name, (batch, rays) in outs.items():
+        assert np.array_equal(batch.outcome, ref_batch.outcome), name
+        assert np.array_equal(batch.steps, ref_batch.steps), name
+        np.testing.assert_allclose(batch.final, ref_batch.final, rtol=1e-9, atol=0, err_msg=name)
+        assert np.array_equal(rays.points, ref_rays.points) and rays.area == ref_rays.area, name
+
+
+def test_casadi_engine_pickles_and_matches_on_a_pool(case):
+    cl, target, slice_, X0 = case
+    sim = CasadiBatchSimulator(cl, target, SETTINGS)
+    clone = pickle.loads(pickle.dumps(sim))
+    a = sim.run(X0[:20])
+    with ThreadPool(2) as pool:
+        clone.backend = pool
+        b = clone.run(X0[:20])
+    assert np.array_equal(a.outcome, b.outcome) and np.array_equal(a.final, b.final)
+
+
+def test_compiled_simulator_pickles_as_source(case):
+    cl, target, slice_, X0 = case
+    sim = CompiledBatchSimulator(cl, target, SETTINGS)
+    blob = pickle.dumps(sim)
+    assert b"casroa_run" in blob and len(blob) < 1_000_000  # the C source, not the library
+    clone = pickle.loads(blob)
+    assert np.array_equal(clone.run(X0[:10]).final, sim.run(X0[:10]).final)
+
+
+def test_unknown_backend_and_unreachable_scheduler_are_clear_errors():
+    with pytest.raises(BackendError, match="inprocess, pool, dask"):
+        make_backend("mpi")
+    with pytest.raises(BackendError, match="tcp://127.0.0.1:9"):
+        DaskBackend("tcp://127.0.0.1:9", timeout=2)
+
+
+class _StopAfter:
+    """A progress hook that interrupts the run after ``n`` trajectories, like Ctrl-C."""
+
+    def __init__(self, n):
+        self.n, self.done = n, 0
+
+    def plan(self, total, label):
+        pass
+
+    def advance(self, k):
+        self.done += k
+        if self.done >= self.n:
+            raise KeyboardInterrupt
+
+
+def test_grid_resumes_from_its_checkpoint(tmp_path, strip_case):
+    sim, slice_ = strip_case
+    settings = GridSettings(half_width=2.0, initial_cells=4, max_depth=3, clip_radius=2.0)
+    full = estimate_grid(sim, slice_, settings)
+    ck = PointCheckpoint(tmp_path / "grid.npz", "fingerprint-1")
+    with pytest.raises(KeyboardInterrupt):
+        estimate_grid(sim, slice_, settings, checkpoint=ck, tile_size=16, progress=_StopAfter(40))
+    saved = ck.load()
+    assert 0 < len(saved) < full.points.shape[0]
+    counter = _StopAfter(10**9)
+    resumed = estimate_grid(sim, slice_, settings, checkpoint=ck, tile_size=16, progress=counter)
+    assert counter.done == full.points.shape[0] - sum(1 for c in saved.values() if c >= 0)
+    assert resumed.area == full.area and np.array_equal(resumed.cells, full.cells)
+    assert np.array_equal(resumed.points, full.points) and np.array_equal(resumed.outcomes, full.outcomes)
+    # A checkpoint written for other settings is ignored, not mixed in.
+    assert PointCheckpoint(tmp_path / "grid.npz", "fingerprint-2").load() == {}
+
+
+@pytest.fixture(scope="module")
+def strip_case():
+    from casroa.control import NoInput, close_loop, find_equilibrium
+    from casroa.systems import cubic_strip
+
+    cl = close_loop(cubic_strip(), NoInput())
+    eq = find_equilibrium(cl, [0, 0])
+    sim = make_simulator(cl, local_target(cl, eq), SimulationSettings(dt=0.01, horizon=20.0))
+    return sim, Slice2D.through(["x", "y"], cl.state_names, eq.x_star)

@@ -1,0 +1,159 @@
+"""The compiled engine against CasADi's VM, the emitter, the compiler cache and the fallback."""
+
+import dataclasses
+import logging
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from casroa.compiled.build import FAST_FLAGS, STRICT_FLAGS, CompileError, build_library
+from casroa.compiled.emit import UnsupportedExpression, emit_statements
+from casroa.compiled.simulator import CompiledBatchSimulator
+from casroa.engines import make_simulator
+from casroa.roa import RaySettings, estimate_rays
+from casroa.roa.slice import Slice2D
+from casroa.simulate import CasadiBatchSimulator, Outcome, SimulationSettings, local_target
+from casroa.simulate.cvodes import CvodesBatchSimulator
+
+SHORT = SimulationSettings(dt=0.01, horizon=300.0)
+
+
+@pytest.fixture(scope="module")
+def payload(payload_loop):
+    cl, eq = payload_loop
+    target = local_target(cl, eq)
+    rng = np.random.default_rng(1)
+    X0 = np.tile(eq.x_star, (64, 1))
+    X0[:, 0] += rng.uniform(-300, 300, 64)
+    X0[:, 2] += rng.uniform(-300, 300, 64)
+    return cl, eq, target, X0
+
+
+def test_emitted_numpy_matches_casadi_for_every_translated_operation():
+    x = ca.SX.sym("x", 3)
+    e = ca.vertcat(
+        ca.sin(x[0]) * ca.cos(x[1]) + ca.tanh(x[2]) - ca.exp(-x[0] ** 2) + ca.log(1 + x[1] ** 2),
+        ca.sqrt(1 + x[0] ** 2) / (2 + ca.fabs(x[1])) + x[2] ** 3 - x[0] ** 7 + ca.atan2(x[0], x[1]),
+        ca.if_else(x[0] > x[1], x[2], -x[2]) + ca.fmin(x[0], x[1]) * ca.fmax(x[1], x[2]) + ca.sign(x[2]),
+        ca.power(ca.fabs(x[0]) + 1, 1.5) + ca.atan(x[1]) + ca.sinh(x[2] / 3) + ca.erf(x[0]) + ca.floor(x[1]),
+        0 * x[0],  # a structural zero must still be written
+    )
+    f = ca.Function("f", [x], [e])
+    lines, work = emit_statements(f, [[f"X[{i}]" for i in range(3)]], [[f"out[{i}]" for i in range(5)]],
+                                  language="numpy")
+    X = np.random.default_rng(0).normal(size=(3, 200)) * 2
+    out = [None] * 5
+    import scipy.special  # noqa: F401  (the emitted erf uses it)
+    exec("\n".join(lines), {"np": np, "scipy": scipy, "X": X, "out": out})
+    ref = np.asarray(f.map(200)(X))
+    np.testing.assert_allclose(np.vstack([np.broadcast_to(o, (200,)) for o in out]), ref, rtol=1e-13, atol=1e-13)
+
+
+def test_unsupported_operation_is_named():
+    x = ca.SX.sym("x", 2)
+    f = ca.Function("g", [x], [ca.remainder(x[0], x[1])])
+    with pytest.raises(UnsupportedExpression, match="remainder"):
+        emit_statements(f, [["a", "b"]], [["o"]])
+
+
+def test_strict_compiled_reproduces_casadi_bit_for_bit(payload):
+    cl, eq, target, X0 = payload
+    ref = CasadiBatchSimulator(cl, target, SHORT).run(X0)
+    got = CompiledBatchSimulator(cl, target, SHORT, flags=STRICT_FLAGS).run(X0)
+    assert np.array_equal(got.outcome, ref.outcome)
+    assert np.array_equal(got.steps, ref.steps)
+    assert np.array_equal(got.final, ref.final)
+    assert len(set(ref.outcome.tolist())) == 3  # the batch has all three outcomes
+
+
+def test_fast_math_keeps_the_classification_of_a_whole_ray_estimate(payload):
+    """The claim behind FAST_FLAGS: the bisection takes the same path, point for point."""
+    cl, eq, target, _ = payload
+    slice_ = Slice2D.through(["x", "y"], cl.state_names, eq.x_star)
+    settings = SimulationSettings(horizon=300.0)
+    rays = RaySettings(n_rays=48, tolerance=0.5, max_radius=400.0)
+    strict = estimate_rays(CompiledBatchSimulator(cl, target, settings, flags=STRICT_FLAGS), slice_, rays)
+    fast = estimate_rays(CompiledBatchSimulator(cl, target, settings, flags=FAST_FLAGS), slice_, rays)
+    assert np.array_equal(fast.points, strict.points)
+    assert np.array_equal(fast.outcomes, strict.outcomes)
+    assert fast.area == strict.area
+
+
+def test_non_finite_and_out_of_bound_states_diverge_at_once(payload):
+    cl, eq, target, _ = payload
+    sim = CompiledBatchSimulator(cl, target, SHORT)
+    X0 = np.tile(eq.x_star, (4, 1))
+    X0[0, 0], X0[1, 2], X0[2, 4], X0[3, 1] = np.nan, np.inf, -np.inf, 2e4
+    res = sim.run(X0)
+    assert res.outcome.tolist() == [Outcome.DIVERGED] * 4
+    assert res.steps.tolist() == [0] * 4
+
+
+def test_batch_sizes_and_lane_refill_do_not_change_results(payload):
+    """One trajectory alone, a batch shorter than a block, and a long batch agree exactly."""
+    cl, eq, target, X0 = payload
+    sim = CompiledBatchSimulator(cl, target, SHORT)
+    whole = sim.run(X0)
+    for rows in ([5], list(range(7)), list(range(58, 64))):
+        part = sim.run(X0[rows])
+        assert np.array_equal(part.final, whole.final[rows])
+        assert np.array_equal(part.steps, whole.steps[rows])
+
+
+def test_kernel_cache_hits_and_separates_flags(tmp_path):
+    src = "double casroa_probe(double x) { return 2 * x; }\n"
+    a = build_library(src, "probe", STRICT_FLAGS, cache_dir=tmp_path)
+    b = build_library(src, "probe", STRICT_FLAGS, cache_dir=tmp_path)
+    c = build_library(src, "probe", FAST_FLAGS, cache_dir=tmp_path)
+    assert not a.cached and a.compile_seconds > 0
+    assert b.cached and b.path == a.path and b.compile_seconds == 0
+    assert c.path != a.path
+    with pytest.raises(CompileError, match="failed"):
+        build_library("this is not C", "broken", cache_dir=tmp_path)
+
+
+def test_no_compiler_falls_back_to_casadi_with_a_warning(payload, monkeypatch, caplog):
+    cl, eq, target, X0 = payload
+    monkeypatch.setenv("CC", "")
+    with caplog.at_level(logging.WARNING, logger="casroa.engines"):
+        sim = make_simulator(cl, target, SHORT)
+    assert isinstance(sim, CasadiBatchSimulator)
+    assert "no C compiler" in caplog.text
+    with pytest.raises(CompileError):
+        make_simulator(cl, target, dataclasses.replace(SHORT, engine="compiled"))
+    monkeypatch.delenv("CC")
+    assert isinstance(make_simulator(cl, target, SHORT), CompiledBatchSimulator)
+
+
+@pytest.mark.parametrize("engine", ["compiled", "casadi"])
+def test_dopri5_keeps_the_converged_set_with_fewer_steps(payload, engine):
+    cl, eq, target, X0 = payload
+    rk4 = make_simulator(cl, target, SHORT).run(X0)
+    s = dataclasses.replace(SHORT, method="dopri5", engine=engine, rtol=1e-8, atol=1e-8)
+    dp = make_simulator(cl, target, s).run(X0)
+    assert np.array_equal(dp.converged, rk4.converged)
+    conv = rk4.converged
+    assert dp.steps[conv].mean() < 0.5 * rk4.steps[conv].mean()
+    # Converged trajectories end inside the target at a time when RK4 is there too (to ~1 s).
+    t_dp = make_simulator(cl, target, s).run(X0[conv])
+    assert np.all(target.contains(t_dp.final))
+
+
+def test_dopri5_engines_agree(payload):
+    cl, eq, target, X0 = payload
+    s = dataclasses.replace(SHORT, method="dopri5", rtol=1e-7, atol=1e-7)
+    a = CompiledBatchSimulator(cl, target, s, flags=STRICT_FLAGS).run(X0[:24])
+    b = CasadiBatchSimulator(cl, target, s).run(X0[:24])
+    assert np.array_equal(a.outcome, b.outcome) and np.array_equal(a.steps, b.steps)
+    np.testing.assert_array_equal(a.final, b.final)
+
+
+def test_cvodes_batches_classify_like_rk4_on_the_converged_set(payload):
+    cl, eq, target, X0 = payload
+    rk4 = make_simulator(cl, target, SHORT).run(X0[:12])
+    cv = CvodesBatchSimulator(cl, target, dataclasses.replace(SHORT, method="cvodes", rtol=1e-8, atol=1e-8))
+    res = cv.run(X0[:12])
+    assert np.array_equal(res.converged, rk4.converged)
+    assert np.all(res.steps[res.converged] > 0)
+    assert np.all(res.steps[res.converged] < rk4.steps[res.converged])
