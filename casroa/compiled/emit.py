@@ -17,7 +17,15 @@ import casadi as ca
 
 from casroa.errors import CasroaError
 
-__all__ = ["UnsupportedExpression", "emit_statements", "math_functions"]
+__all__ = ["C_HELPERS", "UnsupportedExpression", "emit_statements", "math_functions"]
+
+# fmin/fmax as selects (C99 semantics: a NaN argument loses).  gcc calls libm's fmin/fmax
+# one lane at a time unless -ffinite-math-only, and that call also kept the other libm
+# calls of a vectorised loop (pow) from being vectorised: dopri5 ran 15x slower per step.
+C_HELPERS = """\
+static inline double casroa_fmin(double a, double b) { return (a < b || b != b) ? a : b; }
+static inline double casroa_fmax(double a, double b) { return (a > b || b != b) ? a : b; }
+"""
 
 _OP_NAMES = {getattr(ca, n): n[3:].lower() for n in dir(ca) if n.startswith("OP_")}
 
@@ -34,8 +42,8 @@ _BINARY = {
     ca.OP_DIV: ("{0} / {1}", "{0} / {1}"),
     ca.OP_POW: ("pow({0}, {1})", "np.power({0}, {1})"),
     ca.OP_ATAN2: ("atan2({0}, {1})", "np.arctan2({0}, {1})"),
-    ca.OP_FMIN: ("fmin({0}, {1})", "np.fmin({0}, {1})"),
-    ca.OP_FMAX: ("fmax({0}, {1})", "np.fmax({0}, {1})"),
+    ca.OP_FMIN: ("casroa_fmin({0}, {1})", "np.fmin({0}, {1})"),
+    ca.OP_FMAX: ("casroa_fmax({0}, {1})", "np.fmax({0}, {1})"),
     ca.OP_FMOD: ("fmod({0}, {1})", "np.fmod({0}, {1})"),
     ca.OP_HYPOT: ("hypot({0}, {1})", "np.hypot({0}, {1})"),
     ca.OP_COPYSIGN: ("copysign({0}, {1})", "np.copysign({0}, {1})"),

@@ -11,7 +11,7 @@ not ``n`` times the longest, and the early exit is decided inside the loop.
 
 from __future__ import annotations
 
-from casroa.compiled.emit import emit_statements, math_functions
+from casroa.compiled.emit import C_HELPERS, emit_statements, math_functions
 from casroa.simulate.steppers import Stepper
 
 __all__ = ["kernel_source", "LANES", "REFILL"]
@@ -61,6 +61,7 @@ def kernel_source(stepper: Stepper) -> str:
 #include <string.h>
 
 {_simd_declarations(libm)}
+{C_HELPERS}
 #define NZ {nz}
 #define LANES {LANES}
 #define REFILL {REFILL}
