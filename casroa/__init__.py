@@ -16,6 +16,9 @@ from casroa.roa import (  # noqa: E402
     GridSettings, RaySettings, SamplingSettings, Slice2D, estimate_grid, estimate_rays, estimate_sampling,
 )
 from casroa.simulate import CasadiBatchSimulator, Outcome, SimulationSettings, local_target  # noqa: E402
+from casroa.backends import DaskBackend, InProcess, ThreadPool, make_backend  # noqa: E402
+from casroa.compiled import CompiledBatchSimulator, export_problem  # noqa: E402
+from casroa.engines import make_simulator  # noqa: E402
 from casroa.systems import (  # noqa: E402
     AdditiveTerm, ControlSystem, PayloadDragDisturbance, cubic_strip, planar_quadrotor, van_der_pol_reversed,
 )
@@ -23,6 +26,8 @@ from casroa.systems import (  # noqa: E402
 __all__ = [
     "BUILTIN_RECIPES", "DesignModels", "LearnedDisturbance", "MLP", "SosSettings", "build_problem", "certify_roa",
     "design_controller", "load_problem", "mlp_expression", "mlp_from_torch", "train_mlp",
+    "CompiledBatchSimulator", "DaskBackend", "InProcess", "ThreadPool", "export_problem", "make_backend",
+    "make_simulator",
     "AdditiveTerm", "CasadiBatchSimulator", "CasroaError", "ClosedLoop", "ControlSystem", "GridSettings",
     "LinearStateFeedback", "ModelError", "Outcome", "PayloadDragDisturbance", "ProblemFileError", "RaySettings",
     "SamplingSettings", "SimulationSettings", "Slice2D", "SolverError", "__version__", "close_loop", "cubic_strip",

@@ -110,9 +110,10 @@ def test_grid_resumes_from_its_checkpoint(tmp_path, strip_case):
     assert 0 < len(saved) < full.points.shape[0]
     counter = _StopAfter(10**9)
     resumed = estimate_grid(sim, slice_, settings, checkpoint=ck, tile_size=16, progress=counter)
-    assert counter.done == full.points.shape[0] - sum(1 for c in saved.values() if c >= 0)
+    assert counter.done == full.points.shape[0] - sum(1 for code, _ in saved.values() if code >= 0)
     assert resumed.area == full.area and np.array_equal(resumed.cells, full.cells)
     assert np.array_equal(resumed.points, full.points) and np.array_equal(resumed.outcomes, full.outcomes)
+    assert np.array_equal(resumed.steps, full.steps) and full.steps.max() > 0
     # A checkpoint written for other settings is ignored, not mixed in.
     assert PointCheckpoint(tmp_path / "grid.npz", "fingerprint-2").load() == {}
 

@@ -28,6 +28,8 @@ def test_run_small_problem_writes_results(tmp_path, capsys):
     assert est["grid"]["area_lower"] <= 7.653 <= est["grid"]["area_upper"]
     for e in est.values():
         assert e["wall_time_s"] > 0 and sum(e["counts"].values()) == e["n_simulated"]
+        assert 0 < e["steps_per_trajectory"]["mean"] <= e["steps_per_trajectory"]["max"] <= 2000  # 20 s / 0.01
+    assert "integrator steps per trajectory (rk4, auto engine)" in (out / "table.md").read_text()
     assert (out / "table.md").read_text().startswith("# small_strip")
     assert (out / "roa.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not list(out.glob("*.tmp"))

@@ -148,6 +148,11 @@ def markdown_table(summary: Mapping) -> str:
             notes.append(f"- sampling: area is the mean over seeds of the convex hull of converged points "
                          f"({e['settings']['n_initial']} + {e['settings']['n_boundary']} per seed, box "
                          f"{e['settings']['box']}).")
+    steps = {n: e["steps_per_trajectory"] for n, e in summary["estimates"].items() if "steps_per_trajectory" in e}
+    if steps:
+        sim = summary["settings"]["simulation"]
+        notes.append(f"- integrator steps per trajectory ({sim['method']}, {sim.get('engine', 'casadi')} engine): "
+                     + "; ".join(f"{n} mean {v['mean']:.0f}, max {v['max']}" for n, v in steps.items()) + ".")
     text = "\n".join(lines + [""] + notes) + "\n"
     if "controllers" in summary:
         text += "\n" + comparison_table(summary)

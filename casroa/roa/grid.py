@@ -20,7 +20,7 @@ from casroa.roa.checkpoint import PointCheckpoint
 from casroa.roa.progress import ProgressHook, advance_fn
 from casroa.roa.slice import Slice2D
 from casroa.simulate.batch import BatchSimulator
-from casroa.simulate.settings import Outcome, count_outcomes
+from casroa.simulate.settings import Outcome, count_outcomes, step_summary
 
 __all__ = ["GridSettings", "GridResult", "estimate_grid", "CLIPPED"]
 
@@ -65,6 +65,7 @@ class GridResult:
     cells: np.ndarray
     points: np.ndarray
     outcomes: np.ndarray
+    steps: np.ndarray
     area: float
     area_lower: float
     area_upper: float
@@ -85,6 +86,7 @@ class GridResult:
             "counts": self.counts,
             "n_simulated": int(self.points.shape[0]),
             "n_boundary_cells": int(mixed.sum()),
+            "steps_per_trajectory": step_summary(self.steps),
             "finest_cell": self.settings.finest_cell,
             "wall_time_s": self.wall_time,
             "settings": asdict(self.settings),
@@ -109,7 +111,8 @@ def estimate_grid(simulator: BatchSimulator, slice_: Slice2D, settings: GridSett
     if progress is not None:
         progress.plan(None, "grid")
     adv = advance_fn(progress)
-    known: dict[tuple[int, int], int] = {} if checkpoint is None else checkpoint.load()
+    # lattice point -> (outcome code, steps taken)
+    known: dict[tuple[int, int], tuple[int, int]] = {} if checkpoint is None else checkpoint.load()
     visited: list[tuple[int, int]] = []  # in the order a fresh run would simulate them
 
     def classify(corners: set[tuple[int, int]]) -> None:
@@ -120,11 +123,13 @@ def estimate_grid(simulator: BatchSimulator, slice_: Slice2D, settings: GridSett
             tile = new[a:a + tile_size]
             P = origin + tile * h
             code = np.full(len(tile), CLIPPED, dtype=np.int8)
+            steps = np.zeros(len(tile), dtype=np.int64)
             inside = np.ones(len(tile), bool) if s.clip_radius is None else \
                 np.linalg.norm(P - slice_.centre2, axis=1) <= s.clip_radius
             if inside.any():
-                code[inside] = simulator.run(slice_.lift(P[inside]), progress=adv).outcome
-            known.update(zip(map(tuple, tile.tolist()), code.tolist()))
+                res = simulator.run(slice_.lift(P[inside]), progress=adv)
+                code[inside], steps[inside] = res.outcome, res.steps
+            known.update(zip(map(tuple, tile.tolist()), zip(code.tolist(), steps.tolist())))
             if checkpoint is not None:
                 checkpoint.save(known)
 
@@ -136,7 +141,7 @@ def estimate_grid(simulator: BatchSimulator, slice_: Slice2D, settings: GridSett
         classify(corners)
         split = []
         for i, j, sz in cells:
-            n_conv = sum(known[(i + di, j + dj)] == Outcome.CONVERGED for di in (0, sz) for dj in (0, sz))
+            n_conv = sum(known[(i + di, j + dj)][0] == Outcome.CONVERGED for di in (0, sz) for dj in (0, sz))
             if 0 < n_conv < 4 and sz > 1:
                 half = sz // 2
                 split += [(i + di, j + dj, half) for di in (0, half) for dj in (0, half)]
@@ -150,7 +155,9 @@ def estimate_grid(simulator: BatchSimulator, slice_: Slice2D, settings: GridSett
     upper = float(area_cell[L[:, 3] > 0].sum())
     estimate = float((area_cell * np.where(L[:, 3] == 4, 1.0, np.where(L[:, 3] > 0, frac, 0.0))).sum())
     cells_xy = np.column_stack([origin + L[:, :2] * h, L[:, 2] * h, L[:, 3]])
-    lattice = np.array([c for c in visited if known[c] != CLIPPED], dtype=np.int64).reshape(-1, 2)
+    simulated = [c for c in visited if known[c][0] != CLIPPED]
+    lattice = np.array(simulated, dtype=np.int64).reshape(-1, 2)
     return GridResult(settings=s, slice=slice_, cells=cells_xy, points=origin + lattice * h,
-                      outcomes=np.array([known[c] for c in map(tuple, lattice.tolist())], dtype=np.int8),
+                      outcomes=np.array([known[c][0] for c in simulated], dtype=np.int8),
+                      steps=np.array([known[c][1] for c in simulated], dtype=np.int64),
                       area=estimate, area_lower=lower, area_upper=upper, wall_time=time.perf_counter() - t0)

@@ -12,7 +12,7 @@ from casroa.roa.geometry import polygon_area
 from casroa.roa.progress import ProgressHook, advance_fn
 from casroa.roa.slice import Slice2D
 from casroa.simulate.batch import BatchSimulator
-from casroa.simulate.settings import Outcome, count_outcomes
+from casroa.simulate.settings import Outcome, count_outcomes, step_summary
 
 __all__ = ["RaySettings", "RaysResult", "estimate_rays"]
 
@@ -64,6 +64,7 @@ class RaysResult:
     area_upper: float
     points: np.ndarray
     outcomes: np.ndarray
+    steps: np.ndarray
     wall_time: float
 
     name = "rays"
@@ -79,6 +80,7 @@ class RaysResult:
             "area_upper": self.area_upper,
             "counts": self.counts,
             "n_simulated": int(self.points.shape[0]),
+            "steps_per_trajectory": step_summary(self.steps),
             "fraction_reached_max_radius": float(self.reached_max.mean()),
             "rays_with_multiple_crossings": int(self.multiple_crossings.sum()),
             "wall_time_s": self.wall_time,
@@ -98,13 +100,14 @@ def estimate_rays(simulator: BatchSimulator, slice_: Slice2D, settings: RaySetti
     if progress is not None:
         progress.plan(s.n_rays * (s.n_scan + n_bisect), "rays")
     adv = advance_fn(progress)
-    pts, outs = [], []
+    pts, outs, steps = [], [], []
 
     def simulate(radii, rays):
         P = c2 + radii[:, None] * dirs[rays]
         res = simulator.run(slice_.lift(P), progress=adv)
         pts.append(P)
         outs.append(res.outcome)
+        steps.append(res.steps)
         return res.outcome == Outcome.CONVERGED
 
     scan_r = s.max_radius * np.arange(1, s.n_scan + 1) / s.n_scan
@@ -135,5 +138,5 @@ def estimate_rays(simulator: BatchSimulator, slice_: Slice2D, settings: RaySetti
         area=polygon_area(boundary),
         area_lower=polygon_area(c2 + lo[:, None] * dirs),
         area_upper=polygon_area(c2 + hi[:, None] * dirs),
-        points=np.vstack(pts), outcomes=np.concatenate(outs), wall_time=time.perf_counter() - t0,
+        points=np.vstack(pts), outcomes=np.concatenate(outs), steps=np.concatenate(steps), wall_time=time.perf_counter() - t0,
     )

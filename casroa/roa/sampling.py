@@ -12,7 +12,7 @@ from casroa.roa.geometry import convex_hull, validated_box
 from casroa.roa.progress import ProgressHook, advance_fn
 from casroa.roa.slice import Slice2D
 from casroa.simulate.batch import BatchSimulator
-from casroa.simulate.settings import Outcome, count_outcomes
+from casroa.simulate.settings import Outcome, count_outcomes, step_summary
 
 __all__ = ["SamplingSettings", "SamplingResult", "SamplingDraw", "estimate_sampling"]
 
@@ -54,6 +54,7 @@ class SamplingDraw:
     seed: int
     points: np.ndarray
     outcomes: np.ndarray
+    steps: np.ndarray
     hull: np.ndarray
     area: float
 
@@ -104,6 +105,7 @@ class SamplingResult:
             "areas_by_seed": {str(d.seed): d.area for d in self.draws},
             "counts": self.counts,
             "n_simulated": int(sum(d.points.shape[0] for d in self.draws)),
+            "steps_per_trajectory": step_summary(np.concatenate([d.steps for d in self.draws])),
             "wall_time_s": self.wall_time,
             "settings": asdict(self.settings),
         }
@@ -137,19 +139,24 @@ def estimate_sampling(simulator: BatchSimulator, slice_: Slice2D, settings: Samp
     lo, hi = np.array(s.box).T
     rngs = [np.random.default_rng(seed) for seed in s.seeds]
     first = [rng.uniform(lo, hi, size=(s.n_initial, 2)) for rng in rngs]
-    out1 = simulator.run(slice_.lift(np.vstack(first)), progress=adv).outcome.reshape(len(s.seeds), s.n_initial)
+    shape1 = (len(s.seeds), s.n_initial)
+    r1 = simulator.run(slice_.lift(np.vstack(first)), progress=adv)
+    out1, steps1 = r1.outcome.reshape(shape1), r1.steps.reshape(shape1)
     second = []
     for P, o, rng in zip(first, out1, rngs):
         hull, _ = convex_hull(P[o == Outcome.CONVERGED])
         second.append(_near_hull(hull, slice_.centre2, s.n_boundary, s.boundary_spread, s.box, rng))
+    shape2 = (len(s.seeds), s.n_boundary)
     if s.n_boundary:
-        out2 = simulator.run(slice_.lift(np.vstack(second)), progress=adv).outcome.reshape(len(s.seeds), s.n_boundary)
+        r2 = simulator.run(slice_.lift(np.vstack(second)), progress=adv)
+        out2, steps2 = r2.outcome.reshape(shape2), r2.steps.reshape(shape2)
     else:
-        out2 = np.zeros((len(s.seeds), 0), dtype=np.int8)
+        out2, steps2 = np.zeros(shape2, dtype=np.int8), np.zeros(shape2, dtype=np.int64)
     draws = []
-    for seed, P1, o1, P2, o2 in zip(s.seeds, first, out1, second, out2):
+    for seed, P1, o1, k1, P2, o2, k2 in zip(s.seeds, first, out1, steps1, second, out2, steps2):
         P = np.vstack([P1, P2])
         o = np.concatenate([o1, o2])
         hull, area = convex_hull(P[o == Outcome.CONVERGED])
-        draws.append(SamplingDraw(seed=seed, points=P, outcomes=o, hull=hull, area=area))
+        draws.append(SamplingDraw(seed=seed, points=P, outcomes=o, steps=np.concatenate([k1, k2]), hull=hull,
+                                  area=area))
     return SamplingResult(settings=s, slice=slice_, draws=tuple(draws), wall_time=time.perf_counter() - t0)

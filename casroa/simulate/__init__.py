@@ -3,6 +3,7 @@
 from casroa.simulate.batch import BatchResult as BatchResult
 from casroa.simulate.batch import BatchSimulator as BatchSimulator
 from casroa.simulate.batch import CasadiBatchSimulator as CasadiBatchSimulator
+from casroa.simulate.cvodes import CvodesBatchSimulator as CvodesBatchSimulator
 from casroa.simulate.settings import Outcome as Outcome
 from casroa.simulate.settings import SimulationSettings as SimulationSettings
 from casroa.simulate.target import TargetSet as TargetSet
@@ -11,5 +12,5 @@ from casroa.simulate.trajectory import classify_trajectory as classify_trajector
 from casroa.simulate.trajectory import simulate_cvodes as simulate_cvodes
 from casroa.simulate.trajectory import simulate_trajectory as simulate_trajectory
 
-__all__ = ["BatchResult", "BatchSimulator", "CasadiBatchSimulator", "Outcome", "SimulationSettings",
+__all__ = ["BatchResult", "BatchSimulator", "CasadiBatchSimulator", "CvodesBatchSimulator", "Outcome", "SimulationSettings",
            "TargetSet", "classify_trajectory", "local_target", "simulate_cvodes", "simulate_trajectory"]

@@ -10,7 +10,7 @@ import numpy as np
 
 from casroa.errors import ModelError
 
-__all__ = ["ENGINES", "METHODS", "Outcome", "SimulationSettings", "count_outcomes"]
+__all__ = ["ENGINES", "METHODS", "Outcome", "SimulationSettings", "count_outcomes", "step_summary"]
 
 METHODS = ("rk4", "dopri5", "cvodes")
 ENGINES = ("auto", "compiled", "casadi")
@@ -22,6 +22,14 @@ class Outcome(enum.IntEnum):
     UNDECIDED = 0  # still outside the target and inside the bound at the horizon
     CONVERGED = 1  # entered the known-inside neighbourhood of x*
     DIVERGED = 2  # left the bound or became non-finite
+
+
+def step_summary(steps) -> dict[str, float]:
+    """Mean and largest number of integrator steps per trajectory (for summaries)."""
+    steps = np.asarray(steps)
+    if steps.size == 0:
+        return {"mean": 0.0, "max": 0}
+    return {"mean": float(steps.mean()), "max": int(steps.max())}
 
 
 def count_outcomes(codes) -> dict[str, int]:
