@@ -9,6 +9,9 @@ states in the paper's +-250 m box, 1000 steps (10 s, no trajectory finishes):
 * numpy vectorised RK4 over all N (the right-hand side emitted as numpy from
   the same CasADi expression),
 * CasADi's VM, the stepper mapped over the batch (1 thread),
+* CasADi's own C code generator for the same stepper, compiled with casroa's
+  flags and called one trajectory at a time from a C loop (the alternative to
+  emitting the expression graph as vectorisable statements, which casroa does),
 * casroa's compiled kernel on 1 and 2 cores.
 
 Then the payload problem's 256-ray, 0.5 m ``rays`` estimate end to end: compiled
@@ -44,6 +47,7 @@ from casroa.report.atomic import write_text_atomic
 from casroa.roa.rays import estimate_rays
 from casroa.simulate import CasadiBatchSimulator
 from casroa.simulate.cvodes import CvodesBatchSimulator
+from casroa.simulate.steppers import build_stepper
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -71,7 +75,44 @@ def numpy_rk4(rhs, X, dt, steps):
     return X
 
 
+def casadi_codegen_runner(stepper):
+    """CasADi-generated C of the stepper, called per trajectory in a C loop, via ctypes."""
+    import casadi as ca
+    import ctypes
+
+    from casroa.compiled.build import build_library
+
+    f = stepper.step
+    cg = ca.CodeGenerator("casroa_cg_step.c", {"with_header": False})
+    cg.add(f)
+    driver = f"""
+void casroa_cg_run(long n, double *Z, long steps) {{
+    const casadi_real *arg[{f.sz_arg()}]; casadi_real *res[{f.sz_res()}];
+    casadi_int iw[{f.sz_iw() + 1}]; casadi_real w[{f.sz_w() + 1}];
+    casadi_real zn[{stepper.nz}], run;
+    for (long r = 0; r < n; r++) {{
+        casadi_real *z = Z + r * {stepper.nz};
+        for (long k = 0; k < steps; k++) {{
+            arg[0] = z; res[0] = zn; res[1] = &run;
+            casroa_step(arg, res, iw, w, 0);
+            for (int i = 0; i < {stepper.nz}; i++) z[i] = zn[i];
+            if (run == 0) break;
+        }}
+    }}
+}}
+"""
+    lib = ctypes.CDLL(str(build_library(cg.dump() + driver, "casadi_codegen_bench", FAST_FLAGS).path))
+    lib.casroa_cg_run.argtypes = [ctypes.c_long, ctypes.POINTER(ctypes.c_double), ctypes.c_long]
+
+    def run(Z, steps):
+        Z = np.ascontiguousarray(Z, dtype=float)
+        lib.casroa_cg_run(Z.shape[0], Z.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), steps)
+        return Z
+    return run
+
+
 def best_of(fn, repeats):
+    """Shortest of ``repeats`` runs: this machine's other load only ever adds time."""
     best, out = np.inf, None
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -126,14 +167,21 @@ def main(argv=None) -> None:
 
     with tempfile.TemporaryDirectory() as cold_cache:
         os.environ["CASROA_KERNEL_CACHE"] = cold_cache
+        stepper = build_stepper(cl, target, fixed)
+        cg_run = casadi_codegen_runner(stepper)
+        t_cg, Z_cg = best_of(lambda: cg_run(stepper.initial(X0), steps), 2)
+        rows.append(("CasADi-generated C (-O3 flags as below), one trajectory per call", n * steps / t_cg, t_cg,
+                     f"N = {n}"))
         t0 = time.perf_counter()
         one = CompiledBatchSimulator(cl, target, fixed, backend=InProcess())
         t_build_cold = time.perf_counter() - t0
-        t_c1, r_c1 = best_of(lambda: one.run(X0), 3)
+        one.run(X0)  # warm-up: first-touch page faults, thread start
+        t_c1, r_c1 = best_of(lambda: one.run(X0), 15)
         rows.append(("casroa compiled, 1 core", r_c1.steps.sum() / t_c1, t_c1, f"N = {n}"))
         with ThreadPool(2) as pool:
             two = CompiledBatchSimulator(cl, target, fixed, backend=pool)
-            t_c2, r_c2 = best_of(lambda: two.run(X0), 3)
+            two.run(X0)
+            t_c2, r_c2 = best_of(lambda: two.run(X0), 15)
         rows.append(("casroa compiled, 2 cores (thread pool)", r_c2.steps.sum() / t_c2, t_c2, f"N = {n}"))
         agree = float(np.max(np.abs(r_c1.final - X_np.T) / np.maximum(1, np.abs(X_np.T))))
 

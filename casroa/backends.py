@@ -103,16 +103,16 @@ class DaskBackend(Backend):
             raise BackendError(f"cannot reach the Dask scheduler {address or '(local cluster)'}: {exc}") from exc
         self.address = address
         self.workers = max(1, sum(self._client.nthreads().values()))
-        self._scattered: dict[int, object] = {}
+        self._scattered: tuple | None = None
 
     def imap(self, fn, payload, items):
         from dask.distributed import as_completed
 
-        key = id(payload)
-        if key not in self._scattered:
-            # Each worker unpickles the payload (the simulator) once, not once per piece.
-            self._scattered = {key: self._client.scatter(payload, broadcast=True)}
-        remote = self._scattered[key]
+        if self._scattered is None or self._scattered[0] is not payload:
+            # Each worker unpickles the payload (the simulator) once, not once per piece.  The
+            # payload itself is kept, not its id(), which a later object could reuse.
+            self._scattered = (payload, self._client.scatter(payload, broadcast=True))
+        remote = self._scattered[1]
         futures = self._client.map(fn, [remote] * len(items), list(items), pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
         try:
