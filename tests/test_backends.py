@@ -127,3 +127,19 @@ def strip_case():
     eq = find_equilibrium(cl, [0, 0])
     sim = make_simulator(cl, local_target(cl, eq), SimulationSettings(dt=0.01, horizon=20.0))
     return sim, Slice2D.through(["x", "y"], cl.state_names, eq.x_star)
+
+
+def test_one_dask_cluster_runs_successive_simulators_each_with_its_own_model(case):
+    """The runner hands one backend a new simulator per controller: none may run a stale one."""
+    cl, target, slice_, X0 = case
+    import dataclasses
+
+    with DaskBackend(workers=1) as dask:
+        results = []
+        for horizon in (300.0, 50.0, 20.0):
+            s = dataclasses.replace(SETTINGS, horizon=horizon)
+            results.append((make_simulator(cl, target, s, backend=dask).run(X0[:32]),
+                            make_simulator(cl, target, s).run(X0[:32])))
+    for remote, local in results:
+        assert np.array_equal(remote.steps, local.steps) and np.array_equal(remote.final, local.final)
+    assert results[0][0].steps.max() > results[2][0].steps.max()
