@@ -113,6 +113,18 @@ def test_kernel_cache_hits_and_separates_flags(tmp_path):
         build_library("this is not C", "broken", cache_dir=tmp_path)
 
 
+def test_native_kernels_are_cached_per_cpu(tmp_path, monkeypatch):
+    """A shared cache must not hand an AVX-512 library to an AVX2 host."""
+    import casroa.compiled.build as build
+
+    src = "double casroa_probe(double x) { return 3 * x; }\n"
+    here = build_library(src, "probe", FAST_FLAGS, cache_dir=tmp_path).path
+    strict_here = build_library(src, "probe", STRICT_FLAGS, cache_dir=tmp_path).path
+    monkeypatch.setattr(build, "_cpu_identity", lambda: "x86_64 another cpu avx2")
+    assert build_library(src, "probe", FAST_FLAGS, cache_dir=tmp_path).path != here
+    assert build_library(src, "probe", STRICT_FLAGS, cache_dir=tmp_path).path == strict_here
+
+
 def test_no_compiler_falls_back_to_casadi_with_a_warning(payload, monkeypatch, caplog):
     cl, eq, target, X0 = payload
     monkeypatch.setenv("CC", "")

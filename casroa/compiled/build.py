@@ -1,4 +1,4 @@
-"""Compiling generated C into a shared library, cached by a hash of source, flags and compiler.
+"""Compiling generated C into a shared library, cached by a hash of source, flags, compiler and CPU.
 
 The cache lives in ``$CASROA_KERNEL_CACHE`` or else ``$XDG_CACHE_HOME/casroa/kernels``
 (``~/.cache/casroa/kernels``).  A library is compiled to a temporary name and
@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -74,6 +75,20 @@ def _compiler_identity(cc: str) -> str:
         raise CompileError(f"the C compiler '{cc}' does not run: {exc}") from exc
 
 
+def _cpu_identity() -> str:
+    """What ``-march=native`` compiles for: a library built on an AVX-512 host must not be
+    loaded from a shared cache on an AVX2 one (it would die of an illegal instruction)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return platform.machine() + platform.processor()
+    first = {}
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        first.setdefault(key.strip(), value.strip())
+    return " ".join([platform.machine(), first.get("model name", ""), first.get("flags", "")])
+
+
 def build_library(source: str, name: str, flags: tuple[str, ...] = FAST_FLAGS, *,
                   cache_dir: Path | None = None, compiler: str | None = None) -> Library:
     """Compile ``source`` into ``<cache>/<name>-<hash>.so`` unless it is there already."""
@@ -82,7 +97,8 @@ def build_library(source: str, name: str, flags: tuple[str, ...] = FAST_FLAGS, *
         raise CompileError("no C compiler found (set CC or install gcc)")
     cache = Path(cache_dir) if cache_dir is not None else kernel_cache_dir()
     ident = _compiler_identity(cc)
-    key = hashlib.sha256("\0".join([source, " ".join(flags), ident]).encode()).hexdigest()[:20]
+    target = _cpu_identity() if any(f.startswith("-march=native") for f in flags) else platform.machine()
+    key = hashlib.sha256("\0".join([source, " ".join(flags), ident, target]).encode()).hexdigest()[:20]
     path = cache / f"{name}-{key}.so"
     if path.exists():
         return Library(path, 0.0, True)
