@@ -2,6 +2,9 @@
 
 import dataclasses
 import logging
+import platform
+import shutil
+import subprocess
 
 import casadi as ca
 import numpy as np
@@ -67,9 +70,13 @@ def test_strict_compiled_reproduces_casadi_bit_for_bit(payload):
     assert len(set(ref.outcome.tolist())) == 3  # the batch has all three outcomes
 
 
-def test_fast_math_keeps_the_classification_of_a_whole_ray_estimate(payload):
-    """The claim behind FAST_FLAGS: the bisection takes the same path, point for point."""
+@pytest.mark.parametrize("trig", ["taylor3", "exact"])
+def test_fast_math_keeps_the_classification_of_a_whole_ray_estimate(payload, trig):
+    """The claim behind FAST_FLAGS: the bisection takes the same path, point for point,
+    also where sin/cos go through glibc's vector library (trig = "exact")."""
     cl, eq, target, _ = payload
+    if trig == "exact":
+        cl, eq, target = _exact_trig_loop()
     slice_ = Slice2D.through(["x", "y"], cl.state_names, eq.x_star)
     settings = SimulationSettings(horizon=300.0)
     rays = RaySettings(n_rays=48, tolerance=0.5, max_radius=400.0)
@@ -78,6 +85,19 @@ def test_fast_math_keeps_the_classification_of_a_whole_ray_estimate(payload):
     assert np.array_equal(fast.points, strict.points)
     assert np.array_equal(fast.outcomes, strict.outcomes)
     assert fast.area == strict.area
+
+
+def _exact_trig_loop():
+    from casroa.control import LinearStateFeedback, close_loop, design_lqr, find_equilibrium, linearize, trim_input
+    from casroa.systems import PayloadDragDisturbance, planar_quadrotor
+
+    model = planar_quadrotor(trig="exact")
+    u_eq = trim_input(model, np.zeros(6), ["vy", "omega"], guess=[1, 1])
+    lqr = design_lqr(*linearize(model, np.zeros(6), u_eq), [1, 100, 10, 100, 10, 1000], [1e4, 1e4])
+    cl = close_loop(model.add(PayloadDragDisturbance(dm=0.1)), LinearStateFeedback(K=lqr.K, u_eq=u_eq,
+                                                                                    x_des=np.zeros(6)))
+    eq = find_equilibrium(cl, np.zeros(6))
+    return cl, eq, local_target(cl, eq)
 
 
 def test_non_finite_and_out_of_bound_states_diverge_at_once(payload):
@@ -169,3 +189,15 @@ def test_cvodes_batches_classify_like_rk4_on_the_converged_set(payload):
     assert np.array_equal(res.converged, rk4.converged)
     assert np.all(res.steps[res.converged] > 0)
     assert np.all(res.steps[res.converged] < rk4.steps[res.converged])
+
+
+@pytest.mark.skipif(platform.machine() != "x86_64" or shutil.which("nm") is None
+                    or not platform.libc_ver()[0] == "glibc", reason="libmvec is glibc on x86-64")
+def test_sin_and_cos_are_vectorised_through_libmvec():
+    """Scalar libm calls inside the lane loop would cost ~10x (they stop gcc vectorising it)."""
+    cl, eq, target = _exact_trig_loop()
+    sim = CompiledBatchSimulator(cl, target, SHORT)
+    symbols = subprocess.run(["nm", "-D", str(sim.library.path)], capture_output=True, text=True).stdout
+    undefined = {line.split()[-1].split("@")[0] for line in symbols.splitlines() if " U " in line}
+    assert any(s.startswith("_ZGV") and s.endswith("_sin") for s in undefined), undefined
+    assert "sin" not in undefined and "sincos" not in undefined

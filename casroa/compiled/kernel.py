@@ -35,7 +35,10 @@ def _simd_declarations(names: set[str]) -> str:
     decls = []
     for name in sorted(names & libmvec):
         args = "double, double" if name in binary else "double"
-        decls.append(f"#pragma omp declare simd notinbranch\nextern double {name}({args});")
+        # const: with -fno-builtin-sin gcc no longer knows sin is pure, treats the call as
+        # clobbering memory and gives up on the whole loop (measured: exact-trig model 11x slower).
+        decls.append(f"#pragma omp declare simd notinbranch\n"
+                     f"extern double {name}({args}) __attribute__((const, nothrow, leaf));")
     return _SIMD_DECL.format(decls="\n".join(decls)) if decls else ""
 
 
