@@ -111,6 +111,14 @@ void casroa_cg_run(long n, double *Z, long steps) {{
     return run
 
 
+def _exact_trig_file(path: Path) -> Path:
+    text = path.read_text()
+    assert 'trig = "taylor3"' in text
+    out = Path(tempfile.mkdtemp()) / path.name
+    out.write_text(text.replace('trig = "taylor3"', 'trig = "exact"'))
+    return out
+
+
 def best_of(fn, repeats):
     """Shortest of ``repeats`` runs: this machine's other load only ever adds time."""
     best, out = np.inf, None
@@ -178,6 +186,14 @@ def main(argv=None) -> None:
         one.run(X0)  # warm-up: first-touch page faults, thread start
         t_c1, r_c1 = best_of(lambda: one.run(X0), 15)
         rows.append(("casroa compiled, 1 core", r_c1.steps.sum() / t_c1, t_c1, f"N = {n}"))
+        # The same plant with exact sin/cos (glibc's vector sin/cos inside the kernel).
+        exact_spec = load_problem(_exact_trig_file(spec.path))
+        ev = build_problem(exact_spec).main
+        exact = CompiledBatchSimulator(ev.closed_loop, ev.target, fixed)
+        exact.run(X0)
+        t_ex, r_ex = best_of(lambda: exact.run(X0), 15)
+        rows.append(("casroa compiled, 1 core, trig = exact (vector sin/cos)", r_ex.steps.sum() / t_ex, t_ex,
+                     f"N = {n}"))
         with ThreadPool(2) as pool:
             two = CompiledBatchSimulator(cl, target, fixed, backend=pool)
             two.run(X0)
