@@ -156,7 +156,7 @@ def test_grid_interrupted_then_resumed(tmp_path, monkeypatch):
         assert len(data["codes"]) == 16  # two finished tiles of 8
     monkeypatch.setitem(runner.ESTIMATORS, "grid", real)
     assert cli.main(args + ["--resume"]) == 0
-    assert not ck.exists()  # removed once the grid completed
+    assert not ck.exists() and not ck.parent.exists()  # removed once the grid completed
     resumed = json.loads((out / "summary.json").read_text())["estimates"]["grid"]
     assert cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(tmp_path / "fresh"),
                      "--estimators", "grid"]) == 0

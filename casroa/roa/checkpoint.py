@@ -57,4 +57,9 @@ class PointCheckpoint:
             raise
 
     def remove(self) -> None:
+        """Delete the checkpoint, and its folder if nothing else is left in it."""
         self.path.unlink(missing_ok=True)
+        try:
+            self.path.parent.rmdir()
+        except OSError:  # not empty, or not there
+            pass
