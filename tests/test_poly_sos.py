@@ -4,7 +4,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from casroa.control import NoInput, close_loop, find_equilibrium
+from casroa.control import NoInput, close_loop
 from casroa.errors import NonPolynomialError
 from casroa.poly import Polynomial, check_polynomials, taylor_polynomials, to_polynomials
 from casroa.problems import build_problem, load_problem
