@@ -12,7 +12,8 @@ states in the paper's +-250 m box, 1000 steps (10 s, no trajectory finishes):
 * CasADi's own C code generator for the same stepper, compiled with casroa's
   flags and called one trajectory at a time from a C loop (the alternative to
   emitting the expression graph as vectorisable statements, which casroa does),
-* casroa's compiled kernel on 1 and 2 cores.
+* casroa's compiled kernel on 1 and 2 cores, and on 1 core for the same plant
+  with exact sin/cos and for the learned model (network inside) in the loop.
 
 Then the payload problem's 256-ray, 0.5 m ``rays`` estimate end to end: compiled
 with a cold and a warm kernel cache, and CasADi's VM in-process (2 threads), with
@@ -42,10 +43,11 @@ from casroa.backends import InProcess, ThreadPool
 from casroa.compiled.build import FAST_FLAGS, find_compiler
 from casroa.compiled.emit import emit_statements
 from casroa.compiled.simulator import CompiledBatchSimulator
+from casroa.control import close_loop, find_equilibrium
 from casroa.problems import build_problem, load_problem
 from casroa.report.atomic import write_text_atomic
 from casroa.roa.rays import estimate_rays
-from casroa.simulate import CasadiBatchSimulator
+from casroa.simulate import CasadiBatchSimulator, local_target
 from casroa.simulate.cvodes import CvodesBatchSimulator
 from casroa.simulate.steppers import build_stepper
 
@@ -194,6 +196,24 @@ def main(argv=None) -> None:
         t_ex, r_ex = best_of(lambda: exact.run(X0), 15)
         rows.append(("casroa compiled, 1 core, trig = exact (vector sin/cos)", r_ex.steps.sum() / t_ex, t_ex,
                      f"N = {n}"))
+        # A closed loop with the learned network inside (the learned model under the re-designed
+        # controller): 4 network evaluations per step, tanh through libmvec.
+        lspec = load_problem(ROOT / "problems" / "planar_quadrotor_learned.toml")
+        lp = build_problem(lspec, cache_dir=ROOT / ".casroa-cache")
+        redesigned = {x.name: x for x in lp.variants}["redesigned"]
+        lloop = close_loop(lp.learning.model, redesigned.closed_loop.controller)
+        leq = find_equilibrium(lloop, np.zeros(6))
+        ltarget = local_target(lloop, leq)
+        LX0 = X0 - v.equilibrium.x_star + leq.x_star
+        lsim = CompiledBatchSimulator(lloop, ltarget, fixed)
+        lsim.run(LX0)
+        t_l, r_l = best_of(lambda: lsim.run(LX0), 5)
+        lvm = CasadiBatchSimulator(lloop, ltarget, fixed, jobs=1)
+        t_lvm, r_lvm = best_of(lambda: lvm.run(LX0[:64]), 1)
+        rows.append(("CasADi VM map, 1 thread, learned model in the loop", r_lvm.steps.sum() / t_lvm, t_lvm,
+                     "N = 64; 5-30-15-2 tanh network"))
+        rows.append(("casroa compiled, 1 core, learned model in the loop", r_l.steps.sum() / t_l, t_l,
+                     f"N = {n}; same network"))
         with ThreadPool(2) as pool:
             two = CompiledBatchSimulator(cl, target, fixed, backend=pool)
             two.run(X0)
@@ -248,7 +268,9 @@ def main(argv=None) -> None:
         "| method | trajectory-steps/s | / numpy | seconds | |",
         "|---|---|---|---|---|",
     ]
-    lines += [f"| {name} | {rate:.3g} | {rate / numpy_rate:.2f} | {sec:.3f} | {note} |" for name, rate, sec, note in rows]
+    # The learned-model rows integrate another closed loop: a ratio to numpy on the payload loop would mislead.
+    lines += [f"| {name} | {rate:.3g} | {'-' if 'learned' in name else f'{rate / numpy_rate:.2f}'} | {sec:.3f} | "
+              f"{note} |" for name, rate, sec, note in rows]
     lines += [
         "",
         f"Two cores / one core (compiled): {t_c1 / t_c2:.2f}x. Compiled (fast-math) final states against numpy RK4 "
