@@ -178,3 +178,13 @@ def test_backends_from_the_command_line(tmp_path, capsys):
     capsys.readouterr()
     assert cli.main(base + ["--out", str(tmp_path / "x"), "--backend", "pool", "--scheduler", "tcp://h:1"]) == 2
     assert "--scheduler" in capsys.readouterr().err
+
+
+def test_bad_engine_in_a_problem_file_names_the_key(tmp_path, capsys):
+    text = (DATA / "small_strip.toml").read_text().replace("horizon = 20.0", 'horizon = 20.0\nengine = "gpu"')
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "simulation.engine" in err and "gpu" in err and "auto, compiled, casadi" in err
+    assert not (tmp_path / "out").exists()

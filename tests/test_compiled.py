@@ -201,3 +201,31 @@ def test_sin_and_cos_are_vectorised_through_libmvec():
     undefined = {line.split()[-1].split("@")[0] for line in symbols.splitlines() if " U " in line}
     assert any(s.startswith("_ZGV") and s.endswith("_sin") for s in undefined), undefined
     assert "sin" not in undefined and "sincos" not in undefined
+
+
+def test_fast_math_off_through_the_factory_is_the_vm_bit_for_bit(payload):
+    cl, eq, target, X0 = payload
+    s = dataclasses.replace(SHORT, fast_math=False)
+    sim = make_simulator(cl, target, s)
+    assert isinstance(sim, CompiledBatchSimulator) and "-ffp-contract=off" in sim.flags
+    a, b = sim.run(X0[:16]), CasadiBatchSimulator(cl, target, s).run(X0[:16])
+    assert np.array_equal(a.final, b.final) and np.array_equal(a.steps, b.steps)
+
+
+def test_cvodes_is_kept_out_of_threads(payload, caplog):
+    from casroa.backends import InProcess, ThreadPool
+
+    cl, eq, target, _ = payload
+    with ThreadPool(2) as pool, caplog.at_level(logging.WARNING):
+        sim = make_simulator(cl, target, dataclasses.replace(SHORT, method="cvodes"), backend=pool)
+    assert isinstance(sim, CvodesBatchSimulator) and isinstance(sim.backend, InProcess)
+    assert "not run in threads" in caplog.text
+
+
+@pytest.mark.parametrize("bad", [{"method": "euler"}, {"engine": "gpu"}, {"rtol": 0.0}, {"max_steps": 0},
+                                 {"max_dt": -1.0}])
+def test_bad_simulation_settings_are_refused(bad):
+    from casroa.errors import ModelError
+
+    with pytest.raises(ModelError, match=next(iter(bad))):
+        SimulationSettings(**bad)
