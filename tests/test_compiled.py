@@ -229,3 +229,25 @@ def test_bad_simulation_settings_are_refused(bad):
 
     with pytest.raises(ModelError, match=next(iter(bad))):
         SimulationSettings(**bad)
+
+
+def test_adaptive_methods_classify_van_der_pol_like_rk4():
+    """A reference problem where RK4 is not near its stability limit: the whole three-way
+    classification is the same with dopri5 and CVODES, points hugging the limit cycle included."""
+    from casroa.control import NoInput, close_loop, find_equilibrium
+    from casroa.systems import van_der_pol_reversed
+
+    cl = close_loop(van_der_pol_reversed(), NoInput())
+    eq = find_equilibrium(cl, [0, 0])
+    target = local_target(cl, eq)
+    base = SimulationSettings(dt=0.01, horizon=200.0)
+    # Radii 0.97 and 1.03 of the limit cycle's along 16 rays (from the 256-ray estimate's boundary).
+    slice_ = Slice2D.through(["x1", "x2"], cl.state_names, eq.x_star)
+    rays = estimate_rays(make_simulator(cl, target, base), slice_, RaySettings(n_rays=16, tolerance=1e-3,
+                                                                               max_radius=4.0))
+    X0 = np.vstack([0.97 * rays.boundary, 1.03 * rays.boundary])
+    ref = make_simulator(cl, target, base).run(X0)
+    assert ref.counts() == {"undecided": 0, "converged": 16, "diverged": 16}
+    for method in ("dopri5", "cvodes"):
+        res = make_simulator(cl, target, dataclasses.replace(base, method=method, rtol=1e-8, atol=1e-8)).run(X0)
+        assert np.array_equal(res.outcome, ref.outcome), method

@@ -2,7 +2,9 @@
 
 The state is checked on the fixed-step grid (every ``dt``), as for RK4, so the
 three methods decide outcomes at the same instants; the solver chooses its own
-internal steps, which are what ``steps`` counts.  CVODES is kept out of threads
+internal steps, which are what ``steps`` counts.  If the solver gives up inside an
+interval (its step collapsing towards a finite-time escape), the trajectory counts
+as diverged.  CVODES is kept out of threads
 (CasADi reports crashes with it inside threaded maps): a thread-pool backend
 runs these pieces one after another; Dask workers are processes and are fine.
 """
@@ -63,8 +65,12 @@ class CvodesBatchSimulator(BatchSimulator):
         if self._integrator is None:
             s = self.settings
             grid = s.dt * np.arange(1, s.chunk_steps + 1)
+            # A step budget per output interval: a finite-time blow-up makes the solver shrink its
+            # step towards zero; with 1e6 steps that took 3 s per trajectory to give up.
             self._integrator = ca.integrator("casroa_cvodes", "cvodes", self._dae, 0.0, grid,
-                                             {"reltol": s.rtol, "abstol": s.atol, "max_num_steps": 10**6})
+                                             {"reltol": s.rtol, "abstol": s.atol,
+                                              "max_num_steps": max(5000, 50 * s.chunk_steps),
+                                              "disable_internal_warnings": True})
         return self._integrator
 
     def _codes(self, X: np.ndarray) -> np.ndarray:
@@ -82,7 +88,10 @@ class CvodesBatchSimulator(BatchSimulator):
             try:
                 X = np.asarray(F(x0=x)["xf"]).T
                 steps += int(F.stats()["nsteps"])
-            except RuntimeError:  # the solver gave up: the state ran away
+            except RuntimeError:
+                # The solver gave up within one output interval (step size collapsed or budget
+                # spent): a finite-time escape, counted as diverged and logged.
+                log.info("CVODES gave up after t = %.4g from %s: counted as diverged", k * s.dt, x0.tolist())
                 return x, int(Outcome.DIVERGED), steps, k
             X = X[:s.n_steps - k]
             codes = self._codes(X)
