@@ -111,13 +111,22 @@ class DaskBackend(Backend):
         if self._scattered is None or self._scattered[0] is not payload:
             # Each worker unpickles the payload (the simulator) once, not once per piece.  The
             # payload itself is kept, not its id(), which a later object could reuse.
-            self._scattered = (payload, self._client.scatter(payload, broadcast=True))
+            try:
+                self._scattered = (payload, self._client.scatter(payload, broadcast=True))
+            except Exception as exc:  # a worker could not unpickle it, e.g. no C compiler there
+                raise BackendError(f"the Dask workers could not take the simulator: {exc}") from exc
         remote = self._scattered[1]
         futures = self._client.map(fn, [remote] * len(items), list(items), pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
         try:
             for fut in as_completed(futures):
-                yield index[fut.key], fut.result()
+                try:
+                    result = fut.result()
+                except CasroaError:
+                    raise
+                except Exception as exc:  # e.g. a worker could not rebuild the simulator
+                    raise BackendError(f"a Dask worker failed: {exc}") from exc
+                yield index[fut.key], result
         finally:
             self._client.cancel(futures)
 

@@ -143,3 +143,16 @@ def test_one_dask_cluster_runs_successive_simulators_each_with_its_own_model(cas
     for remote, local in results:
         assert np.array_equal(remote.steps, local.steps) and np.array_equal(remote.final, local.final)
     assert results[0][0].steps.max() > results[2][0].steps.max()
+
+
+def test_a_worker_without_a_compiler_is_a_clear_error(strip_case, monkeypatch):
+    sim, slice_ = strip_case
+    monkeypatch.setenv("CC", "")  # inherited by the LocalCluster's worker processes
+    local = sim.backend
+    with DaskBackend(workers=1) as dask:
+        sim.backend = dask
+        try:
+            with pytest.raises(BackendError, match="no C compiler"):
+                sim.run(np.zeros((3, 2)))
+        finally:
+            sim.backend = local
