@@ -49,6 +49,7 @@ from casroa.report.atomic import write_text_atomic
 from casroa.roa.rays import estimate_rays
 from casroa.simulate import CasadiBatchSimulator, local_target
 from casroa.simulate.cvodes import CvodesBatchSimulator
+from casroa.simulate.rk4 import rk4_step
 from casroa.simulate.steppers import build_stepper
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -69,11 +70,7 @@ def numpy_rhs(closed_loop):
 
 def numpy_rk4(rhs, X, dt, steps):
     for _ in range(steps):
-        k1 = rhs(X)
-        k2 = rhs(X + dt / 2 * k1)
-        k3 = rhs(X + dt / 2 * k2)
-        k4 = rhs(X + dt * k3)
-        X = X + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        X = rk4_step(rhs, X, dt)  # casroa's RK4 is plain arithmetic: it runs on numpy arrays too
     return X
 
 

@@ -19,6 +19,7 @@ import casadi as ca
 from casroa.compiled.emit import C_HELPERS, emit_statements
 from casroa.nn.embed import mlp_expression
 from casroa.report.atomic import write_text_atomic
+from casroa.simulate.rk4 import rk4_step
 from casroa.simulate.steppers import build_stepper
 
 __all__ = ["export_problem", "c_identifier"]
@@ -45,11 +46,7 @@ def _variant_code(prefix: str, variant, settings) -> tuple[str, str]:
     x = ca.SX.sym("x", nx)
     dt = ca.SX.sym("dt")
     f = loop.function()
-    k1 = f(x)
-    k2 = f(x + dt / 2 * k1)
-    k3 = f(x + dt / 2 * k2)
-    k4 = f(x + dt * k3)
-    rk4 = ca.Function("rk4", [x, dt], [x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    rk4 = ca.Function("rk4", [x, dt], [rk4_step(f, x, dt)])
     xs = [[f"x[{i}]" for i in range(nx)]]
     header = f"""
 /* ---- {variant.name}: {loop.system.name} under {loop.controller.describe().get('kind', 'its controller')} ---- */
