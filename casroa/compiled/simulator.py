@@ -42,7 +42,7 @@ class CompiledBatchSimulator(BatchSimulator):
         self.nx = stepper.nx
         self.backend = backend or InProcess()
         self.flags = tuple(flags)
-        self._stepper_layout = (stepper.nz, stepper.steps_index, stepper.method, stepper.initial_h)
+        self.layout = stepper.layout()
         self.source = kernel_source(stepper)
         self._load()
 
@@ -53,7 +53,7 @@ class CompiledBatchSimulator(BatchSimulator):
         lib.casroa_run.restype = None
         lib.casroa_status.argtypes = [ctypes.c_long, _DOUBLE_P, _DOUBLE_P, _DOUBLE_P]
         lib.casroa_status.restype = None
-        if lib.casroa_nz() != self._stepper_layout[0]:
+        if lib.casroa_nz() != self.layout.nz:
             raise RuntimeError(f"{self.library.path} does not match its source")  # a corrupted cache
         self._lib = lib
 
@@ -70,19 +70,14 @@ class CompiledBatchSimulator(BatchSimulator):
 
     @property
     def steps_index(self) -> int:
-        return self._stepper_layout[1]
+        return self.layout.steps_index
 
     @property
     def compile_seconds(self) -> float:
         return self.library.compile_seconds
 
     def initial(self, X0):
-        nz, _, method, h0 = self._stepper_layout
-        Z = np.zeros((X0.shape[0], nz))
-        Z[:, :self.nx] = X0
-        if method == "dopri5":
-            Z[:, self.nx + 1] = h0
-        return Z
+        return self.layout.initial(X0)
 
     def simulate_piece(self, Z):
         Z = np.array(Z, dtype=np.float64, order="C")  # the kernel writes in place

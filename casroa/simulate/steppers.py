@@ -27,7 +27,7 @@ from casroa.simulate.rk4 import rk4_step
 from casroa.simulate.settings import Outcome, SimulationSettings
 from casroa.simulate.target import TargetSet
 
-__all__ = ["Stepper", "build_stepper"]
+__all__ = ["StateLayout", "Stepper", "build_stepper"]
 
 # Dormand-Prince 5(4) tableau (Hairer, Norsett & Wanner, table 5.2).
 _DP_A = [
@@ -43,12 +43,11 @@ _DP_B5 = [35 / 384, 0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0]
 _DP_B4 = [5179 / 57600, 0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 / 2100, 1 / 40]
 
 
-@dataclass(frozen=True, eq=False)
-class Stepper:
-    """The step and status functions of one closed loop, target and settings."""
+@dataclass(frozen=True, kw_only=True)
+class StateLayout:
+    """What the augmented state holds: ``nz`` entries, the states first, the step count at
+    ``steps_index``; for ``dopri5`` the first step size ``initial_h`` after the time."""
 
-    step: ca.Function
-    status: ca.Function
     nx: int
     nz: int
     steps_index: int
@@ -63,6 +62,19 @@ class Stepper:
         if self.method == "dopri5":
             Z[:, self.nx + 1] = self.initial_h
         return Z
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Stepper(StateLayout):
+    """The step and status functions of one closed loop, target and settings."""
+
+    step: ca.Function
+    status: ca.Function
+
+    def layout(self) -> StateLayout:
+        """The layout alone (small and picklable without the CasADi functions)."""
+        return StateLayout(nx=self.nx, nz=self.nz, steps_index=self.steps_index, method=self.method,
+                           initial_h=self.initial_h)
 
 
 def _finite_and_bounded(x: ca.SX, bound: float) -> ca.SX:
@@ -91,7 +103,7 @@ def _rk4(closed_loop: ClosedLoop, target: TargetSet, s: SimulationSettings) -> S
     _, running_next = _status(z_next[:nx], target, s.divergence_bound, z_next[nx] < s.n_steps)
     step = ca.Function("casroa_step", [z], [z_next, running_next], ["z"], ["z_next", "running"])
     status = ca.Function("casroa_status", [z], [code, running], ["z"], ["code", "running"])
-    return Stepper(step, status, nx, nx + 1, nx, "rk4", s.dt)
+    return Stepper(step=step, status=status, nx=nx, nz=nx + 1, steps_index=nx, method="rk4", initial_h=s.dt)
 
 
 def _dopri5(closed_loop: ClosedLoop, target: TargetSet, s: SimulationSettings) -> Stepper:
@@ -128,7 +140,8 @@ def _dopri5(closed_loop: ClosedLoop, target: TargetSet, s: SimulationSettings) -
     _, running_next = _status(z_next[:nx], target, s.divergence_bound, more_next)
     step = ca.Function("casroa_step", [z], [z_next, running_next], ["z"], ["z_next", "running"])
     status = ca.Function("casroa_status", [z], [code, running], ["z"], ["code", "running"])
-    return Stepper(step, status, nx, nx + 3, nx + 2, "dopri5", s.dt)
+    return Stepper(step=step, status=status, nx=nx, nz=nx + 3, steps_index=nx + 2, method="dopri5",
+                   initial_h=s.dt)
 
 
 def build_stepper(closed_loop: ClosedLoop, target: TargetSet, settings: SimulationSettings) -> Stepper:
