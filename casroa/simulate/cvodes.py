@@ -21,6 +21,7 @@ from casroa.control.controllers import ClosedLoop
 from casroa.simulate.batch import BatchSimulator
 from casroa.simulate.settings import Outcome, SimulationSettings
 from casroa.simulate.target import TargetSet
+from casroa.simulate.trajectory import classify_trajectory
 
 __all__ = ["CvodesBatchSimulator"]
 
@@ -73,17 +74,11 @@ class CvodesBatchSimulator(BatchSimulator):
                                               "disable_internal_warnings": True})
         return self._integrator
 
-    def _codes(self, X: np.ndarray) -> np.ndarray:
-        inside = np.all(np.abs(X) <= self.settings.divergence_bound, axis=1)  # False for NaN
-        conv = np.zeros(len(X), bool)
-        conv[inside] = self.target.contains(X[inside])
-        return np.where(conv, Outcome.CONVERGED, np.where(inside, Outcome.UNDECIDED, Outcome.DIVERGED))
-
     def _one(self, x0: np.ndarray) -> tuple[np.ndarray, int, int, float]:
         s = self.settings
         F = self._chunk()
         x, k, steps = x0.copy(), 0, 0
-        code = int(self._codes(x[None, :])[0])
+        code, _ = classify_trajectory(x[None, :], self.target, s.divergence_bound)
         while code == Outcome.UNDECIDED and k < s.n_steps:
             try:
                 X = np.asarray(F(x0=x)["xf"]).T
@@ -94,11 +89,9 @@ class CvodesBatchSimulator(BatchSimulator):
                 log.info("CVODES gave up after t = %.4g from %s: counted as diverged", k * s.dt, x0.tolist())
                 return x, int(Outcome.DIVERGED), steps, k
             X = X[:s.n_steps - k]
-            codes = self._codes(X)
-            hit = np.flatnonzero(codes != Outcome.UNDECIDED)
-            last = hit[0] if hit.size else len(X) - 1
-            x, k, code = X[last], k + last + 1, int(codes[last])
-        return x, code, steps, k
+            code, last = classify_trajectory(X, self.target, s.divergence_bound)
+            x, k = X[last], k + last + 1
+        return x, int(code), steps, k
 
     def simulate_piece(self, Z):
         Z = np.array(Z, dtype=float)
