@@ -90,15 +90,13 @@ int {P}_integrate(double *x, long max_steps, long *steps)
 {{
     /* The stepper freezes at the horizon of the problem ({settings.n_steps} steps), so
        longer runs are cut there. */
-    double z[{nz}], zn[{nz}], code, running = 1.0;
-    long k = 0;
+    double z[{nz}], zn[{nz}], code, running;
     for (int i = 0; i < {nx}; i++) z[i] = x[i];
     z[{nx}] = 0.0;
-    {P}_zstatus(z, &code, &running);
-    while (running != 0.0 && k < max_steps) {{
+    for (long k = 0; k < max_steps; k++) {{
         {P}_freeze_step(z, zn, &running);
+        if (running == 0.0) break;  /* z was already decided: zn is z */
         for (int i = 0; i < {nz}; i++) z[i] = zn[i];
-        k++;
     }}
     {P}_zstatus(z, &code, &running);
     for (int i = 0; i < {nx}; i++) x[i] = z[i];

@@ -3,10 +3,11 @@
 Every batch engine (CasADi's VM, the compiled C kernel, the exported C) runs the
 same two functions, so they agree to rounding:
 
-* ``step(z) -> (z_next, running_next)``: one step of the integrator that leaves
+* ``step(z) -> (z_next, running)``: one step of the integrator that leaves
   ``z`` unchanged (*frozen*) once the trajectory has entered the target, left the
   bound, gone non-finite or used up the horizon; so an outcome is decided at the
-  exact step it happens whenever the engine looks.
+  exact step it happens whenever the engine looks.  ``running`` is that of ``z``
+  (0: ``z_next`` is ``z``), so the stopping rule is evaluated once per step.
 * ``status(z) -> (code, running)``: the :class:`Outcome` code of a state.
 
 The augmented state is ``z = [x; k]`` for fixed-step RK4 (``k`` steps taken) and
@@ -100,8 +101,7 @@ def _rk4(closed_loop: ClosedLoop, target: TargetSet, s: SimulationSettings) -> S
     x, k = z[:nx], z[nx]
     code, running = _status(x, target, s.divergence_bound, k < s.n_steps)
     z_next = ca.if_else(running, ca.vertcat(rk4_step(f, x, s.dt), k + 1), z)
-    _, running_next = _status(z_next[:nx], target, s.divergence_bound, z_next[nx] < s.n_steps)
-    step = ca.Function("casroa_step", [z], [z_next, running_next], ["z"], ["z_next", "running"])
+    step = ca.Function("casroa_step", [z], [z_next, running], ["z"], ["z_next", "running"])
     status = ca.Function("casroa_status", [z], [code, running], ["z"], ["code", "running"])
     return Stepper(step=step, status=status, nx=nx, nz=nx + 1, steps_index=nx, method="rk4", initial_h=s.dt)
 
@@ -136,9 +136,7 @@ def _dopri5(closed_loop: ClosedLoop, target: TargetSet, s: SimulationSettings) -
     t_new = ca.if_else(accept, t + hs, t)
     z_try = ca.vertcat(x_new, t_new, h_new, k + 1)
     z_next = ca.if_else(running, z_try, z)
-    more_next = (T - z_next[nx] > 1e-6 * s.dt) * (z_next[nx + 2] < s.step_limit)
-    _, running_next = _status(z_next[:nx], target, s.divergence_bound, more_next)
-    step = ca.Function("casroa_step", [z], [z_next, running_next], ["z"], ["z_next", "running"])
+    step = ca.Function("casroa_step", [z], [z_next, running], ["z"], ["z_next", "running"])
     status = ca.Function("casroa_status", [z], [code, running], ["z"], ["code", "running"])
     return Stepper(step=step, status=status, nx=nx, nz=nx + 3, steps_index=nx + 2, method="dopri5",
                    initial_h=s.dt)
