@@ -18,6 +18,11 @@ DATA = Path(__file__).resolve().parent / "data"
 def test_shipped_problems_build(name):
     p = build_problem(load_problem(ROOT / "problems" / f"{name}.toml"))
     assert p.equilibrium.stable
+    # The converged set is proven, not sampled: another --seed gives the same one, to the bit.
+    other = build_problem(load_problem(ROOT / "problems" / f"{name}.toml", seed=8))
+    assert other.spec.sampling.seeds != p.spec.sampling.seeds
+    assert other.target.describe() | {"proof_time_s": 0} == p.target.describe() | {"proof_time_s": 0}
+    assert p.target.method == "interval" and p.target.level > 0
     if name == "planar_quadrotor_payload":
         assert p.plant.terms == ("payload_drag",) and p.plant.parameters["payload_drag.dm"] == 0.1
         assert p.equilibrium.offset[2] < -20
@@ -50,6 +55,12 @@ BAD = [
     ("small_strip.toml", "n_rays = 32", "n_rays = 2", "estimators.rays.n_rays", "n_rays must be an integer >= 3"),
     ("small_strip.toml", 'system = "cubic_strip"', 'system = "cubic_strap"', "model.system", "one of"),
     ("small_strip.toml", "[problem]", "[problm]\n[problem]", "problm", "unknown key"),
+    ("small_strip.toml", "[slice]", '[target]\nmethod = "sampled"\n[slice]', "target.method", "one of"),
+    ("small_strip.toml", "[slice]", "[target]\nsafety_factor = 10\n[slice]", "target.safety_factor", "unknown key"),
+    ("small_strip.toml", "[slice]", "[target]\nmax_boxes = 0\n[slice]", "target.max_boxes",
+     "max_boxes must be a positive integer"),
+    ("small_strip.toml", "n_rays = 32", "n_rays = 32\nverify_spacing = -1.0", "estimators.rays.verify_spacing",
+     "verify_spacing must be in"),
     ("planar_quadrotor_payload.toml", "Q = [1, 100, 10, 100, 10, 1000]", "Q = [1, 100, 10]", "controller.Q",
      "6 values"),
     ("planar_quadrotor_payload.toml", "R = [1e4, 1e4]", "R = [1e4, 1e4, 1]", "controller.R", "2 values"),
@@ -116,3 +127,11 @@ def test_sos_table_errors(tmp_path):
     path = edit(tmp_path, "small_strip.toml", "lambda_degrees = [2]", 'lambda_degrees = [2]\nsolver = "MOSEK"')
     with pytest.raises(ProblemFileError, match="key 'estimators.sos.solver'"):
         load_problem(path)
+
+
+@pytest.mark.parametrize("name", ["paper", "planar_quadrotor_learned"])
+def test_seed_override_leaves_the_training_alone(name):
+    """--seed re-draws the estimators' random points; the network (part of the model) keeps the file's seed."""
+    a = load_problem(ROOT / "problems" / f"{name}.toml")
+    b = load_problem(ROOT / "problems" / f"{name}.toml", seed=8)
+    assert a.learning == b.learning and a.sampling.seeds != b.sampling.seeds

@@ -138,7 +138,8 @@ def _finish_variant(spec: ProblemSpec, name: str, plant: ControlSystem, controll
     eq, target, failure = None, None, None
     try:
         eq = find_equilibrium(cl, x_des)
-        target = local_target(cl, eq, safety_factor=spec.target_safety_factor, seed=spec.seed)
+        target = local_target(cl, eq, P=None if lqr is None else lqr.S, P_source="the LQR's S",
+                              settings=spec.target)
     except CasroaError as exc:
         failure = str(exc)
     if failure is not None and len(spec.controllers) == 1:

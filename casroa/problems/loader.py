@@ -25,6 +25,8 @@ from casroa.roa.grid import GridSettings
 from casroa.roa.rays import RaySettings
 from casroa.roa.sampling import SamplingSettings
 from casroa.simulate.settings import SimulationSettings
+from casroa.simulate.target import TARGET_METHODS, TargetSettings
+from casroa.interval.level import LevelProofSettings
 
 __all__ = ["load_problem"]
 
@@ -80,7 +82,8 @@ def _controller(reader: TableReader) -> ControllerSpec:
 
 
 def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
-    """Read and validate a problem file; ``seed`` overrides ``problem.seed``."""
+    """Read and validate a problem file; ``seed`` overrides ``problem.seed`` for the estimators'
+    random draws (sampling, the SOS estimator's checks), not for the training of a learned model."""
     path = Path(path)
     try:
         with open(path, "rb") as fh:
@@ -108,11 +111,9 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     sim_reader = top.subtable("simulation") or TableReader(path, "simulation", {})
     simulation = settings_from_table(SimulationSettings, sim_reader)
 
-    target = top.subtable("target") or TableReader(path, "target", {})
-    safety = target.number("safety_factor", 10.0)
-    if not safety >= 1:
-        raise target.fail("safety_factor", "a number >= 1", safety)
-    target.finish()
+    target_reader = top.subtable("target") or TableReader(path, "target", {})
+    target_method = target_reader.string("method", "interval", choices=TARGET_METHODS)
+    target = TargetSettings(method=target_method, proof=settings_from_table(LevelProofSettings, target_reader))
 
     slice_reader = top.subtable("slice", required=True)
     states = slice_reader.strings("states", length=2)
@@ -144,7 +145,9 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     sos = SosSpec(settings=sos_settings, model=sos_model, controllers=sos_controllers)
     est.finish()
 
-    learning = _learning(top.subtable("learning"), base_seed)
+    # The network is part of the model being estimated: it is trained with the file's own seed, so
+    # --seed re-draws only the random parts of the estimators (sampling, the SOS checks).
+    learning = _learning(top.subtable("learning"), file_seed)
     controllers, custom = _compare(top.subtable("compare"), learning is not None)
     unknown = [c for c in sos.controllers if c not in controllers]
     if unknown:
@@ -156,7 +159,7 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     top.finish()
     return ProblemSpec(
         path=path, name=name, description=description, seed=base_seed, model=model, disturbance=disturbance,
-        controller=controller, simulation=simulation, target_safety_factor=safety, slice_states=tuple(states),
+        controller=controller, simulation=simulation, target=target, slice_states=tuple(states),
         estimators=tuple(run), rays=rays, sampling=sampling, n_sampling_seeds=n_seeds, grid=grid,
         plot_trajectories=n_traj, sos=sos, paper_table=paper, learning=learning, controllers=controllers, custom_recipes=custom,
     )

@@ -13,6 +13,7 @@ from casroa.roa.rays import RaySettings
 from casroa.roa.sampling import SamplingSettings
 from casroa.sos.certify import SosSettings
 from casroa.simulate.settings import SimulationSettings
+from casroa.simulate.target import TargetSettings
 
 __all__ = ["ComponentSpec", "ControllerSpec", "LearningSpec", "ProblemSpec", "SosSpec", "ESTIMATORS"]
 
@@ -79,7 +80,7 @@ class ProblemSpec:
     disturbance: ComponentSpec | None
     controller: ControllerSpec
     simulation: SimulationSettings
-    target_safety_factor: float
+    target: TargetSettings
     slice_states: tuple[str, str]
     estimators: tuple[str, ...]
     rays: RaySettings

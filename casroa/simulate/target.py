@@ -1,16 +1,27 @@
 """The neighbourhood of x* in which a trajectory is known to have converged.
 
-SPEC.md: a sublevel set ``{(x-x*)^T P (x-x*) <= c}`` of the local quadratic
-Lyapunov function of the linearisation at ``x*``.  ``P`` solves
-``J^T P + P J = -I``.  ``c`` is the largest level (found by bisection) on
-whose sampled surface the *nonlinear* ``Vdot`` is negative, divided by a
-safety factor (default 10): not a certificate, but a conservatively small set
-deep inside the region where the quadratic model is accurate.
+SPEC.md: a sublevel set ``{(x-x*)^T P (x-x*) <= level}`` of a quadratic Lyapunov
+function of the linearisation at ``x*`` whose level is *proven* to lie in the
+region of attraction, never sampled:
+
+- ``method = "interval"`` (the default, any closed loop the interval evaluator
+  replays): contraction near ``x*`` and branch and bound beyond, in outward-rounded
+  interval arithmetic (:mod:`casroa.interval.level`);
+- ``method = "sos"`` (polynomial closed loops): the SOS program of
+  :mod:`casroa.sos` for this ``V``, accepted only if :func:`check_certificate`
+  (a floating-point rule with a margin, and the local-stability precondition)
+  verifies it.
+
+``P`` is the LQR's ``S`` when the controller has one and ``S`` is a strict
+Lyapunov matrix of the linearisation at ``x*`` (else the solution of
+``(J + aI)^T P + P (J + aI) = -S``, ``a`` half the slowest decay rate); without an LQR, the solution of ``J^T P + P J = -I``.  Nothing here depends on a seed.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import logging
+import time
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -18,19 +29,39 @@ import scipy.linalg
 
 from casroa.control.controllers import ClosedLoop
 from casroa.control.equilibrium import Equilibrium
-from casroa.errors import ModelError
+from casroa.errors import CasroaError, ModelError
+from casroa.interval.level import LevelProofSettings, NoProvenLevel, prove_level
 
-__all__ = ["TargetSet", "local_target"]
+__all__ = ["TARGET_METHODS", "TargetSet", "TargetSettings", "local_target"]
+
+log = logging.getLogger(__name__)
+
+TARGET_METHODS = ("interval", "sos")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TargetSettings:
+    """How the level is proven (see the module docstring); ``proof`` tunes the interval method."""
+
+    method: str = "interval"
+    proof: LevelProofSettings = field(default_factory=LevelProofSettings)
+
+    def __post_init__(self):
+        if self.method not in TARGET_METHODS:
+            raise ModelError(f"method must be one of {', '.join(TARGET_METHODS)}, got {self.method!r}")
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class TargetSet:
-    """``{x : (x - centre)^T P (x - centre) <= level}``."""
+    """``{x : (x - centre)^T P (x - centre) <= level}``, with how ``level`` was proven."""
 
     centre: np.ndarray
     P: np.ndarray
     level: float
+    method: str = ""
     how: str = ""
+    P_source: str = ""
+    proof_time_s: float = 0.0
 
     def contains(self, X) -> np.ndarray:
         D = np.atleast_2d(X) - self.centre
@@ -41,55 +72,82 @@ class TargetSet:
         return ca.bilin(ca.DM(self.P), d, d)
 
     def describe(self) -> dict:
-        return {"centre": self.centre.tolist(), "P": self.P.tolist(), "level": self.level, "how": self.how}
+        return {"centre": self.centre.tolist(), "P": self.P.tolist(), "P_source": self.P_source,
+                "level": self.level, "proof_method": self.method, "how": self.how,
+                "proof_time_s": self.proof_time_s}
 
 
-def _unit_directions(n: int, count: int, rng: np.random.Generator) -> np.ndarray:
-    D = rng.standard_normal((count, n))
-    D = np.vstack([D, np.eye(n), -np.eye(n)])
-    return D / np.linalg.norm(D, axis=1, keepdims=True)
+def lyapunov_matrix(J: np.ndarray, Q: np.ndarray | None = None) -> np.ndarray:
+    """``P`` with ``J^T P + P J = -Q`` (``Q = I`` if None), symmetrised."""
+    Q = np.eye(J.shape[0]) if Q is None else Q
+    P = scipy.linalg.solve_continuous_lyapunov(J.T, -Q)
+    return 0.5 * (P + P.T)
 
 
-def local_target(closed_loop: ClosedLoop, equilibrium: Equilibrium, *, safety_factor: float = 10.0,
-                 n_directions: int = 4000, seed: int = 0) -> TargetSet:
-    """Build the converged-neighbourhood of ``equilibrium`` (see module docstring)."""
+def _is_lyapunov_matrix(P: np.ndarray, J: np.ndarray) -> bool:
+    try:
+        np.linalg.cholesky(P)
+    except np.linalg.LinAlgError:
+        return False
+    return bool(np.linalg.eigvalsh(P @ J + J.T @ P).max() < 0)
+
+
+def _sos_level(closed_loop: ClosedLoop, x_star: np.ndarray, P: np.ndarray) -> tuple[float, str]:
+    from casroa.sos.check import check_certificate
+    from casroa.sos.certify import shifted_polynomials
+    from casroa.sos.program import build_program
+    from casroa.sos.solve import solve_program
+
+    scale = 1 / np.sqrt(np.diag(P))
+    polys, _, _, residual = shifted_polynomials(closed_loop, x_star, None, scale)
+    Pw = P * np.outer(scale, scale)
+    prog = build_program(polys, Pw, lambda_degree=1)
+    sol = solve_program(prog)
+    chk = check_certificate(polys, Pw, prog, sol.rho, sol.lam, sol.grams)
+    if not chk.verified:
+        raise NoProvenLevel(f"the SOS certificate for the target set is not verified: {chk.reason}")
+    return sol.rho, (f"SOS (lambda degree 1), checked by the floating-point rule: {chk.reason}; "
+                     f"|f(x*)| = {residual:.2g}")
+
+
+def local_target(closed_loop: ClosedLoop, equilibrium: Equilibrium, *, P: np.ndarray | None = None,
+                 P_source: str = "", settings: TargetSettings = TargetSettings()) -> TargetSet:
+    """The converged neighbourhood of ``equilibrium`` (see the module docstring).
+
+    ``P``: a candidate matrix (the LQR's ``S``); it is used only if it is a strict Lyapunov
+    matrix of the linearisation at ``x*``.  Raises :class:`ModelError` if ``x*`` is not
+    locally stable and :class:`NoProvenLevel` if no level can be proven.
+    """
     if not equilibrium.stable:
         raise ModelError(f"the equilibrium {equilibrium.x_star.tolist()} is not locally stable "
                          f"(poles {equilibrium.poles.tolist()}): it has no region of attraction")
-    n = closed_loop.nx
+    t0 = time.perf_counter()
     J = equilibrium.jacobian
-    P = scipy.linalg.solve_continuous_lyapunov(J.T, -np.eye(n))
-    P = 0.5 * (P + P.T)
-    # Points on the surface V = level are x* + sqrt(level) * L^-T d for unit d (P = L L^T).
-    L = np.linalg.cholesky(P)
-    dirs = _unit_directions(n, n_directions, np.random.default_rng(seed))
-    shape = np.linalg.solve(L.T, dirs.T).T
-    f = closed_loop.function().map(shape.shape[0])
-    xs = equilibrium.x_star
-
-    def decreasing(level: float) -> bool:
-        X = xs + np.sqrt(level) * shape
-        F = np.asarray(f(X.T)).T
-        vdot = 2 * np.einsum("ni,ij,nj->n", X - xs, P, F)
-        return bool(np.all(vdot < 0))
-
-    # Bracket the largest sampled-decreasing level by decades, then bisect geometrically.
-    lo = 1.0
-    if decreasing(lo):
-        while decreasing(lo * 10) and lo < 1e12:
-            lo *= 10
+    if P is None:
+        P, P_source = lyapunov_matrix(J), "J^T P + P J = -I at x*"
     else:
-        while not decreasing(lo):
-            lo /= 10
-            if lo < 1e-16:
-                raise ModelError("no neighbourhood of x* with decreasing V was found; "
-                                 "the linearisation may be degenerate")
-    hi = lo * 10
-    for _ in range(40):
-        mid = np.sqrt(lo * hi)
-        lo, hi = (mid, hi) if decreasing(mid) else (lo, mid)
-        if hi / lo < 1.01:
-            break
-    return TargetSet(centre=xs.copy(), P=P, level=lo / safety_factor,
-                     how=f"sampled Vdot<0 on {shape.shape[0]} surface points up to level {lo:.4g}, "
-                         f"divided by safety factor {safety_factor:g}")
+        S = 0.5 * (np.asarray(P, dtype=float) + np.asarray(P, dtype=float).T)
+        if _is_lyapunov_matrix(S, J):
+            P = S
+        else:
+            # S still carries the design's scaling of the states, which -I would throw away; the
+            # shift by half the slowest decay rate keeps V decreasing at a rate of its own (on the
+            # learned test problem's re-designed loop: target extents 10x those of the unshifted P).
+            a = 0.5 * float(-equilibrium.poles.real.max())
+            log.info("%s is not a Lyapunov matrix of the linearisation at x*: using (J + aI)^T P + P (J + aI) = -S",
+                     P_source)
+            P = lyapunov_matrix(J + a * np.eye(J.shape[0]), S)
+            P_source = f"(J + aI)^T P + P (J + aI) = -S at x*, a = {a:.4g} (S: {P_source}, not a Lyapunov matrix there)"
+    xs = equilibrium.x_star.copy()
+    if settings.method == "sos":
+        try:
+            level, how = _sos_level(closed_loop, xs, P)
+        except CasroaError as exc:
+            raise NoProvenLevel(f"method 'sos': {exc}") from None
+        level *= 1 - 1e-6  # the simulator's own rounding of V must not carry a point past the proven level
+        return TargetSet(centre=xs, P=P, level=level, method="sos", how=how, P_source=P_source,
+                         proof_time_s=time.perf_counter() - t0)
+    proof = prove_level(closed_loop.rhs, closed_loop.x, xs, P, settings.proof)
+    level = proof.level * (1 - 1e-6)
+    return TargetSet(centre=xs, P=P, level=level, method="interval", how=proof.method, P_source=P_source,
+                     proof_time_s=time.perf_counter() - t0)

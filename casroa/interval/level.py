@@ -1,0 +1,315 @@
+"""A proven level ``c``: the set ``{(x - x*)^T P (x - x*) <= c}`` lies in the region of attraction.
+
+Two interval-arithmetic arguments, for any CasADi closed loop the evaluator can replay
+(trig, ``|v|``, ``sign``, ``tanh`` networks, ``fmin``/``fmax`` saturation, ...):
+
+1. **Near x*, contraction.**  Over the box ``B`` enclosing ``E_c = {V <= c}``, the interval
+   Jacobian ``[J(B)] = J(x*) + [-R, R]`` is evaluated.  With ``P = L L^T``, every ``A`` in it has
+   ``L^T A L^-T + (.)^T <= lambda_max(L^T J L^-T + (.)^T) + 2 || |L^T| R |L^-T| ||_2 =: -kappa``.
+   ``kappa > 0`` makes the flow contract in the ``P``-norm on the convex set ``E_c`` (the
+   averaged Jacobian between two points of ``E_c`` lies in ``[J(B)]``).  On the boundary of
+   ``E_c``, ``Vdot <= 2 sqrt(c) |f(x*)|_P - kappa c``, with ``f(x*)`` enclosed by intervals (the
+   root-finder's residual); when that is negative ``E_c`` is forward invariant, so it holds one
+   equilibrium, which attracts all of ``E_c``.  The largest such ``c`` (bisection on
+   ``log c``; each accepted level is itself proven) is ``local_level``.
+2. **Beyond, branch and bound.**  In ``w = L^T (x - x*)`` (so ``V ~ |w|^2``), annuli
+   ``c_k <= V <= c_{k+1} = growth c_k`` are covered by boxes (an annulus that fails is tried
+   again with thinner ones, down to the fourth root of ``growth``); a box is discarded when it lies
+   outside the annulus (``|w|^2`` bounded with the computed ``||L^-1 P L^-T - I||``), or when the
+   enclosure of ``Vdot`` over it (the natural extension intersected with the mean-value form) is
+   negative, and is otherwise split along its widest side.  An annulus whose boxes run past
+   ``max_boxes`` ends the search.  On the proven annuli ``Vdot < 0``, so every trajectory in
+   ``{V <= level}`` reaches ``E_local`` in finite time.
+
+Rigour: the model is evaluated in outward-rounded interval arithmetic (see
+:mod:`casroa.interval.arithmetic`); the dense n x n linear algebra (Cholesky factor, one
+eigenvalue, one spectral norm) is floating point, covered by a relative margin
+(``linear_algebra_margin``) on the contraction rate and on ``|w|^2``.  No point is
+sampled, so nothing depends on a seed.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from casroa.errors import CasroaError, ModelError
+from casroa.interval.arithmetic import Interval
+from casroa.interval.evaluate import IntervalFunction
+
+__all__ = ["LevelProof", "LevelProofSettings", "NoProvenLevel", "prove_level"]
+
+log = logging.getLogger(__name__)
+
+
+class NoProvenLevel(CasroaError, ValueError):
+    """No level of ``V`` could be proven (the linearisation at x* is not stable for ``P``)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class LevelProofSettings:
+    """``max_level``: the search stops there (a target set is a neighbourhood, not the ROA);
+    ``growth``: ratio of successive annuli; ``max_boxes``: boxes examined per annulus;
+    ``batch``: boxes evaluated at once; ``bnb_max_states``: step 2 runs only for closed loops
+    of at most this many states (on the 6-state quadrotor one annulus needed more than two
+    million boxes, 80 s, and was still open); ``linear_algebra_margin``: relative margin for the
+    floating-point n x n linear algebra."""
+
+    max_level: float = 1e6
+    growth: float = 4.0
+    max_annuli: int = 12
+    max_boxes: int = 20_000
+    bnb_max_states: int = 4
+    batch: int = 4096
+    linear_algebra_margin: float = 1e-9
+
+    def __post_init__(self):
+        if not (self.max_level > 0 and math.isfinite(self.max_level)):
+            raise ModelError(f"max_level must be a positive number, got {self.max_level!r}")
+        if not self.growth > 1:
+            raise ModelError(f"growth must be > 1, got {self.growth!r}")
+        for name in ("max_annuli", "max_boxes", "batch", "bnb_max_states"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= (0 if name == "max_annuli" else 1)):
+                raise ModelError(f"{name} must be a positive integer, got {v!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class LevelProof:
+    """``level`` is proven; ``local_level`` by contraction, the rest by ``boxes`` boxes over
+    ``annuli`` (``(c_k, c_k+1)`` each)."""
+
+    level: float
+    local_level: float
+    contraction_rate: float
+    annuli: tuple[tuple[float, float], ...]
+    boxes: int
+    stopped: str
+    time_s: float
+    settings: LevelProofSettings = field(repr=False)
+
+    @property
+    def method(self) -> str:
+        text = (f"interval arithmetic: contraction (rate {self.contraction_rate:.3g}) on V <= {self.local_level:.6g}")
+        if self.annuli:
+            text += (f", Vdot < 0 on {self.local_level:.6g} <= V <= {self.level:.6g} by branch and bound over "
+                     f"{self.boxes} boxes")
+        return text + f"; search stopped: {self.stopped}"
+
+
+class _Model:
+    """The interval evaluators a proof needs, built once per closed loop and ``P``."""
+
+    def __init__(self, rhs: ca.SX, x: ca.SX, x_star: np.ndarray, P: np.ndarray):
+        n = x.numel()
+        self.n = n
+        self.x_star = x_star
+        self.P = P
+        self.L = np.linalg.cholesky(P)
+        self.Lit = np.linalg.inv(self.L.T)
+        self.f = IntervalFunction(ca.Function("f_interval", [x], [rhs]))
+        self.jac = IntervalFunction(ca.Function("jac_interval", [x], [ca.densify(ca.jacobian(rhs, x))]))
+        w = ca.SX.sym("w", n)
+        z = ca.mtimes(ca.DM(self.Lit), w)
+        fz = ca.substitute(rhs, x, ca.DM(x_star) + z)
+        vdot = 2 * ca.dot(ca.mtimes(ca.DM(P), z), fz)
+        self.vdot = IntervalFunction(ca.Function("vdot_w", [w], [vdot]))
+        H, g = ca.hessian(vdot, w)
+        self.vdot_taylor = IntervalFunction(ca.Function("vdot_w_taylor", [w], [vdot, ca.densify(g)]))
+        self.vdot_hessian = IntervalFunction(ca.Function("vdot_w_hessian", [w], [ca.densify(H)]))
+        # |w|^2 versus V: V = w^T G w with G = L^-1 P L^-T, which is I up to rounding.
+        G = self.Lit.T @ P @ self.Lit
+        self.g_err = float(np.linalg.norm(G - np.eye(n), "fro")) * 2 + 1e-15
+
+    def jacobian_enclosure(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        a, b = self.jac.boxes(lo[None, :], hi[None, :])
+        n = self.n
+        return a.reshape(n, n, order="F"), b.reshape(n, n, order="F")  # CasADi stores column-major
+
+    def vdot_enclosure(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Upper bound of Vdot over each box (rows of ``lo``, ``hi``): the smaller of the natural
+        extension and the second-order Taylor form about the box centre ``m``,
+        ``Vdot(m) + g(m) (w - m) + (w - m)^T [H(box)] (w - m) / 2``."""
+        n = self.n
+        box = [Interval(lo[:, j], hi[:, j]) for j in range(n)]
+        natural = self.vdot(box)[0][0]
+        mid = 0.5 * (lo + hi)
+        at_mid, grad = self.vdot_taylor([Interval.point(mid[:, j]) for j in range(n)])
+        hess = self.vdot_hessian(box)[0]
+        d = [Interval(lo[:, j] - mid[:, j], hi[:, j] - mid[:, j]) for j in range(n)]
+        taylor = at_mid[0]
+        for j in range(n):
+            taylor = taylor + grad[j] * d[j]
+        half = Interval.point(np.full(lo.shape[0], 0.5))
+        for i in range(n):
+            taylor = taylor + half * hess[i + n * i] * d[i].sq()
+            for j in range(i + 1, n):
+                taylor = taylor + hess[i + n * j] * (d[i] * d[j])
+        return np.fmin(natural.hi, taylor.hi)  # a NaN in one form leaves the other
+
+
+def _split_widest(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each box cut in two across its widest side: ``(lo, hi)`` of the ``2N`` halves."""
+    k = np.argmax(hi - lo, axis=1)
+    rows = np.arange(lo.shape[0])
+    mid = 0.5 * (lo[rows, k] + hi[rows, k])
+    left_hi, right_lo = hi.copy(), lo.copy()
+    left_hi[rows, k] = mid
+    right_lo[rows, k] = mid
+    return np.vstack([lo, right_lo]), np.vstack([left_hi, hi])
+
+
+def _outside_or_inside(model: _Model, lo, hi, c_in: float, c_out: float) -> np.ndarray:
+    """Boxes (in ``w``) that lie wholly outside ``{V <= c_out}`` or wholly inside ``{V < c_in}``."""
+    e = model.g_err
+    a, b = lo * lo, hi * hi
+    w2_lo = np.where((lo <= 0) & (hi >= 0), 0.0, np.minimum(a, b)).sum(axis=1) * (1 - 1e-12)
+    w2_hi = np.maximum(a, b).sum(axis=1) * (1 + 1e-12)
+    return ((1 - e) * w2_lo > c_out) | ((1 + e) * w2_hi < c_in)
+
+
+def _contraction(model: _Model, c: float, settings: LevelProofSettings) -> tuple[float, int]:
+    """Smallest contraction rate ``kappa`` over boxes covering ``{V <= c}`` (module docstring,
+    step 1), each box tested with the Jacobian at its own centre; ``nan`` when some box still
+    fails after ``max_boxes``.  Returns ``(kappa, boxes examined)``."""
+    n, margin = model.n, settings.linear_algebra_margin
+    r = math.sqrt(c / (1 - model.g_err)) * (1 + 1e-9)
+    lo, hi = np.full((1, n), -r), np.full((1, n), r)
+    absLt, absLit = np.abs(model.L.T), np.abs(model.Lit)
+    eps = np.finfo(float).eps
+    kappa, examined = np.inf, 0
+    while lo.shape[0]:
+        if examined + lo.shape[0] > settings.max_boxes:
+            return float("nan"), examined
+        examined += lo.shape[0]
+        keep = ~_outside_or_inside(model, lo, hi, 0.0, c)
+        lo, hi = lo[keep], hi[keep]
+        if not lo.shape[0]:
+            break
+        # The x-box of each w-box: centre x* + L^-T m, half-width |L^-T| h, plus rounding slack.
+        m, h = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        xm = model.x_star + m @ model.Lit.T
+        xr = h @ absLit.T * (1 + 1e-12) + 4 * n * eps * (np.abs(m) @ absLit.T + np.abs(model.x_star))
+        with np.errstate(all="ignore"):
+            jlo, jhi = model.jac.boxes(xm - xr, xm + xr)
+            jlo, jhi = jlo.reshape(-1, n, n, order="F"), jhi.reshape(-1, n, n, order="F")  # column-major
+            Jm = 0.5 * (jlo + jhi)
+            R = np.maximum(jhi - Jm, Jm - jlo) * (1 + 1e-12)
+            A = model.L.T @ Jm @ model.Lit
+            finite = np.isfinite(R).all(axis=(1, 2)) & np.isfinite(A).all(axis=(1, 2))
+        lam = np.full(lo.shape[0], np.inf)
+        pert = np.full(lo.shape[0], np.inf)
+        if finite.any():
+            lam[finite] = np.linalg.eigvalsh(A[finite] + np.swapaxes(A[finite], 1, 2)).max(axis=1)
+            pert[finite] = 2 * np.linalg.norm(absLt @ R[finite] @ absLit, 2, axis=(1, 2)) * (1 + 1e-9)
+        with np.errstate(invalid="ignore"):
+            k = -(lam + pert) - margin * (np.abs(lam) + pert)
+        good = k > 0
+        if good.any():
+            kappa = min(kappa, float(k[good].min()))
+        lo, hi = _split_widest(lo[~good], hi[~good])
+    return kappa, examined
+
+
+def _local_level(model: _Model, settings: LevelProofSettings) -> tuple[float, float, int]:
+    """The largest level proven by contraction (bisection on ``log c``), its rate, boxes used."""
+    margin = settings.linear_algebra_margin
+    x_star = model.x_star
+    flo, fhi = model.f.boxes(x_star[None, :], x_star[None, :])
+    fb = np.maximum(np.abs(flo), np.abs(fhi)).ravel()
+    f_norm_P = float(np.sqrt(np.linalg.eigvalsh(model.P).max()) * np.linalg.norm(fb)) * (1 + margin)
+    jlo, jhi = model.jacobian_enclosure(x_star, x_star)
+    A0 = model.L.T @ (0.5 * (jlo + jhi)) @ model.Lit
+    lam0 = float(np.linalg.eigvalsh(A0 + A0.T).max())
+    if not lam0 < 0:
+        raise NoProvenLevel(f"the linearisation at x* does not decrease V = (x-x*)^T P (x-x*) "
+                            f"(largest eigenvalue of L^T J L^-T + its transpose: {lam0:.3g})")
+    total = 0
+
+    def proven(c: float) -> float:
+        nonlocal total
+        kappa, used = _contraction(model, c, settings)
+        total += used
+        if not kappa > 0:
+            return 0.0
+        # Forward invariance: Vdot <= 2 sqrt(c) |f(x*)|_P - kappa c < 0 on V = c.
+        return kappa if 2 * math.sqrt(c) * f_norm_P < kappa * c else 0.0
+
+    lo = min(1.0, settings.max_level)
+    while not proven(lo):
+        lo /= 10
+        if lo < 1e-30:
+            raise NoProvenLevel("no level of V could be proven by contraction near x* (the Jacobian varies "
+                                "too fast, or f(x*) is far from zero)")
+    hi = lo * 10
+    while hi <= settings.max_level and proven(hi):
+        lo, hi = hi, hi * 10
+    if lo * 10 > settings.max_level:
+        return lo, proven(lo), total
+    for _ in range(60):
+        if hi / lo < 1.1:
+            break
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if proven(mid) else (lo, mid)
+    return lo, proven(lo), total
+
+
+def _annulus(model: _Model, c_in: float, c_out: float, settings: LevelProofSettings) -> tuple[bool, int]:
+    """Prove ``Vdot < 0`` on ``c_in <= V <= c_out``; returns (proven, boxes examined)."""
+    n = model.n
+    r = math.sqrt(c_out / (1 - model.g_err)) * (1 + 1e-9)
+    lo, hi = np.full((1, n), -r), np.full((1, n), r)
+    examined = 0
+    while lo.shape[0]:
+        keep_lo, keep_hi = [], []
+        for s in range(0, lo.shape[0], settings.batch):
+            blo, bhi = lo[s:s + settings.batch], hi[s:s + settings.batch]
+            examined += blo.shape[0]
+            if examined > settings.max_boxes:
+                return False, examined
+            keep = ~_outside_or_inside(model, blo, bhi, c_in * (1 - 1e-9), c_out)
+            blo, bhi = blo[keep], bhi[keep]
+            if blo.shape[0]:
+                bad = ~(model.vdot_enclosure(blo, bhi) < 0)
+                keep_lo.append(blo[bad])
+                keep_hi.append(bhi[bad])
+        lo, hi = (_split_widest(np.vstack(keep_lo), np.vstack(keep_hi)) if keep_lo
+                  else (np.zeros((0, n)), np.zeros((0, n))))
+    return True, examined
+
+
+def prove_level(rhs: ca.SX, x: ca.SX, x_star, P, settings: LevelProofSettings = LevelProofSettings()) -> LevelProof:
+    """The largest level of ``V = (x - x*)^T P (x - x*)`` proven (module docstring) up to
+    ``settings.max_level``.  Raises :class:`NoProvenLevel` when not even a small one is."""
+    t0 = time.perf_counter()
+    x_star = np.asarray(x_star, dtype=float).ravel()
+    P = 0.5 * (np.asarray(P, dtype=float) + np.asarray(P, dtype=float).T)
+    model = _Model(rhs, x, x_star, P)
+    local, kappa, boxes = _local_level(model, settings)
+    level, annuli = local, []
+    stopped = "max_level reached" if local >= settings.max_level else ""
+    if not stopped and model.n > settings.bnb_max_states:
+        stopped = f"branch and bound not tried beyond {settings.bnb_max_states} states (bnb_max_states)"
+    growth = settings.growth
+    while not stopped and len(annuli) < settings.max_annuli:
+        c_out = min(level * growth, settings.max_level)
+        ok, used = _annulus(model, level, c_out, settings)
+        boxes += used
+        if ok:
+            annuli.append((level, c_out))
+            level = c_out
+            stopped = "max_level reached" if level >= settings.max_level else ""
+        elif growth > settings.growth ** 0.25:
+            growth = math.sqrt(growth)  # a thinner annulus before giving up
+        else:
+            stopped = f"annulus V in [{level:.6g}, {c_out:.6g}] not proven within {settings.max_boxes} boxes"
+    stopped = stopped or f"max_annuli ({settings.max_annuli}) reached"
+    proof = LevelProof(level=level, local_level=local, contraction_rate=kappa, annuli=tuple(annuli), boxes=boxes,
+                       stopped=stopped, time_s=time.perf_counter() - t0, settings=settings)
+    log.info("proven level %.6g (%s) in %.2f s", level, proof.method, proof.time_s)
+    return proof

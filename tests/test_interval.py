@@ -1,0 +1,156 @@
+"""Interval arithmetic, the SX replay on intervals, and levels proven with them."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from casroa.control import NoInput, close_loop, design_lqr, find_equilibrium, LinearStateFeedback
+from casroa.interval import Interval, IntervalFunction, LevelProofSettings, UnsupportedIntervalOperation, prove_level
+from casroa.simulate import local_target
+from casroa.simulate.target import lyapunov_matrix
+from casroa.systems import ControlSystem, cubic_strip
+
+RNG = np.random.default_rng(11)
+
+
+def random_boxes(n, lo=-4.0, hi=4.0):
+    a, b = RNG.uniform(lo, hi, n), RNG.uniform(lo, hi, n)
+    return np.minimum(a, b), np.maximum(a, b)
+
+
+def samples_in(lo, hi, k=64):
+    t = RNG.uniform(size=(k, lo.size))
+    t[0], t[1] = 0.0, 1.0  # the endpoints themselves
+    return np.clip(lo + t * (hi - lo), lo, hi)  # lo + 1 * (hi - lo) can round past hi
+
+
+UNARY = {
+    "sq": (Interval.sq, np.square), "sin": (Interval.sin, np.sin), "cos": (Interval.cos, np.cos),
+    "tanh": (Interval.tanh, np.tanh), "exp": (Interval.exp, np.exp), "abs": (Interval.abs, np.abs),
+    "sign": (Interval.sign, np.sign), "atan": (Interval.atan, np.arctan), "neg": (Interval.__neg__, np.negative),
+    "cube": (lambda a: a.power(3), lambda x: x ** 3), "fourth": (lambda a: a.power(4), lambda x: x ** 4),
+}
+
+
+@pytest.mark.parametrize("name", sorted(UNARY))
+def test_unary_enclosures_hold_every_sampled_value(name):
+    op, ref = UNARY[name]
+    lo, hi = random_boxes(400, -10, 10)
+    r = op(Interval(lo, hi))
+    X = samples_in(lo, hi)
+    V = ref(X)
+    assert np.all(r.lo <= V) and np.all(V <= r.hi)
+
+
+def test_domain_limited_functions():
+    lo, hi = random_boxes(400, 0.01, 10)
+    X = samples_in(lo, hi)
+    for op, ref in ((Interval.sqrt, np.sqrt), (Interval.log, np.log), (Interval.inv, np.reciprocal)):
+        r = op(Interval(lo, hi))
+        assert np.all(r.lo <= ref(X)) and np.all(ref(X) <= r.hi)
+    # Outside the domain there is no enclosure (NaN), and a division by an interval holding 0 has no bound.
+    assert np.isnan(Interval(-2.0, -1.0).sqrt().hi)
+    assert np.isnan(Interval(-2.0, -1.0).log().lo)
+    d = Interval(1.0, 2.0) / Interval(-1.0, 1.0)
+    assert d.lo == -np.inf and d.hi == np.inf
+
+
+@pytest.mark.parametrize("name,op,ref", [("add", Interval.__add__, np.add), ("sub", Interval.__sub__, np.subtract),
+                                         ("mul", Interval.__mul__, np.multiply), ("fmin", Interval.fmin, np.fmin),
+                                         ("fmax", Interval.fmax, np.fmax)])
+def test_binary_enclosures_hold_every_sampled_value(name, op, ref):
+    a, b = random_boxes(300), random_boxes(300)
+    r = op(Interval(*a), Interval(*b))
+    V = ref(samples_in(*a), samples_in(*b))
+    assert np.all(r.lo <= V) and np.all(V <= r.hi)
+
+
+def test_rounding_is_outward_and_trig_extremes_are_inside():
+    third = Interval(1.0, 1.0) / Interval(3.0, 3.0)
+    assert third.lo < third.hi and third.lo <= 1 / 3 <= third.hi
+    s = Interval(0.1, 3.0).sin()
+    assert s.hi == 1.0 and s.lo <= np.sin(3.0)
+    c = Interval(3.0, 3.3).cos()
+    assert c.lo == -1.0
+    # 0 * inf is 0, not NaN: [0, 0] times anything is [0, 0] (rounded outward to the nearest subnormals).
+    z = Interval(0.0, 0.0) * Interval(-np.inf, np.inf)
+    assert -1e-300 < z.lo <= 0 <= z.hi < 1e-300
+
+
+def test_sx_replay_matches_casadi_on_points_and_encloses_on_boxes():
+    x = ca.SX.sym("x", 3)
+    e = ca.vertcat(ca.sin(x[0]) * x[1] ** 2 - ca.tanh(x[2] / 3), ca.fabs(x[0] - x[1]) * x[2] + ca.exp(-x[0] ** 2),
+                   ca.fmin(x[0], 2.0) * ca.sqrt(1 + x[1] ** 2) + ca.if_else(x[2] > 0, x[2], 0.5 * x[2]))
+    f = ca.Function("f", [x], [e])
+    F = IntervalFunction(f)
+    P = RNG.uniform(-3, 3, (50, 3))
+    ref = np.asarray(f.map(50)(P.T)).T
+    lo, hi = F.boxes(P, P)
+    assert np.all(lo <= ref) and np.all(ref <= hi) and np.max(hi - lo) < 1e-12 * (1 + np.abs(ref).max())
+    c = RNG.uniform(-3, 3, (40, 3))
+    w = RNG.uniform(0, 0.5, (40, 3))
+    lo, hi = F.boxes(c - w, c + w)
+    for k in range(40):
+        X = samples_in(c[k] - w[k], c[k] + w[k], 200)
+        V = np.asarray(f.map(200)(X.T)).T
+        assert np.all(lo[k] <= V) and np.all(V <= hi[k])
+
+
+def test_an_operation_without_a_rule_is_refused_by_name():
+    x = ca.SX.sym("x", 2)
+    with pytest.raises(UnsupportedIntervalOperation, match="atan2"):
+        IntervalFunction(ca.Function("g", [x], [ca.atan2(x[0], x[1])]))
+
+
+def test_proven_level_never_exceeds_the_true_one():
+    """x' = -x + x^3, y' = -y with P = I/2: Vdot < 0 on {V <= c} exactly when the disc stays in
+    |x| < 1, that is c < 1/2.  The proof must stop below that, and not far below."""
+    cl = close_loop(cubic_strip(), NoInput())
+    P = lyapunov_matrix(find_equilibrium(cl, [0, 0]).jacobian)
+    assert P == pytest.approx(0.5 * np.eye(2))
+    proof = prove_level(cl.rhs, cl.x, np.zeros(2), P, LevelProofSettings(growth=1.5, max_annuli=40))
+    assert 0.40 < proof.level < 0.5
+    assert proof.local_level <= proof.level and proof.boxes > 0 and proof.annuli
+
+
+def test_unstable_linearisation_has_no_proven_level():
+    x = ca.SX.sym("x", 2)
+    sys_ = ControlSystem(name="saddle", state_names=("a", "b"), input_names=(), x=x, u=ca.SX(0, 1),
+                         rhs=ca.vertcat(-x[0], x[1] - x[0] ** 2))
+    cl = close_loop(sys_, NoInput())
+    with pytest.raises(ValueError, match="does not decrease"):
+        prove_level(cl.rhs, cl.x, np.zeros(2), np.eye(2))
+
+
+def pendulum(u_max=None):
+    """The issue's pendulum: theta' = omega, omega' = 9.81 sin(theta) - 0.1 omega + u, LQR Q = diag(10, 1), R = 1."""
+    x, u = ca.SX.sym("x", 2), ca.SX.sym("u", 1)
+    plant = ControlSystem(name="pendulum", state_names=("theta", "omega"), input_names=("tau",), x=x, u=u,
+                          rhs=ca.vertcat(x[1], 9.81 * ca.sin(x[0]) - 0.1 * x[1] + u[0]))
+    lqr = design_lqr(np.array([[0, 1], [9.81, -0.1]]), np.array([[0], [1.0]]), np.diag([10.0, 1.0]), np.eye(1))
+    sat = {} if u_max is None else {"u_min": [-u_max], "u_max": [u_max]}
+    cl = close_loop(plant, LinearStateFeedback(K=lqr.K, u_eq=[0.0], x_des=[0, 0], **sat))
+    return cl, lqr
+
+
+@pytest.mark.parametrize("u_max", [None, 3.0])
+def test_pendulum_target_is_proven_and_trajectories_are_integrated(u_max):
+    from casroa.simulate import CasadiBatchSimulator, Outcome, SimulationSettings
+
+    cl, lqr = pendulum(u_max)
+    eq = find_equilibrium(cl, [0, 0])
+    target = local_target(cl, eq, P=lqr.S, P_source="S")
+    assert target.method == "interval" and target.P_source == "S" and target.proof_time_s > 0
+    assert 0 < target.level < 1e3
+    # Sound: the exact sublevel set has Vdot < 0 at every sampled point (sin and the saturation exact).
+    L = np.linalg.cholesky(target.P)
+    d = RNG.normal(size=(20000, 2))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    Z = np.sqrt(target.level) * RNG.uniform(1e-3, 1, (20000, 1)) * np.linalg.solve(L.T, d.T).T
+    F = np.asarray(cl.function().map(20000)(Z.T)).T
+    assert np.all(2 * np.einsum("ni,ij,nj->n", Z, target.P, F) < 0)
+    # The points of a slice are integrated, not declared converged on sight as with the sampled level.
+    starts = np.diag(np.sqrt(1.05 * target.level / np.diag(target.P)))  # just outside, on each axis
+    assert not target.contains(starts).any()
+    res = CasadiBatchSimulator(cl, target, SimulationSettings(horizon=30.0)).run(starts)
+    assert np.all(res.steps > 0) and np.all(res.outcome == Outcome.CONVERGED)
