@@ -190,6 +190,9 @@ def _run_estimates(args, spec, problem, names, out, bar, progress, backend) -> i
             print("interrupted before any estimator finished; nothing written", file=sys.stderr)
         return EXIT_INTERRUPTED
     print(markdown_table(summary))
+    for name, block in (summary.get("controllers") or {problem.main.name: summary}).items():
+        for w in block.get("warnings", []):
+            print(f"casroa: warning ({name}): {w}", file=sys.stderr)
     written = ", ".join(str(out / f) for f in ("summary.json", "table.md", "roa.png"))
     print(f"wrote {written}" + (f", {out / 'loss.png'}, {out / 'network.npz'}" if problem.learning else ""))
     return 0
@@ -233,7 +236,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("problem", help="a problem file, or the name of a shipped problem (see `casroa list`)")
     run.add_argument("--out", help="output folder (default results/<problem name>)")
     run.add_argument("--estimators", help=f"comma-separated subset of {','.join(ESTIMATORS)} (default: the file's)")
-    run.add_argument("--seed", type=int, help="base seed (overrides problem.seed)")
+    run.add_argument("--seed", type=int,
+                     help="base seed of the random draws: sampling and the SOS checks (overrides problem.seed; "
+                          "the converged set, rays and grid do not depend on it, nor does training)")
     run.add_argument("--jobs", type=int, default=1,
                      help="workers for the batch simulation: threads, or Dask LocalCluster processes (default 1)")
     run.add_argument("--backend", choices=BACKENDS,

@@ -21,6 +21,10 @@ def test_run_small_problem_writes_results(tmp_path, capsys):
     for key in ("settings", "equilibrium", "lqr", "estimates"):
         assert key in summary
     assert summary["equilibrium"]["x_star"] == [0.0, 0.0]
+    target = summary["settings"]["converged_set"]
+    assert target["proof_method"] == "interval" and target["level"] > 0 and target["proof_time_s"] > 0
+    assert "contraction" in target["how"] and target["P_source"].startswith("J^T P + P J = -I")
+    assert summary["warnings"] == []
     est = summary["estimates"]
     assert set(est) == {"rays", "sampling", "grid"}
     # The strip |x| < 1 inside the disk of radius 2: 2 (sqrt(3) + 4 asin(1/2)) = 7.653.
@@ -46,6 +50,11 @@ def test_same_problem_same_numbers(tmp_path):
                      "--estimators", "sampling", "--seed", "99"]) == 0
     c = json.loads((tmp_path / "c" / "summary.json").read_text())["estimates"]
     assert c["sampling"]["areas_by_seed"].keys() == {"99", "100"}
+    # Only sampling depends on the seed: rays with --seed 99 are those of the file's seed, to the bit.
+    assert cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(tmp_path / "d"),
+                     "--estimators", "rays", "--seed", "99"]) == 0
+    d = json.loads((tmp_path / "d" / "summary.json").read_text())["estimates"]
+    assert d["rays"] == {**a["rays"], "wall_time_s": d["rays"]["wall_time_s"]}
 
 
 def test_interrupt_keeps_finished_estimators(tmp_path, monkeypatch, capsys):

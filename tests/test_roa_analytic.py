@@ -1,5 +1,6 @@
 """Estimators against regions known exactly."""
 
+import casadi as ca
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -37,11 +38,13 @@ def test_rays_find_the_strip(strip_sim):
     hit_max = 1 / np.maximum(np.abs(np.cos(phi)), 1e-300) > R
     assert np.array_equal(res.reached_max, hit_max)
     assert np.all(np.abs(res.radius[~hit_max] - exact_r[~hit_max]) <= 1e-3)
-    assert res.fraction_reached_max if hasattr(res, "fraction_reached_max") else True
+    # Each ray's bracket holds the exact crossing, so the inner and outer polygons hold the exact one.
+    assert np.all(res.radius_lo[~hit_max] <= exact_r[~hit_max]) and np.all(exact_r[~hit_max] <= res.radius_hi[~hit_max])
+    assert res.summary()["fraction_reached_max_radius"] == pytest.approx(hit_max.mean())
     # The ray polygon is inscribed; with 128 rays its area is within 1 % of the exact area.
     assert res.area == pytest.approx(strip_disk_area(R), rel=1e-2)
-    assert res.area_lower <= res.area <= res.area_upper
-    assert res.multiple_crossings.sum() == 0
+    assert res.multiple_crossings.sum() == 0 and res.verify_changed == 0
+    assert res.verify_spacing == pytest.approx(R / (8 * 8))
 
 
 def test_grid_bounds_contain_the_strip(strip_sim):
@@ -55,34 +58,77 @@ def test_grid_bounds_contain_the_strip(strip_sim):
     assert res.points.shape[0] < 0.3 * (8 * 2**4 + 1) ** 2
 
 
+class RadialOutcomes:
+    """A stand-in simulator whose outcome depends on the slice radius alone: converged iff ``ok(r)``."""
+
+    nx = 2
+
+    def __init__(self, ok):
+        self.ok = ok
+
+    def run(self, X0, progress=None):
+        from casroa.simulate import BatchResult
+
+        X0 = np.asarray(X0)
+        conv = self.ok(np.linalg.norm(X0, axis=1), X0)
+        return BatchResult(outcome=np.where(conv, Outcome.CONVERGED, Outcome.DIVERGED).astype(np.int8),
+                           final=X0, steps=np.zeros(len(X0), int))
+
+
 def test_rays_flag_a_region_that_is_not_star_shaped():
-    # x' = -x + x^3 restricted: converged on |x| < 1 and also... use a ring: r' = -r (r-1)(r-2):
-    # converges to 0 from r < 1, to r = 2 (not x*) from r > 1 -- so along every ray: inside, outside.
-    # Instead build two strips: x' = -sin(pi x) has stable equilibria at even integers; the ROA
-    # of 0 is |x| < 1, and a ray also meets the ROA of x = 2 which is *not* converged: no second
-    # crossing.  So flagging is tested on a region with a hole-free second component:
-    import casadi as ca
-    from casroa.systems import ControlSystem
-    x = ca.SX.sym("x", 2)
-    # V-shaped target: converge iff |x| < 1 or 2 < |x| < 3 is impossible for one equilibrium, so
-    # fake it with the outcome of a custom simulator.
-    class FakeSim:
-        nx = 2
-
-        def run(self, X0, progress=None):
-            r = np.abs(np.asarray(X0)[:, 0])
-            conv = (r < 1) | ((r > 2) & (r < 3))
-            from casroa.simulate import BatchResult
-            return BatchResult(outcome=np.where(conv, Outcome.CONVERGED, Outcome.DIVERGED).astype(np.int8),
-                               final=np.asarray(X0), steps=np.zeros(len(X0), int))
-
-    del x, ControlSystem
+    # Converged iff |a| < 1 or 2 < |a| < 3: rays along +-a leave at 1 and come back at 2 (seen by the scan).
+    sim = RadialOutcomes(lambda r, X: (np.abs(X[:, 0]) < 1) | ((np.abs(X[:, 0]) > 2) & (np.abs(X[:, 0]) < 3)))
     sl = Slice2D.through(("a", "b"), ("a", "b"), [0.0, 0.0])
-    res = estimate_rays(FakeSim(), sl, RaySettings(n_rays=8, tolerance=1e-2, max_radius=4.0, n_scan=16))
+    res = estimate_rays(sim, sl, RaySettings(n_rays=8, tolerance=1e-2, max_radius=4.0, n_scan=16))
     # Rays along +-a cross out at 1 and back in at 2: flagged; rays along +-b never leave.
     assert res.multiple_crossings[[0, 4]].all()
     assert res.reached_max[[2, 6]].all()
     assert res.radius[0] == pytest.approx(1.0, abs=1e-2)
+
+
+def test_two_crossings_inside_one_scan_gap_are_found_and_the_first_is_kept():
+    """Converged iff r < 1.2 or 1.4 < r < 1.8: the scan (spacing 1) sees converged points at 1 and
+    none beyond 2, so bisection alone brackets the *outer* crossing, 1.8 (area 10.2 instead of 4.5)."""
+    sim = RadialOutcomes(lambda r, X: (r < 1.2) | ((r > 1.4) & (r < 1.8)))
+    sl = Slice2D.through(("a", "b"), ("a", "b"), [0.0, 0.0])
+    res = estimate_rays(sim, sl, RaySettings(n_rays=32, tolerance=1e-3, max_radius=4.0, n_scan=4))
+    assert res.verify_spacing == pytest.approx(0.125)
+    assert np.all(res.radius_lo <= 1.2) and np.all(res.radius_hi >= 1.2) and np.all(res.radius_hi < 1.2 + 2e-3)
+    assert res.multiple_crossings.all() and res.verify_changed == 32
+    assert res.area_lower <= np.pi * 1.2 ** 2 <= res.area_upper * 1.01  # inscribed 32-gon of the disc
+    assert res.summary()["rays_with_multiple_crossings"] == 32
+    # Checked more coarsely than the gap, the gap is not seen: the spacing is what the result promises.
+    coarse = estimate_rays(sim, sl, RaySettings(n_rays=32, tolerance=1e-3, max_radius=4.0, n_scan=4,
+                                                verify_spacing=1.0))
+    assert coarse.radius == pytest.approx(np.full(32, 1.8), abs=1e-3) and coarse.verify_spacing == 1.0
+
+
+def two_attractors():
+    """``a' = -a (a - 1)(a - 2)``, ``b' = -b``: stable equilibria at a = 0 and a = 2, a saddle at
+    a = 1; the origin's basin is exactly ``a < 1``, the other ``a > 1``."""
+    from casroa.systems import ControlSystem
+
+    x = ca.SX.sym("x", 2)
+    return ControlSystem(name="two_attractors", state_names=("a", "b"), input_names=(), x=x, u=ca.SX(0, 1),
+                         rhs=ca.vertcat(-x[0] * (x[0] - 1) * (x[0] - 2), -x[1]))
+
+
+def test_the_other_attractors_basin_is_outside():
+    sim, sl = make_sim(two_attractors(), horizon=40.0)
+    # The proven converged set stays inside the origin's basin (a < 1).
+    t = sim.target
+    assert np.sqrt(t.level / t.P[0, 0]) < 1
+    R = 3.0
+    # Area of the disc of radius R where a < 1.
+    exact = np.pi * R ** 2 - (R ** 2 * np.arccos(1 / R) - np.sqrt(R ** 2 - 1))
+    grid = estimate_grid(sim, sl, GridSettings(half_width=R, initial_cells=8, max_depth=4, clip_radius=R))
+    assert grid.area_lower <= exact <= grid.area_upper
+    rays = estimate_rays(sim, sl, RaySettings(n_rays=128, tolerance=1e-3, max_radius=R, n_scan=8))
+    assert rays.area_lower <= exact * 1.001 and exact <= rays.area_upper * 1.001
+    assert rays.area == pytest.approx(exact, rel=1e-2)
+    # The other attractor and its surroundings: never converged (to x* = 0).
+    res = sim.run([[2.0, 0.0], [1.5, 1.0], [2.5, -1.0]])
+    assert not np.any(res.outcome == Outcome.CONVERGED)
 
 
 def van_der_pol_cycle_area(mu=1.0):
@@ -128,3 +174,33 @@ def test_polygon_and_hull_areas():
     verts, area = convex_hull(pts)
     assert area == pytest.approx(2.0) and len(verts) == 4
     assert convex_hull(np.array([[0, 0], [1, 1], [2, 2]]))[1] == 0.0
+
+
+def test_a_roa_that_is_not_star_shaped_is_reported():
+    """The pendulum under LQR with |u| <= 3 (tests/test_interval.py): its slice ROA is not star-shaped
+    from x*, so rays (first crossing) and grid (everything) disagree beyond their bounds, and the
+    report says so."""
+    from casroa.engines import make_simulator
+    from casroa.report import markdown_table
+    from casroa.report.summary import consistency_warnings
+    from test_interval import pendulum
+
+    cl, lqr = pendulum(3.0)
+    eq = find_equilibrium(cl, [0, 0])
+    sim = make_simulator(cl, local_target(cl, eq, P=lqr.S), SimulationSettings(horizon=30.0))
+    sl = Slice2D.through(("theta", "omega"), cl.state_names, eq.x_star)
+    rays = estimate_rays(sim, sl, RaySettings(n_rays=64, tolerance=1e-2, max_radius=10.0, n_scan=16))
+    grid = estimate_grid(sim, sl, GridSettings(half_width=10.0, initial_cells=16, max_depth=4, clip_radius=10.0))
+    assert rays.multiple_crossings.sum() > 32 and rays.area_upper < grid.area_lower
+    (warning,) = consistency_warnings({"rays": rays.summary(), "grid": grid.summary()})
+    assert "not star-shaped" in warning
+    # Rays and grid that agree give no warning.
+    assert consistency_warnings({"rays": rays.summary(), "grid": {**grid.summary(), "area_lower": 9.0}}) == []
+    summary = {"problem": {"name": "p", "description": ""}, "status": "complete", "warnings": [warning],
+               "equilibrium": {"state_names": ["theta", "omega"], "offset": [0.0, 0.0]},
+               "settings": {"plant": "pendulum", "slice": {"states": ["theta", "omega"]},
+                            "simulation": {"dt": 0.01, "horizon": 30.0, "method": "rk4"},
+                            "converged_set": sim.target.describe()},
+               "estimates": {"rays": rays.summary(), "grid": grid.summary()}}
+    table = markdown_table(summary)
+    assert "**Warning**: rays [" in table and "level proven by interval" in table

@@ -14,7 +14,7 @@ from casroa import __version__
 if TYPE_CHECKING:  # the report reads a Problem; importing it here would be circular
     from casroa.problems.build import Problem
 
-__all__ = ["comparison_table", "jsonable", "problem_summary", "markdown_table", "to_json"]
+__all__ = ["comparison_table", "consistency_warnings", "jsonable", "problem_summary", "markdown_table", "to_json"]
 
 
 def jsonable(obj):
@@ -36,6 +36,23 @@ def to_json(summary: Mapping) -> str:
     return json.dumps(jsonable(summary), indent=2) + "\n"
 
 
+def consistency_warnings(estimates: Mapping[str, Mapping]) -> list[str]:
+    """What the estimates of one closed loop say against each other: rays and grid bound the same
+    area only where the slice ROA is star-shaped from x* (at their resolutions)."""
+    out = []
+    r, g = estimates.get("rays"), estimates.get("grid")
+    if r is not None and g is not None and (r["area_upper"] < g["area_lower"] or g["area_upper"] < r["area_lower"]):
+        out.append(f"rays [{_fmt(r['area_lower'])}, {_fmt(r['area_upper'])}] and grid [{_fmt(g['area_lower'])}, "
+                   f"{_fmt(g['area_upper'])}] disagree beyond their bounds: the slice ROA is not star-shaped from "
+                   "x* (rays measure the part reachable along rays up to the first crossing), or it has features "
+                   "finer than the rays' spacing or the grid's finest cell")
+    failed = {n: e["counts"].get("failed", 0) for n, e in estimates.items() if e.get("counts", {}).get("failed")}
+    if failed:
+        out.append("the integrator failed on " + ", ".join(f"{v} {n} points" for n, v in failed.items())
+                   + " (outcome 'failed', not counted as diverged; see the log for SUNDIALS' flags)")
+    return out
+
+
 def _variant_block(variant, estimates: Mapping[str, dict]) -> dict:
     eq = variant.equilibrium
     return {
@@ -50,6 +67,7 @@ def _variant_block(variant, estimates: Mapping[str, dict]) -> dict:
         },
         "converged_set": None if variant.target is None else variant.target.describe(),
         "estimates": dict(estimates),
+        "warnings": consistency_warnings(estimates),
     }
 
 
@@ -87,6 +105,7 @@ def problem_summary(problem: "Problem", *, estimates: Mapping[str, Mapping[str, 
                         "poles": main.equilibrium.poles},
         "lqr": first["lqr"],
         "estimates": first["estimates"],
+        "warnings": first["warnings"],
     }
     if len(problem.variants) > 1:
         out["controllers"] = blocks
@@ -114,9 +133,11 @@ def markdown_table(summary: Mapping) -> str:
         f"- slice: {' - '.join(summary['settings']['slice']['states'])} through x*; "
         f"RK4 dt = {summary['settings']['simulation']['dt']} s, horizon {summary['settings']['simulation']['horizon']} s",
         f"- status: {summary['status']}",
+        _converged_set_line(summary["settings"]["converged_set"]),
         "",
-        "| estimator | area | bounds / spread | converged | diverged | undecided | simulated | wall time (s) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| estimator | area | bounds / spread | converged | diverged | undecided | failed | simulated | "
+        "wall time (s) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for name, e in summary["estimates"].items():
         if "rho" in e:
@@ -130,14 +151,16 @@ def markdown_table(summary: Mapping) -> str:
             spread = ""
         c = e["counts"]
         lines.append(f"| {name} | {_fmt(e['area'])} | {spread} | {c['converged']} | {c['diverged']} | "
-                     f"{c['undecided']} | {e['n_simulated']} | {e['wall_time_s']:.1f} |")
-    notes = []
+                     f"{c['undecided']} | {c.get('failed', 0)} | {e['n_simulated']} | {e['wall_time_s']:.1f} |")
+    notes = [f"- **Warning**: {w}." for w in summary.get("warnings", [])]
     for name, e in summary["estimates"].items():
         if name == "rays":
             notes.append(f"- rays: {e['settings']['n_rays']} rays, tolerance {e['settings']['tolerance']}, "
                          f"max radius {e['settings']['max_radius']}; {100 * e['fraction_reached_max_radius']:.1f} % "
                          f"of rays reached the max radius (the area is then of the ROA inside that disk); "
-                         f"{e['rays_with_multiple_crossings']} rays with more than one crossing.")
+                         f"{e['rays_with_multiple_crossings']} rays with more than one crossing; inner segments "
+                         f"checked at spacing {e['inner_segments_verified_at']:.4g} "
+                         f"({e['rays_moved_by_the_check']} rays moved by the check).")
         if name == "grid":
             clip = e["settings"]["clip_radius"]
             notes.append(f"- grid: finest cell {e['finest_cell']:.4g}, {e['n_boundary_cells']} boundary cells"
@@ -161,6 +184,11 @@ def markdown_table(summary: Mapping) -> str:
 
         text += "\n" + paper_table(summary)
     return text
+
+
+def _converged_set_line(c: Mapping) -> str:
+    return (f"- converged set: (x-x*)^T P (x-x*) <= {c['level']:.6g}, P from {c['P_source']}; level proven by "
+            f"{c['proof_method']} in {c['proof_time_s']:.1f} s ({c['how']})")
 
 
 def _sos_cell(e: Mapping) -> str:
@@ -218,6 +246,11 @@ def comparison_table(summary: Mapping) -> str:
         und = "/".join(str(e["counts"]["undecided"]) for e in b["estimates"].values()) or "-"
         cells = " | ".join(_area_cell(b["estimates"].get(n)) for n in est_names)
         lines.append(f"| {name} | {r['gains']} | {r['trim']} | {off} | {cells} | {und} |")
+    for name, b in blocks.items():
+        lines += [f"- **Warning** ({name}): {w}." for w in b.get("warnings", [])]
+    lines += ["", "Converged sets (level proven, never sampled):", ""]
+    lines += [f"- {name}: level {b['converged_set']['level']:.4g} by {b['converged_set']['proof_method']} in "
+              f"{b['converged_set']['proof_time_s']:.1f} s" for name, b in blocks.items() if b["converged_set"]]
     lines += ["", "Gains K (rows u1, u2; columns " + ", ".join(names) + ") and hover input u_eq:", ""]
     for name, b in blocks.items():
         if b["lqr"] is None:
