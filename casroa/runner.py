@@ -12,7 +12,7 @@ from typing import Callable, Iterator, Sequence
 from casroa.backends import Backend
 
 from casroa.control import close_loop, find_equilibrium
-from casroa.errors import CasroaError
+from casroa.errors import CasroaError, NonPolynomialError
 from casroa.problems.build import Problem, Variant
 from casroa.roa.checkpoint import PointCheckpoint
 from casroa.roa.grid import estimate_grid
@@ -54,7 +54,8 @@ def estimate_sos(problem: Problem, variant: Variant) -> SosResult:
                          centre=x_star, slice_indices=variant.slice.indices, area=float("nan"),
                          approximation="", polynomial_error=float("nan"), equilibrium_residual=float("nan"),
                          symmetry=[], wall_time=0.0, settings=spec.settings,
-                         status="not_polynomial" if "polynomial" in str(exc) else "failed", message=str(exc))
+                         status="not_polynomial" if isinstance(exc, NonPolynomialError) else "failed",
+                         message=str(exc))
 
 
 def grid_fingerprint(problem: Problem, variant: Variant) -> str:

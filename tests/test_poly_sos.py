@@ -136,4 +136,26 @@ def test_second_formulation_agrees(nominal_quadrotor):
     Sw = p.lqr.S * np.outer(scale, scale)
     reduced = solve_program(build_program(polys, Sw, lambda_degree=1), backoff=0)
     full = solve_program(build_program(polys, Sw, lambda_degree=1, use_symmetry=False), backoff=0)
-    assert full.rho_opt == pytest.approx(reduced.rho_opt, rel=1e-2)
+    assert full.rho_opt == pytest.approx(reduced.rho_opt, rel=1e-7)  # agree to ~3e-11 here; 1e-7 is Clarabel's
+
+
+def test_an_anti_stable_certificate_is_rejected_by_the_check_alone():
+    """x' = x - x^3, y' = y - y^3 with V = |x|^2: the origin is a source, yet with a free lambda the
+    SOS identity holds (lambda < 0 flips Vdot's sign).  The check must refuse it without sampling."""
+    from casroa.sos import CertificateStatus
+
+    x = ca.SX.sym("x", 2)
+    polys = to_polynomials(ca.vertcat(x[0] - x[0] ** 3, x[1] - x[1] ** 3), x)
+    prog = build_program(polys, np.eye(2), lambda_degree=0)
+    sol = solve_program(prog)
+    assert sol.rho > 0 and sol.lam[0] < 0  # the solver "certifies" a level
+    chk = check_certificate(polys, np.eye(2), prog, sol.rho, sol.lam, sol.grams)
+    assert chk.status is CertificateStatus.NOT_LOCALLY_DECREASING and not chk.verified
+    assert chk.local_rate < 0 and "does not decrease near x*" in chk.reason
+    # The same program for the stable field x' = -x + x^3 passes the precondition and the identity.
+    stable = to_polynomials(ca.vertcat(-x[0] + x[0] ** 3, -x[1] + x[1] ** 3), x)
+    prog = build_program(stable, np.eye(2), lambda_degree=0)
+    sol = solve_program(prog)
+    chk = check_certificate(stable, np.eye(2), prog, sol.rho, sol.lam, sol.grams)
+    assert chk.status is CertificateStatus.VERIFIED and chk.local_rate > 0
+    assert sol.rho == pytest.approx(1.0, rel=1e-2)  # {|x|^2 <= 1} is the largest disc inside the square ROA

@@ -102,7 +102,7 @@ class SosResult:
 
     @property
     def counts(self) -> dict[str, int]:
-        return {"undecided": 0, "converged": 0, "diverged": 0}
+        return {"undecided": 0, "converged": 0, "diverged": 0, "failed": 0}
 
     def boundary(self, n: int = 400) -> np.ndarray:
         """The slice of ``{V <= rho}`` as a closed polygon (empty if none)."""

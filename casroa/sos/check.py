@@ -8,10 +8,18 @@ multiply to it, giving ``E`` with ``z^T E z = r``; then ``p = z^T (Q + E) z`` an
 margin for the eigenvalue computation's own rounding is added.  If a residual
 monomial cannot be placed, or the margin does not cover ``E``, the certificate
 is reported unverified.
+
+The SOS identity alone is not enough: ``lambda`` is free, so ``p`` SOS only says
+that ``Vdot`` has no zero in ``{0 < V < rho}``, hence one sign there.  That the
+sign is *negative* is the local precondition checked first: the quadratic part
+of ``Vdot``, ``x^T (S J + J^T S) x`` with ``J`` the linear part of ``f``, must be
+negative definite (then ``Vdot < 0`` near ``x*``, and so on the whole connected
+set).  Each outcome is a :class:`CertificateStatus`.
 """
 
 from __future__ import annotations
 
+import enum
 import itertools
 from dataclasses import dataclass
 
@@ -20,17 +28,43 @@ import numpy as np
 from casroa.poly.polynomial import Polynomial
 from casroa.sos.program import SosProgram
 
-__all__ = ["CertificateCheck", "check_certificate", "certified_polynomial"]
+__all__ = ["CertificateCheck", "CertificateStatus", "check_certificate", "certified_polynomial",
+           "local_decrease_rate"]
+
+
+class CertificateStatus(str, enum.Enum):
+    VERIFIED = "verified"
+    NOT_LOCALLY_DECREASING = "not_locally_decreasing"  # the precondition fails: Vdot > 0 near x*
+    UNREPRESENTABLE_RESIDUAL = "unrepresentable_residual"
+    NOT_PSD = "not_psd"  # lambda_min(Q) does not cover the residual
 
 
 @dataclass(frozen=True, kw_only=True)
 class CertificateCheck:
-    verified: bool
+    status: CertificateStatus
+    local_rate: float
     min_eigenvalue: float
     residual_max: float
     residual_bound: float
     unplaced_monomials: int
     reason: str
+
+    @property
+    def verified(self) -> bool:
+        return self.status is CertificateStatus.VERIFIED
+
+
+def local_decrease_rate(f: list[Polynomial], S: np.ndarray) -> float:
+    """``-lambda_max(S J + J^T S)``, ``J`` the linear part of ``f`` at 0: positive iff ``V`` decreases
+    near the equilibrium, less a margin for the eigenvalue's rounding."""
+    n = len(f)
+    J = np.zeros((n, n))
+    for i, p in enumerate(f):
+        for e, c in p.terms.items():
+            if sum(e) == 1:
+                J[i, e.index(1)] = c
+    M = S @ J + J.T @ S
+    return float(-np.linalg.eigvalsh(M).max() - 10 * n * np.finfo(float).eps * np.abs(M).sum())
 
 
 def certified_polynomial(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho: float, lam: np.ndarray):
@@ -47,7 +81,8 @@ def certified_polynomial(f: list[Polynomial], S: np.ndarray, prog: SosProgram, r
 
 def check_certificate(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho: float, lam: np.ndarray,
                       grams: list[np.ndarray]) -> CertificateCheck:
-    """Apply the rule in the module docstring."""
+    """Apply the rule in the module docstring: the local precondition, then the SOS identity."""
+    rate = local_decrease_rate(f, np.asarray(S, dtype=float))
     p = certified_polynomial(f, S, prog, rho, lam)
     gram_terms: dict = {}
     min_eig = np.inf
@@ -85,12 +120,17 @@ def check_certificate(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho:
             E[(b, a)] = E.get((b, a), 0.0) + r / 2
     bound = float(np.sqrt(sum(v * v for v in E.values())))
     res_max = float(max((abs(v) for v in residual.values()), default=0.0))
+    common = dict(local_rate=rate, min_eigenvalue=min_eig, residual_max=res_max, residual_bound=bound,
+                  unplaced_monomials=unplaced)
+    if not rate > 0:
+        return CertificateCheck(status=CertificateStatus.NOT_LOCALLY_DECREASING, **common,
+                                reason=f"V does not decrease near x*: lambda_max(S J + J^T S) = {-rate:.3g} >= 0, so "
+                                       "the SOS identity (with a free lambda) certifies nothing")
     if unplaced:
-        return CertificateCheck(verified=False, min_eigenvalue=min_eig, residual_max=res_max, residual_bound=bound,
-                                unplaced_monomials=unplaced,
+        return CertificateCheck(status=CertificateStatus.UNREPRESENTABLE_RESIDUAL, **common,
                                 reason=f"{unplaced} residual monomials cannot be represented by the Gram basis")
     ok = min_eig - rounding > bound
     reason = (f"lambda_min(Q) = {min_eig:.3g} > ||E||_F = {bound:.3g} (+ rounding {rounding:.1g})" if ok else
               f"lambda_min(Q) = {min_eig:.3g} does not exceed ||E||_F = {bound:.3g} + rounding {rounding:.1g}")
-    return CertificateCheck(verified=bool(ok), min_eigenvalue=min_eig, residual_max=res_max, residual_bound=bound,
-                            unplaced_monomials=0, reason=reason)
+    return CertificateCheck(status=CertificateStatus.VERIFIED if ok else CertificateStatus.NOT_PSD, **common,
+                            reason=reason)
