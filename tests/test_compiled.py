@@ -247,7 +247,7 @@ def test_adaptive_methods_classify_van_der_pol_like_rk4():
                                                                                max_radius=4.0))
     X0 = np.vstack([0.97 * rays.boundary, 1.03 * rays.boundary])
     ref = make_simulator(cl, target, base).run(X0)
-    assert ref.counts() == {"undecided": 0, "converged": 16, "diverged": 16}
+    assert ref.counts() == {"undecided": 0, "converged": 16, "diverged": 16, "failed": 0}
     for method in ("dopri5", "cvodes"):
         res = make_simulator(cl, target, dataclasses.replace(base, method=method, rtol=1e-8, atol=1e-8)).run(X0)
         assert np.array_equal(res.outcome, ref.outcome), method

@@ -12,7 +12,8 @@ from casroa.simulate.trajectory import simulate_trajectory
 
 __all__ = ["plot_comparison", "plot_loss", "plot_roa"]
 
-COLOURS = {Outcome.CONVERGED: "tab:green", Outcome.DIVERGED: "tab:red", Outcome.UNDECIDED: "0.55"}
+COLOURS = {Outcome.CONVERGED: "tab:green", Outcome.DIVERGED: "tab:red", Outcome.UNDECIDED: "0.55",
+           Outcome.FAILED: "tab:purple"}
 
 
 def _pyplot():

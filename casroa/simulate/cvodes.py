@@ -3,8 +3,12 @@
 The state is checked on the fixed-step grid (every ``dt``), as for RK4, so the
 three methods decide outcomes at the same instants; the solver chooses its own
 internal steps, which are what ``steps`` counts.  If the solver gives up inside an
-interval (its step collapsing towards a finite-time escape), the trajectory counts
-as diverged.  CVODES is kept out of threads
+interval, that interval is integrated again in spans of ``dt``, halved on every
+failure: a trajectory that leaves the bound before the span collapses (a
+finite-time escape) has diverged;
+one that does not has the outcome ``failed``, logged as a warning with SUNDIALS'
+return flag (a NaN in the model, a configuration error, too much work), never
+merged into ``diverged``.  CVODES is kept out of threads
 (CasADi reports crashes with it inside threaded maps): a thread-pool backend
 runs these pieces one after another; Dask workers are processes and are fine.
 """
@@ -12,6 +16,7 @@ runs these pieces one after another; Dask workers are processes and are fine.
 from __future__ import annotations
 
 import logging
+import re
 
 import casadi as ca
 import numpy as np
@@ -26,6 +31,10 @@ from casroa.simulate.trajectory import classify_trajectory
 __all__ = ["CvodesBatchSimulator"]
 
 log = logging.getLogger(__name__)
+
+# SUNDIALS' and CasADi's own prints (a NaN in the right-hand side, step failures): each failure is
+# reported once, as a logged warning with its flag, by this module instead.
+_QUIET = {"disable_internal_warnings": True, "show_eval_warnings": False}
 
 
 class CvodesBatchSimulator(BatchSimulator):
@@ -42,10 +51,12 @@ class CvodesBatchSimulator(BatchSimulator):
         self.nx = closed_loop.nx
         self._dae = {"x": closed_loop.x, "ode": closed_loop.rhs}
         self._integrator = None
+        self._one_step = None
 
     def __getstate__(self):
         state = self.__dict__.copy()
         state["_integrator"] = None
+        state["_one_step"] = None
         state["backend"] = None
         return state
 
@@ -62,17 +73,57 @@ class CvodesBatchSimulator(BatchSimulator):
         Z[:, :self.nx] = X0
         return Z
 
+    def _make(self, name: str, n_out: int) -> ca.Function:
+        s = self.settings
+        # A step budget per output interval: a finite-time blow-up makes the solver shrink its
+        # step towards zero; with 1e6 steps that took 3 s per trajectory to give up.
+        return ca.integrator(name, "cvodes", self._dae, 0.0, s.dt * np.arange(1, n_out + 1),
+                             {"reltol": s.rtol, "abstol": s.atol, "max_num_steps": max(5000, 50 * s.chunk_steps),
+                              **_QUIET})
+
     def _chunk(self) -> ca.Function:
         if self._integrator is None:
-            s = self.settings
-            grid = s.dt * np.arange(1, s.chunk_steps + 1)
-            # A step budget per output interval: a finite-time blow-up makes the solver shrink its
-            # step towards zero; with 1e6 steps that took 3 s per trajectory to give up.
-            self._integrator = ca.integrator("casroa_cvodes", "cvodes", self._dae, 0.0, grid,
-                                             {"reltol": s.rtol, "abstol": s.atol,
-                                              "max_num_steps": max(5000, 50 * s.chunk_steps),
-                                              "disable_internal_warnings": True})
+            self._integrator = self._make("casroa_cvodes", self.settings.chunk_steps)
         return self._integrator
+
+    def _stretched(self) -> ca.Function:
+        """One CVODES call over a duration given as the parameter ``p`` (``x' = p f(x)`` on [0, 1])."""
+        if self._one_step is None:
+            s = self.settings
+            T = ca.SX.sym("T")
+            dae = {"x": self._dae["x"], "p": T, "ode": T * self._dae["ode"]}
+            self._one_step = ca.integrator("casroa_cvodes_span", "cvodes", dae, 0.0, [1.0],
+                                           {"reltol": s.rtol, "abstol": s.atol, "max_num_steps": 5000, **_QUIET})
+        return self._one_step
+
+    def _fine(self, x: np.ndarray, k: int, steps: int, x0: np.ndarray):
+        """The chunk that failed, again in spans of ``dt`` halved on every failure (see the module
+        docstring): near a finite-time escape the state leaves the bound before the span collapses.
+        The outcome is ``undecided`` if the whole chunk goes through this way."""
+        s = self.settings
+        F = self._stretched()
+        end = min(k + s.chunk_steps, s.n_steps) * s.dt
+        t, h, exc = k * s.dt, s.dt, None
+        while t < end - 1e-9 * s.dt:
+            span = min(h, end - t)
+            try:
+                xn = np.asarray(F(x0=x, p=span)["xf"]).ravel()
+            except RuntimeError as err:
+                exc, h = err, h / 2
+                if h < s.dt * 2.0 ** -40:
+                    break
+                continue
+            steps += int(F.stats()["nsteps"])
+            x, t = xn, t + span
+            code, _ = classify_trajectory(x[None, :], self.target, s.divergence_bound)
+            if code != Outcome.UNDECIDED:
+                return x, int(code), steps, int(t / s.dt + 1e-9)
+        else:
+            return x, int(Outcome.UNDECIDED), steps, int(round(t / s.dt))
+        flag = re.search(r"CV_[A-Z_]+", str(exc))
+        log.warning("CVODES failed at t = %.6g from %s (%s): outcome 'failed'", t, x0.tolist(),
+                    flag.group(0) if flag else type(exc).__name__)
+        return x, int(Outcome.FAILED), steps, int(t / s.dt)
 
     def _one(self, x0: np.ndarray) -> tuple[np.ndarray, int, int, float]:
         s = self.settings
@@ -84,10 +135,8 @@ class CvodesBatchSimulator(BatchSimulator):
                 X = np.asarray(F(x0=x)["xf"]).T
                 steps += int(F.stats()["nsteps"])
             except RuntimeError:
-                # The solver gave up within one output interval (step size collapsed or budget
-                # spent): a finite-time escape, counted as diverged and logged.
-                log.info("CVODES gave up after t = %.4g from %s: counted as diverged", k * s.dt, x0.tolist())
-                return x, int(Outcome.DIVERGED), steps, k
+                x, code, steps, k = self._fine(x, k, steps, x0)
+                continue
             X = X[:s.n_steps - k]
             code, last = classify_trajectory(X, self.target, s.divergence_bound)
             x, k = X[last], k + last + 1

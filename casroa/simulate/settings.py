@@ -22,6 +22,7 @@ class Outcome(enum.IntEnum):
     UNDECIDED = 0  # still outside the target and inside the bound at the horizon
     CONVERGED = 1  # entered the known-inside neighbourhood of x*
     DIVERGED = 2  # left the bound or became non-finite
+    FAILED = 3  # the integrator gave up (CVODES); never merged into DIVERGED
 
 
 def step_summary(steps) -> dict[str, float]:
@@ -33,7 +34,7 @@ def step_summary(steps) -> dict[str, float]:
 
 
 def count_outcomes(codes) -> dict[str, int]:
-    """``{"undecided": n0, "converged": n1, "diverged": n2}`` for an array of outcome codes."""
+    """``{"undecided": n0, "converged": n1, "diverged": n2, "failed": n3}`` for an array of outcome codes."""
     codes = np.asarray(codes)
     return {o.name.lower(): int(np.sum(codes == o)) for o in Outcome}
 
