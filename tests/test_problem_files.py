@@ -57,6 +57,8 @@ BAD = [
     ("small_strip.toml", "[problem]", "[problm]\n[problem]", "problm", "unknown key"),
     ("small_strip.toml", "[slice]", '[target]\nmethod = "sampled"\n[slice]', "target.method", "one of"),
     ("small_strip.toml", "[slice]", "[target]\nsafety_factor = 10\n[slice]", "target.safety_factor", "unknown key"),
+    ("planar_quadrotor_payload.toml", "[slice]", '[target]\nmethod = "sos"\n[slice]', "target.method",
+     "operation 'fabs' is not polynomial"),
     ("small_strip.toml", "[slice]", "[target]\nmax_boxes = 0\n[slice]", "target.max_boxes",
      "max_boxes must be a positive integer"),
     ("small_strip.toml", "n_rays = 32", "n_rays = 32\nverify_spacing = -1.0", "estimators.rays.verify_spacing",
@@ -135,3 +137,15 @@ def test_seed_override_leaves_the_training_alone(name):
     a = load_problem(ROOT / "problems" / f"{name}.toml")
     b = load_problem(ROOT / "problems" / f"{name}.toml", seed=8)
     assert a.learning == b.learning and a.sampling.seeds != b.sampling.seeds
+
+
+def test_sos_target_for_a_polynomial_loop():
+    """method = "sos": the SOS level of the same V, at least the interval one (it is the largest
+    for this V), with the floating-point check's verdict in ``how``."""
+    from casroa.simulate import local_target
+    from casroa.simulate.target import TargetSettings
+
+    p = build_problem(load_problem(ROOT / "problems" / "van_der_pol_reversed.toml"))
+    sos = local_target(p.closed_loop, p.equilibrium, settings=TargetSettings(method="sos"))
+    assert sos.method == "sos" and "lambda_min(Q)" in sos.how and np.array_equal(sos.P, p.target.P)
+    assert p.target.level <= sos.level < 2.31  # Drake's rho for this P is 2.3045 (higher lambda degree)

@@ -136,14 +136,17 @@ def _finish_variant(spec: ProblemSpec, name: str, plant: ControlSystem, controll
                     recipe=None, lqr=None, u_eq=None) -> Variant:
     cl = close_loop(plant, controller)
     eq, target, failure = None, None, None
+    key, expected = "controller", f"a closed loop ('{name}') with a stable equilibrium near x_des"
     try:
         eq = find_equilibrium(cl, x_des)
+        if eq.stable:
+            key, expected = "target.method", f"a method that proves a converged set for '{name}'"
         target = local_target(cl, eq, P=None if lqr is None else lqr.S, P_source="the LQR's S",
                               settings=spec.target)
     except CasroaError as exc:
         failure = str(exc)
     if failure is not None and len(spec.controllers) == 1:
-        raise ProblemFileError(spec.path, "controller", f"a closed loop ('{name}') with a stable equilibrium near x_des",
+        raise ProblemFileError(spec.path, key, expected, spec.target.method if key == "target.method" else None,
                                detail=failure)
     if failure is not None:
         # In a comparison an unstable design is a result, not an error: it is reported as such.
