@@ -72,6 +72,12 @@ def test_target_set_is_proven_and_decreasing(payload_loop):
     assert target.contains(eq.x_star[None, :])[0]
     assert target.method == "interval" and "contraction" in target.how and target.proof_time_s > 0
     assert target.describe()["level"] == target.level
+    # Its cut by the x-y plane (the slice the figures draw) lies on V = level.
+    B = target.slice_boundary((0, 2))
+    X = np.repeat(eq.x_star[None, :], len(B), axis=0)
+    X[:, [0, 2]] = B
+    D = X - target.centre
+    assert np.allclose(np.einsum("ni,ij,nj->n", D, target.P, D), target.level, rtol=1e-9)
     # Vdot < 0 on random points inside the target (the property the early exit relies on).
     rng = np.random.default_rng(3)
     L = np.linalg.cholesky(target.P)

@@ -76,6 +76,10 @@ def draw_roa(ax, variant, results: Sequence, settings: SimulationSettings, *, tr
         e = sos.boundary()
         ax.plot(e[:, 0], e[:, 1], "-", color="tab:purple", lw=1.5,
                 label=f"SOS certified V <= {sos.rho:.4g} (area {sos.area:,.4g})")
+    if variant.target is not None:
+        t = variant.target.slice_boundary(sl.indices)
+        ax.plot(t[:, 0], t[:, 1], "--", color="k", lw=1.0, zorder=6,
+                label=f"converged set (level proven by {variant.target.method})")
     samp = by_name.get("sampling")
     pts_src = samp if samp is not None else (rays if rays is not None else grid)
     if samp is not None and samp.boundary.shape[0] >= 3:

@@ -71,6 +71,14 @@ class TargetSet:
         d = x - ca.DM(self.centre)
         return ca.bilin(ca.DM(self.P), d, d)
 
+    def slice_boundary(self, indices: tuple[int, int], n: int = 200) -> np.ndarray:
+        """The set's cut by the plane of states ``indices`` through its centre, as a closed polygon."""
+        i, j = indices
+        L = np.linalg.cholesky(self.P[np.ix_([i, j], [i, j])])
+        t = np.linspace(0, 2 * np.pi, n)
+        circle = np.sqrt(self.level) * np.vstack([np.cos(t), np.sin(t)])
+        return np.linalg.solve(L.T, circle).T + self.centre[[i, j]]
+
     def describe(self) -> dict:
         return {"centre": self.centre.tolist(), "P": self.P.tolist(), "P_source": self.P_source,
                 "level": self.level, "proof_method": self.method, "how": self.how,
