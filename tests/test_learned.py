@@ -82,8 +82,7 @@ def test_changing_the_data_changes_the_key(tmp_path, learned):
 
 
 def test_no_disturbance_means_nothing_learned(tmp_path):
-    path = edited(tmp_path, [("dm = 0.1", "dm = 0.0"), ("Dr = [0.2, 0.4]", "Dr = [0.0, 0.0]"), ("Df = 0.3", "Df = 0.0"),
-                             ("epochs = 100", "epochs = 100")])
+    path = edited(tmp_path, [("dm = 0.1", "dm = 0.0"), ("Dr = [0.2, 0.4]", "Dr = [0.0, 0.0]"), ("Df = 0.3", "Df = 0.0")])
     problem = build_problem(load_problem(path))
     v = {x.name: x for x in problem.variants}
     assert np.all(problem.learning.dataset.labels == 0)

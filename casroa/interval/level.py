@@ -3,12 +3,13 @@
 Two interval-arithmetic arguments, for any CasADi closed loop the evaluator can replay
 (trig, ``|v|``, ``sign``, ``tanh`` networks, ``fmin``/``fmax`` saturation, ...):
 
-1. **Near x*, contraction.**  Over the box ``B`` enclosing ``E_c = {V <= c}``, the interval
-   Jacobian ``[J(B)] = J(x*) + [-R, R]`` is evaluated.  With ``P = L L^T``, every ``A`` in it has
-   ``L^T A L^-T + (.)^T <= lambda_max(L^T J L^-T + (.)^T) + 2 || |L^T| R |L^-T| ||_2 =: -kappa``.
-   ``kappa > 0`` makes the flow contract in the ``P``-norm on the convex set ``E_c`` (the
-   averaged Jacobian between two points of ``E_c`` lies in ``[J(B)]``).  On the boundary of
-   ``E_c``, ``Vdot <= 2 sqrt(c) |f(x*)|_P - kappa c``, with ``f(x*)`` enclosed by intervals (the
+1. **Near x*, contraction.**  Boxes covering ``E_c = {V <= c}`` (in ``w = L^T (x - x*)``,
+   ``P = L L^T``, where ``E_c`` is a ball) are split until, on each box ``B``, the interval
+   Jacobian ``[J(B)] = J(m) + [-R, R]`` about the box centre ``m`` satisfies, for every ``A`` in it,
+   ``L^T A L^-T + (.)^T <= lambda_max(L^T J(m) L^-T + (.)^T) + 2 || |L^T| R |L^-T| ||_2 <= -kappa``
+   with ``kappa > 0``.  The averaged Jacobian between two points of the convex set ``E_c`` is a
+   convex combination of such ``A``, so the flow contracts in the ``P``-norm on ``E_c``.  On its
+   boundary ``Vdot <= 2 sqrt(c) |f(x*)|_P - kappa c``, with ``f(x*)`` enclosed by intervals (the
    root-finder's residual); when that is negative ``E_c`` is forward invariant, so it holds one
    equilibrium, which attracts all of ``E_c``.  The largest such ``c`` (bisection on
    ``log c``; each accepted level is itself proven) is ``local_level``.
@@ -16,8 +17,8 @@ Two interval-arithmetic arguments, for any CasADi closed loop the evaluator can 
    ``c_k <= V <= c_{k+1} = growth c_k`` are covered by boxes (an annulus that fails is tried
    again with thinner ones, down to the fourth root of ``growth``); a box is discarded when it lies
    outside the annulus (``|w|^2`` bounded with the computed ``||L^-1 P L^-T - I||``), or when the
-   enclosure of ``Vdot`` over it (the natural extension intersected with the mean-value form) is
-   negative, and is otherwise split along its widest side.  An annulus whose boxes run past
+   enclosure of ``Vdot`` over it (the natural extension intersected with the second-order Taylor
+   form) is negative, and is otherwise split along its widest side.  An annulus whose boxes run past
    ``max_boxes`` ends the search.  On the proven annuli ``Vdot < 0``, so every trajectory in
    ``{V <= level}`` reaches ``E_local`` in finite time.
 
@@ -114,14 +115,8 @@ class _Model:
         self.Lit = np.linalg.inv(self.L.T)
         self.f = IntervalFunction(ca.Function("f_interval", [x], [rhs]))
         self.jac = IntervalFunction(ca.Function("jac_interval", [x], [ca.densify(ca.jacobian(rhs, x))]))
-        w = ca.SX.sym("w", n)
-        z = ca.mtimes(ca.DM(self.Lit), w)
-        fz = ca.substitute(rhs, x, ca.DM(x_star) + z)
-        vdot = 2 * ca.dot(ca.mtimes(ca.DM(P), z), fz)
-        self.vdot = IntervalFunction(ca.Function("vdot_w", [w], [vdot]))
-        H, g = ca.hessian(vdot, w)
-        self.vdot_taylor = IntervalFunction(ca.Function("vdot_w_taylor", [w], [vdot, ca.densify(g)]))
-        self.vdot_hessian = IntervalFunction(ca.Function("vdot_w_hessian", [w], [ca.densify(H)]))
+        self._rhs, self._x = rhs, x
+        self._vdot = None  # built on first use: the branch and bound alone needs it
         # |w|^2 versus V: V = w^T G w with G = L^-1 P L^-T, which is I up to rounding.
         G = self.Lit.T @ P @ self.Lit
         self.g_err = float(np.linalg.norm(G - np.eye(n), "fro")) * 2 + 1e-15
@@ -131,16 +126,29 @@ class _Model:
         n = self.n
         return a.reshape(n, n, order="F"), b.reshape(n, n, order="F")  # CasADi stores column-major
 
+    def _vdot_functions(self):
+        if self._vdot is None:
+            w = ca.SX.sym("w", self.n)
+            z = ca.mtimes(ca.DM(self.Lit), w)
+            fz = ca.substitute(self._rhs, self._x, ca.DM(self.x_star) + z)
+            vdot = 2 * ca.dot(ca.mtimes(ca.DM(self.P), z), fz)
+            H, g = ca.hessian(vdot, w)
+            self._vdot = (IntervalFunction(ca.Function("vdot_w", [w], [vdot])),
+                          IntervalFunction(ca.Function("vdot_w_taylor", [w], [vdot, ca.densify(g)])),
+                          IntervalFunction(ca.Function("vdot_w_hessian", [w], [ca.densify(H)])))
+        return self._vdot
+
     def vdot_enclosure(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         """Upper bound of Vdot over each box (rows of ``lo``, ``hi``): the smaller of the natural
         extension and the second-order Taylor form about the box centre ``m``,
         ``Vdot(m) + g(m) (w - m) + (w - m)^T [H(box)] (w - m) / 2``."""
         n = self.n
+        vdot, vdot_taylor, vdot_hessian = self._vdot_functions()
         box = [Interval(lo[:, j], hi[:, j]) for j in range(n)]
-        natural = self.vdot(box)[0][0]
+        natural = vdot(box)[0][0]
         mid = 0.5 * (lo + hi)
-        at_mid, grad = self.vdot_taylor([Interval.point(mid[:, j]) for j in range(n)])
-        hess = self.vdot_hessian(box)[0]
+        at_mid, grad = vdot_taylor([Interval.point(mid[:, j]) for j in range(n)])
+        hess = vdot_hessian(box)[0]
         d = [Interval(lo[:, j] - mid[:, j], hi[:, j] - mid[:, j]) for j in range(n)]
         taylor = at_mid[0]
         for j in range(n):

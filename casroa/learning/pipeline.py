@@ -59,7 +59,9 @@ def training_key(spec, base_variant) -> str:
         "plant_parameters": dict(base_variant.closed_loop.system.parameters),
         "controller": base_variant.closed_loop.controller.describe(),
         "simulation": asdict(spec.simulation),
-        "target_level": base_variant.target.level,
+        # The trajectories end where they enter the converged set, so the data depend on all of it.
+        "target": {"level": base_variant.target.level, "P": base_variant.target.P,
+                   "centre": base_variant.target.centre},
         "slice": list(spec.slice_states),
         "data": asdict(spec.learning.data),
         "training": asdict(spec.learning.training),
