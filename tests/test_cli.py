@@ -197,3 +197,14 @@ def test_bad_engine_in_a_problem_file_names_the_key(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "simulation.engine" in err and "gpu" in err and "auto, compiled, casadi" in err
     assert not (tmp_path / "out").exists()
+
+
+def test_rays_and_grid_disagreeing_is_said_on_the_command_line(tmp_path, capsys):
+    out = tmp_path / "res"
+    assert cli.main(["run", str(DATA / "pendulum_saturated.toml"), "--out", str(out), "--jobs", "2"]) == 0
+    err = capsys.readouterr().err
+    assert "casroa: warning" in err and "disagree beyond their bounds" in err and "not star-shaped" in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["warnings"] and "not star-shaped" in summary["warnings"][0]
+    assert "**Warning**: rays [" in (out / "table.md").read_text()
+    assert summary["estimates"]["rays"]["rays_with_multiple_crossings"] > 0

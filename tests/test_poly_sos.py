@@ -107,6 +107,7 @@ def test_quadrotor_degree_one_certificate(nominal_quadrotor, multiplier):
     assert time.perf_counter() - t0 < 90  # build + solve + checks (the SDP alone: ~10 s here)
     (lv,) = res.levels
     assert res.verified and lv.check["unplaced_monomials"] == 0 and lv.sampled_violations == 0
+    assert lv.check["status"] == "verified" and lv.check["local_rate"] > 0
     assert lv.blocks == [44, 39]
     assert lv.rho <= lv.rho_opt and lv.rho == pytest.approx(lv.rho_opt, rel=1e-3)
     # The upper bound: a point with Vdot >= 0, found by IPOPT on the model itself.

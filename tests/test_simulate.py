@@ -110,7 +110,7 @@ def test_a_cvodes_failure_is_its_own_outcome(caplog):
         res = sim.run([[0.5, 1.0], [2.0, 0.0]])
     assert res.outcome.tolist() == [Outcome.CONVERGED, Outcome.FAILED]
     assert res.counts() == {"undecided": 0, "converged": 1, "diverged": 0, "failed": 1}
-    assert "CV_" in caplog.text and "outcome 'failed'" in caplog.text
+    assert "CVODES failed on 1 of 2 trajectories (outcome 'failed'): CV_" in caplog.text
     assert np.all(np.isfinite(res.final[1])) and res.final[1, 0] < 3.5 + 1e-6
 
 

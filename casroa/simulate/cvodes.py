@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import re
+from collections import Counter
 
 import casadi as ca
 import numpy as np
@@ -51,12 +52,12 @@ class CvodesBatchSimulator(BatchSimulator):
         self.nx = closed_loop.nx
         self._dae = {"x": closed_loop.x, "ode": closed_loop.rhs}
         self._integrator = None
-        self._one_step = None
+        self._span = None
 
     def __getstate__(self):
         state = self.__dict__.copy()
         state["_integrator"] = None
-        state["_one_step"] = None
+        state["_span"] = None
         state["backend"] = None
         return state
 
@@ -88,18 +89,19 @@ class CvodesBatchSimulator(BatchSimulator):
 
     def _stretched(self) -> ca.Function:
         """One CVODES call over a duration given as the parameter ``p`` (``x' = p f(x)`` on [0, 1])."""
-        if self._one_step is None:
+        if self._span is None:
             s = self.settings
             T = ca.SX.sym("T")
             dae = {"x": self._dae["x"], "p": T, "ode": T * self._dae["ode"]}
-            self._one_step = ca.integrator("casroa_cvodes_span", "cvodes", dae, 0.0, [1.0],
+            self._span = ca.integrator("casroa_cvodes_span", "cvodes", dae, 0.0, [1.0],
                                            {"reltol": s.rtol, "abstol": s.atol, "max_num_steps": 5000, **_QUIET})
-        return self._one_step
+        return self._span
 
-    def _fine(self, x: np.ndarray, k: int, steps: int, x0: np.ndarray):
+    def _fine(self, x: np.ndarray, k: int, steps: int, x0: np.ndarray, failures: list[str]):
         """The chunk that failed, again in spans of ``dt`` halved on every failure (see the module
         docstring): near a finite-time escape the state leaves the bound before the span collapses.
-        The outcome is ``undecided`` if the whole chunk goes through this way."""
+        The outcome is ``undecided`` if the whole chunk goes through this way; a failure appends
+        SUNDIALS' flag to ``failures``."""
         s = self.settings
         F = self._stretched()
         end = min(k + s.chunk_steps, s.n_steps) * s.dt
@@ -121,11 +123,11 @@ class CvodesBatchSimulator(BatchSimulator):
         else:
             return x, int(Outcome.UNDECIDED), steps, int(round(t / s.dt))
         flag = re.search(r"CV_[A-Z_]+", str(exc))
-        log.warning("CVODES failed at t = %.6g from %s (%s): outcome 'failed'", t, x0.tolist(),
-                    flag.group(0) if flag else type(exc).__name__)
+        failures.append(flag.group(0) if flag else type(exc).__name__)
+        log.info("CVODES failed at t = %.6g from %s (%s): outcome 'failed'", t, x0.tolist(), failures[-1])
         return x, int(Outcome.FAILED), steps, int(t / s.dt)
 
-    def _one(self, x0: np.ndarray) -> tuple[np.ndarray, int, int, float]:
+    def _one(self, x0: np.ndarray, failures: list[str]) -> tuple[np.ndarray, int, int, float]:
         s = self.settings
         F = self._chunk()
         x, k, steps = x0.copy(), 0, 0
@@ -135,7 +137,7 @@ class CvodesBatchSimulator(BatchSimulator):
                 X = np.asarray(F(x0=x)["xf"]).T
                 steps += int(F.stats()["nsteps"])
             except RuntimeError:
-                x, code, steps, k = self._fine(x, k, steps, x0)
+                x, code, steps, k = self._fine(x, k, steps, x0, failures)
                 continue
             X = X[:s.n_steps - k]
             code, last = classify_trajectory(X, self.target, s.divergence_bound)
@@ -145,10 +147,14 @@ class CvodesBatchSimulator(BatchSimulator):
     def simulate_piece(self, Z):
         Z = np.array(Z, dtype=float)
         codes = np.zeros(len(Z), dtype=np.int8)
+        failures: list[str] = []  # SUNDIALS' flag of each failed trajectory of this piece
         for r in range(len(Z)):
-            x, code, steps, k = self._one(Z[r, :self.nx])
+            x, code, steps, k = self._one(Z[r, :self.nx], failures)
             Z[r, :self.nx] = x
             Z[r, self.nx] = k * self.settings.dt
             Z[r, self.nx + 1] = steps
             codes[r] = code
+        if failures:
+            log.warning("CVODES failed on %d of %d trajectories (outcome 'failed'): %s", len(failures), len(Z),
+                        ", ".join(f"{flag} x{n}" for flag, n in sorted(Counter(failures).items())))
         return Z, codes

@@ -14,7 +14,8 @@ region of attraction, never sampled:
 
 ``P`` is the LQR's ``S`` when the controller has one and ``S`` is a strict
 Lyapunov matrix of the linearisation at ``x*`` (else the solution of
-``(J + aI)^T P + P (J + aI) = -S``, ``a`` half the slowest decay rate); without an LQR, the solution of ``J^T P + P J = -I``.  Nothing here depends on a seed.
+``(J + aI)^T P + P (J + aI) = -S``, ``a`` half the slowest decay rate); without
+an LQR, the solution of ``J^T P + P J = -I``.  Nothing here depends on a seed.
 """
 
 from __future__ import annotations
@@ -101,6 +102,7 @@ def _is_lyapunov_matrix(P: np.ndarray, J: np.ndarray) -> bool:
 
 
 def _sos_level(closed_loop: ClosedLoop, x_star: np.ndarray, P: np.ndarray) -> tuple[float, str]:
+    # Imported here: cvxpy is loaded only when an SOS target is asked for.
     from casroa.sos.check import check_certificate
     from casroa.sos.certify import shifted_polynomials
     from casroa.sos.program import build_program
