@@ -40,6 +40,7 @@ import scipy.integrate
 import scipy.special
 
 from casroa.backends import InProcess, ThreadPool
+from casroa.cache_dirs import network_cache_dir
 from casroa.compiled.build import FAST_FLAGS, find_compiler
 from casroa.compiled.emit import emit_statements
 from casroa.compiled.simulator import CompiledBatchSimulator
@@ -196,7 +197,7 @@ def main(argv=None) -> None:
         # A closed loop with the learned network inside (the learned model under the re-designed
         # controller): 4 network evaluations per step, tanh through libmvec.
         lspec = load_problem(ROOT / "problems" / "planar_quadrotor_learned.toml")
-        lp = build_problem(lspec, cache_dir=ROOT / ".casroa-cache")
+        lp = build_problem(lspec, cache_dir=network_cache_dir())
         redesigned = {x.name: x for x in lp.variants}["redesigned"]
         lloop = close_loop(lp.learning.model, redesigned.closed_loop.controller)
         leq = find_equilibrium(lloop, np.zeros(6))

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import signal
 import sys
 import time
 from pathlib import Path
@@ -23,7 +24,17 @@ from casroa.simulate.settings import ENGINES
 log = logging.getLogger("casroa")
 
 EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, the shell's convention; SIGTERM gives 128 + 15
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, handled as Ctrl-C is: finished estimates are kept."""
+
+    signum = 15
+
+
+def _exit_code(exc: KeyboardInterrupt) -> int:
+    return 128 + exc.signum if isinstance(exc, Terminated) else EXIT_INTERRUPTED
 
 
 class ProgressBar:
@@ -102,13 +113,43 @@ def _cmd_list(args) -> int:
     return 0
 
 
+def _cache_dir(args) -> Path:
+    from casroa.cache_dirs import network_cache_dir
+
+    return Path(args.cache_dir) if args.cache_dir else network_cache_dir()
+
+
+def _check_writable(problem: Path, out: Path) -> None:
+    """Refuse an output folder that cannot be written before any work is done (creating nothing)."""
+    import os
+    import tempfile
+
+    if out.exists() and not out.is_dir():
+        raise ProblemFileError(problem, "--out", "a folder (or a path where one can be made)", str(out),
+                               detail="it is a file")
+    if out.is_dir():
+        try:
+            with tempfile.NamedTemporaryFile(dir=out, prefix=".casroa-write-test-"):
+                pass
+        except OSError as exc:
+            raise ProblemFileError(problem, "--out", "a writable folder", str(out),
+                                   detail=f"{type(exc).__name__}: {exc.strerror or exc}") from None
+        return
+    parent = out.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise ProblemFileError(problem, "--out", "a path where a folder can be made", str(out),
+                               detail=f"{parent} is not a writable folder")
+
+
 def _cmd_run(args) -> int:
-    from casroa.plots.roa import plot_loss
+    from casroa.report.output_folder import locked_output, mark_superseded
 
     path = resolve_problem(args.problem)
     spec = load_problem(path, seed=args.seed)
     names = spec.estimators
-    if args.estimators:
+    if args.estimators is not None:
         names = tuple(n.strip() for n in args.estimators.split(",") if n.strip())
         bad = [n for n in names if n not in ESTIMATORS]
         if bad or not names:
@@ -119,6 +160,15 @@ def _cmd_run(args) -> int:
     if args.engine:
         spec = dataclasses.replace(spec, simulation=dataclasses.replace(spec.simulation, engine=args.engine))
     out = Path(args.out) if args.out else Path("results") / spec.name
+    _check_writable(path, out)
+    with locked_output(out):
+        mark_superseded(out, spec.name)
+        return _build_and_run(args, path, spec, names, out)
+
+
+def _build_and_run(args, path, spec, names, out) -> int:
+    from casroa.plots.roa import plot_loss
+
     bar = ProgressBar()
 
     def progress(label):
@@ -126,12 +176,12 @@ def _cmd_run(args) -> int:
         return bar
 
     try:
-        problem = build_problem(spec, cache_dir=Path(args.cache_dir), retrain=args.retrain, jobs=args.jobs,
+        problem = build_problem(spec, cache_dir=_cache_dir(args), retrain=args.retrain, jobs=args.jobs,
                                 progress=progress)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         bar.close()
-        print("interrupted while building the problem; nothing written", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        print("interrupted while building the problem; no results written", file=sys.stderr)
+        return _exit_code(exc)
     bar.close()
     for v in problem.variants:
         log.info("%s: x* = %s (offset %s)", v.name, v.equilibrium.x_star, v.equilibrium.offset)
@@ -166,6 +216,16 @@ def _run_estimates(args, spec, problem, names, out, bar, progress, backend) -> i
         write_text_atomic(out / "table.md", markdown_table(summary))
         return summary
 
+    def plot(trajectories: bool) -> None:
+        # Trajectories (simulated again for the figure) only on the final plot, to keep the
+        # figure written after each estimator cheap.
+        if len(problem.variants) == 1:
+            plot_roa(problem.main, results[problem.main.name], out / "roa.png", settings=spec.simulation,
+                     trajectories=spec.plot_trajectories if trajectories else 0, title_prefix=spec.name)
+        else:
+            plot_comparison(problem, results, out / "roa.png", trajectories=trajectories)
+
+    save(f"running: 0 of {total} estimates done")
     try:
         for variant_name, result in run_estimators(problem, names, jobs=args.jobs, backend=backend,
                                                    progress=progress, checkpoint_dir=out / "checkpoints",
@@ -175,20 +235,14 @@ def _run_estimates(args, spec, problem, names, out, bar, progress, backend) -> i
             estimates[variant_name][result.name] = result.summary()
             done += 1
             save(f"running: {done} of {total} estimates done")
-        if len(problem.variants) == 1:
-            plot_roa(problem.main, results[problem.main.name], out / "roa.png", settings=spec.simulation,
-                     trajectories=spec.plot_trajectories, title_prefix=spec.name)
-        else:
-            plot_comparison(problem, results, out / "roa.png")
+            plot(trajectories=False)
+        plot(trajectories=True)
         summary = save("complete")
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         bar.close()
-        if done:
-            save(f"interrupted: {done} of {total} estimates done")
-            print(f"interrupted; the {done} finished estimate(s) are saved in {out}", file=sys.stderr)
-        else:
-            print("interrupted before any estimator finished; nothing written", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        save(f"interrupted: {done} of {total} estimates done")
+        print(f"interrupted; the {done} finished estimate(s) are saved in {out}", file=sys.stderr)
+        return _exit_code(exc)
     print(markdown_table(summary))
     for name, block in (summary.get("controllers") or {problem.main.name: summary}).items():
         for w in block.get("warnings", []):
@@ -204,7 +258,7 @@ def _cmd_codegen(args) -> int:
 
     path = resolve_problem(args.problem)
     spec = load_problem(path)
-    problem = build_problem(spec, cache_dir=Path(args.cache_dir))
+    problem = build_problem(spec, cache_dir=_cache_dir(args))
     for p in export_problem(problem, Path(args.out)):
         print(f"wrote {p}")
     return 0
@@ -250,14 +304,16 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--resume", action="store_true",
                      help="continue an interrupted grid estimate from its checkpoint in OUT/checkpoints")
     run.add_argument("--retrain", action="store_true", help="retrain the learned model even if it is cached")
-    run.add_argument("--cache-dir", default=".casroa-cache",
-                     help="where trained networks are cached, by a hash of their inputs (default .casroa-cache)")
+    run.add_argument("--cache-dir", default=None,
+                     help="where trained networks are cached, by a hash of their inputs (default "
+                          "$CASROA_NETWORK_CACHE or ~/.cache/casroa/networks)")
     run.add_argument("-v", "--verbose", action="store_true", help="log what is being done")
     run.set_defaults(func=_cmd_run)
     gen = sub.add_parser("codegen", help="write the problem's closed loops as self-contained C (libm only)")
     gen.add_argument("problem", help="a problem file, or the name of a shipped problem")
     gen.add_argument("--out", required=True, help="folder for the .c, .h and README.md")
-    gen.add_argument("--cache-dir", default=".casroa-cache", help="where trained networks are cached")
+    gen.add_argument("--cache-dir", default=None,
+                     help="where trained networks are cached (default ~/.cache/casroa/networks)")
     gen.add_argument("-v", "--verbose", action="store_true", help="log what is being done")
     gen.set_defaults(func=_cmd_codegen)
     rep = sub.add_parser("report", help="rewrite a results folder's table.md from its summary.json")
@@ -268,11 +324,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminate(signum, frame):
+    raise Terminated()
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     log.setLevel(logging.INFO if getattr(args, "verbose", False) else logging.WARNING)
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         return args.func(args)
     except ProblemFileError as exc:
@@ -281,6 +342,8 @@ def main(argv=None) -> int:
     except CasroaError as exc:
         print(f"casroa: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":  # pragma: no cover

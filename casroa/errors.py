@@ -8,6 +8,7 @@ from __future__ import annotations
 
 __all__ = [
     "CasroaError",
+    "ModelDefinitionError",
     "ModelError",
     "NonPolynomialError",
     "ProblemFileError",
@@ -21,6 +22,10 @@ class CasroaError(Exception):
 
 class ModelError(CasroaError, ValueError):
     """A model, controller or setting is inconsistent (wrong shape, unknown name)."""
+
+
+class ModelDefinitionError(ModelError):
+    """A model's own definition is inconsistent (shapes, names, stray symbols): its code is at fault."""
 
 
 class SolverError(CasroaError, RuntimeError):

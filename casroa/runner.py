@@ -12,7 +12,9 @@ from typing import Callable, Iterator, Sequence
 from casroa.backends import Backend
 
 from casroa.control import close_loop, find_equilibrium
-from casroa.errors import CasroaError, NonPolynomialError
+from casroa.compiled.build import CompileError
+from casroa.compiled.emit import UnsupportedExpression
+from casroa.errors import CasroaError, NonPolynomialError, ProblemFileError
 from casroa.problems.build import Problem, Variant
 from casroa.roa.checkpoint import PointCheckpoint
 from casroa.roa.grid import estimate_grid
@@ -59,11 +61,15 @@ def estimate_sos(problem: Problem, variant: Variant) -> SosResult:
 
 
 def grid_fingerprint(problem: Problem, variant: Variant) -> str:
-    """A hash of everything that decides a grid point's outcome, to tag its checkpoint."""
+    """A hash of everything that decides a grid point's outcome, to tag its checkpoint: the closed
+    loop as CasADi serializes it (every constant to the bit, unlike its printed form), the
+    converged set, the slice and the settings."""
+    t = variant.target
     text = json.dumps({
         "grid": asdict(problem.spec.grid), "simulation": asdict(problem.spec.simulation),
         "slice": [list(variant.slice.indices), variant.slice.centre.tolist()],
-        "target": variant.target.describe(), "rhs": str(variant.closed_loop.rhs),
+        "target": {"centre": t.centre.tolist(), "P": t.P.tolist(), "level": t.level},
+        "closed_loop": hashlib.sha256(variant.closed_loop.function().serialize().encode()).hexdigest(),
     }, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -81,7 +87,12 @@ def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, bac
         if variant.failure is not None:
             log.warning("skipping '%s': %s", variant.name, variant.failure)
             continue
-        sim = variant.simulator(problem.spec.simulation, jobs=jobs, backend=backend)
+        try:
+            sim = variant.simulator(problem.spec.simulation, jobs=jobs, backend=backend)
+        except (UnsupportedExpression, CompileError) as exc:  # engine = "compiled" and no way to compile
+            raise ProblemFileError(problem.spec.path, "simulation.engine", "'auto' or 'casadi' (the closed loop "
+                                   f"'{variant.name}' cannot be compiled)", problem.spec.simulation.engine,
+                                   detail=str(exc)) from None
         log.info("%s: simulating with %s", variant.name, sim.describe())
         for name in names:
             if name == "sos":

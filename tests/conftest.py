@@ -26,14 +26,17 @@ def payload_loop(nominal_lqr):
 
 @pytest.fixture(scope="session", autouse=True)
 def kernel_cache(tmp_path_factory):
-    """Compiled kernels go to a fresh cache, so the tests also cover cold compiles."""
+    """Compiled kernels and trained networks go to fresh caches, so the tests also cover cold
+    compiles and never write into the user's cache."""
     import os
 
-    path = tmp_path_factory.mktemp("kernels")
-    old = os.environ.get("CASROA_KERNEL_CACHE")
-    os.environ["CASROA_KERNEL_CACHE"] = str(path)
-    yield path
-    if old is None:
-        os.environ.pop("CASROA_KERNEL_CACHE", None)
-    else:
-        os.environ["CASROA_KERNEL_CACHE"] = old
+    paths = {"CASROA_KERNEL_CACHE": tmp_path_factory.mktemp("kernels"),
+             "CASROA_NETWORK_CACHE": tmp_path_factory.mktemp("networks")}
+    old = {k: os.environ.get(k) for k in paths}
+    os.environ.update({k: str(v) for k, v in paths.items()})
+    yield paths["CASROA_KERNEL_CACHE"]
+    for k, v in old.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v

@@ -72,6 +72,73 @@ def test_interrupt_keeps_finished_estimators(tmp_path, monkeypatch, capsys):
     assert summary["status"].startswith("interrupted: 1 of 2")
     assert set(summary["estimates"]) == {"rays"}
     assert "finished estimate(s) are saved" in capsys.readouterr().err
+    # The figure is written after every estimator, not only at the end.
+    assert (out / "roa.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not (out / ".casroa.lock").exists()
+
+
+def test_sigterm_is_handled_like_ctrl_c(tmp_path):
+    """A real process: SIGTERM after the first estimator keeps it, says so, and exits 128 + 15."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "res"
+    # CasADi's VM makes the grid slow enough (seconds) to be interrupted reliably.
+    proc = subprocess.Popen([sys.executable, "-m", "casroa.cli", "run", str(DATA / "small_strip.toml"), "--out",
+                             str(out), "--estimators", "rays,grid", "--engine", "casadi"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            if json.loads((out / "summary.json").read_text())["status"].startswith("running: 1 of 2"):
+                break
+        except (OSError, ValueError):
+            pass
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before it could be interrupted"
+    os.kill(proc.pid, signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"].startswith("interrupted: 1 of 2") and set(summary["estimates"]) == {"rays"}
+    assert "Traceback" not in err and not (out / ".casroa.lock").exists()
+
+
+def test_an_older_summary_is_marked_when_a_new_run_starts(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "res"
+    out.mkdir()
+    (out / "summary.json").write_text(json.dumps({"problem": {"name": "other"}, "status": "complete"}))
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("casroa.cli.build_problem", interrupted)
+    assert cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(out)]) == 130
+    status = json.loads((out / "summary.json").read_text())["status"]
+    assert status.startswith("superseded: a run of 'small_strip' started at") and "not finished" in status
+
+
+def test_two_runs_into_one_folder_the_second_refuses(tmp_path, capsys):
+    import subprocess
+
+    out = tmp_path / "res"
+    out.mkdir()
+    holder = subprocess.Popen(["sleep", "30"])  # a live process standing for the first run
+    try:
+        (out / ".casroa.lock").write_text(f"{holder.pid}\n")
+        assert cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(out), "--estimators", "rays"]) == 2
+        err = capsys.readouterr().err
+        assert f"another casroa run (pid {holder.pid}) is writing to {out}" in err
+        assert not (out / "summary.json").exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    # The holder is gone: its lock is stale and is taken over.
+    assert cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(out), "--estimators", "rays"]) == 0
+    assert not (out / ".casroa.lock").exists()
 
 
 def test_bad_cli_arguments(tmp_path, capsys):
@@ -136,7 +203,7 @@ def test_report_rewrites_the_table_from_the_summary(tmp_path, capsys):
     assert "summary.json" in capsys.readouterr().err
 
 
-def test_grid_interrupted_then_resumed(tmp_path, monkeypatch):
+def test_grid_interrupted_then_resumed(tmp_path, monkeypatch, caplog):
     from casroa import runner
     from casroa.roa import grid
 
@@ -164,7 +231,9 @@ def test_grid_interrupted_then_resumed(tmp_path, monkeypatch):
     with np.load(ck) as data:
         assert len(data["codes"]) == 16  # two finished tiles of 8
     monkeypatch.setitem(runner.ESTIMATORS, "grid", real)
-    assert cli.main(args + ["--resume"]) == 0
+    with caplog.at_level("INFO", logger="casroa.roa.checkpoint"):
+        assert cli.main(args + ["--resume"]) == 0
+    assert "16 points already classified" in caplog.text  # the checkpoint was used, not ignored
     assert not ck.exists() and not ck.parent.exists()  # removed once the grid completed
     resumed = json.loads((out / "summary.json").read_text())["estimates"]["grid"]
     assert cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(tmp_path / "fresh"),
@@ -208,3 +277,28 @@ def test_rays_and_grid_disagreeing_is_said_on_the_command_line(tmp_path, capsys)
     assert summary["warnings"] and "not star-shaped" in summary["warnings"][0]
     assert "**Warning**: rays [" in (out / "table.md").read_text()
     assert summary["estimates"]["rays"]["rays_with_multiple_crossings"] > 0
+
+
+def test_grid_checkpoints_are_keyed_by_content_not_by_printed_constants():
+    """CasADi prints constants to 6 digits: 1.2345678912345*x and 1.2345678912399*x print alike."""
+    import dataclasses
+
+    import casadi as ca
+
+    from casroa.problems import build_problem, load_problem
+    from casroa.runner import grid_fingerprint
+
+    problem = build_problem(load_problem(DATA / "small_strip.toml"))
+    v = problem.main
+    x = v.closed_loop.x
+
+    def with_term(c):
+        loop = dataclasses.replace(v.closed_loop, rhs=v.closed_loop.rhs + ca.vertcat(c * x[0], 0))
+        return dataclasses.replace(v, closed_loop=loop)
+
+    assert str(with_term(1.2345678912345).closed_loop.rhs) == str(with_term(1.2345678912399).closed_loop.rhs)
+    assert grid_fingerprint(problem, with_term(1.2345678912345)) != grid_fingerprint(problem,
+                                                                                   with_term(1.2345678912399))
+    # A rebuild of the same problem (a new proof, another proof time) gives the same fingerprint.
+    again = build_problem(load_problem(DATA / "small_strip.toml"))
+    assert grid_fingerprint(problem, v) == grid_fingerprint(again, again.main)

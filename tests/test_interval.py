@@ -3,6 +3,7 @@
 import casadi as ca
 import numpy as np
 import pytest
+import scipy.special
 
 from casroa.control import NoInput, close_loop, design_lqr, find_equilibrium, LinearStateFeedback
 from casroa.interval import Interval, IntervalFunction, LevelProofSettings, UnsupportedIntervalOperation, prove_level
@@ -28,7 +29,8 @@ UNARY = {
     "sq": (Interval.sq, np.square), "sin": (Interval.sin, np.sin), "cos": (Interval.cos, np.cos),
     "tanh": (Interval.tanh, np.tanh), "exp": (Interval.exp, np.exp), "abs": (Interval.abs, np.abs),
     "sign": (Interval.sign, np.sign), "atan": (Interval.atan, np.arctan), "neg": (Interval.__neg__, np.negative),
-    "cube": (lambda a: a.power(3), lambda x: x ** 3), "fourth": (lambda a: a.power(4), lambda x: x ** 4),
+    "cube": (lambda a: a.power(3), lambda x: x ** 3),
+    "erf": (lambda a: a.monotone(scipy.special.erf, clip=(-1.0, 1.0)), scipy.special.erf), "fourth": (lambda a: a.power(4), lambda x: x ** 4),
 }
 
 

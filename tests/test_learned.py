@@ -81,6 +81,20 @@ def test_changing_the_data_changes_the_key(tmp_path, learned):
     assert 0.03 < np.std(dirty.labels - clean.labels) < 0.07
 
 
+def test_the_training_key_sees_constants_the_printed_model_hides(learned):
+    """A nominal model that differs by a term its name and parameters do not show: another key."""
+    import dataclasses
+
+    from casroa.learning.pipeline import training_key
+
+    problem, _ = learned
+    base = {v.name: v for v in problem.variants}["nominal"]
+    model = problem.model
+    bumped = dataclasses.replace(model, rhs=model.rhs + ca.vertcat(*([1e-12 * model.x[0]] + [0] * 5)))
+    assert training_key(problem.spec, model, base) == problem.learning.key
+    assert training_key(problem.spec, bumped, base) != problem.learning.key
+
+
 def test_no_disturbance_means_nothing_learned(tmp_path):
     path = edited(tmp_path, [("dm = 0.1", "dm = 0.0"), ("Dr = [0.2, 0.4]", "Dr = [0.0, 0.0]"), ("Df = 0.3", "Df = 0.0")])
     problem = build_problem(load_problem(path))

@@ -30,6 +30,13 @@ def test_shipped_problems_build(name):
         assert np.allclose(p.equilibrium.x_star, 0, atol=1e-9)
 
 
+def test_a_user_module_in_the_projects_own_style_loads(tmp_path):
+    shutil.copy(DATA / "styled_model.py", tmp_path / "styled_model.py")
+    path = edit(tmp_path, "user_model.toml", 'module = "linear_model.py"', 'module = "styled_model.py"')
+    p = build_problem(load_problem(path))
+    assert p.plant.name == "styled" and p.plant.parameters["a"] == 0.5
+
+
 def test_user_module_model():
     p = build_problem(load_problem(DATA / "user_model.toml"))
     assert p.plant.name == "user_linear" and p.plant.parameters["a"] == 0.5
@@ -76,6 +83,29 @@ BAD = [
     ("user_model.toml", 'factory = "build"', 'factory = "not_a_system"', "model.factory",
      "returning a ControlSystem"),
     ("user_model.toml", 'factory = "build"', 'factory = "nope"', "model.factory", "a function defined in"),
+    # Every bad input names its key (issue 10, section 1): one case each.
+    ("user_model.toml", 'factory = "build"', 'factory = "broken"', "model.factory",
+     "RuntimeError: the factory itself fails"),
+    ("van_der_pol_reversed.toml", "mu = 1.0", "mu = nan", "model.parameters.mu", "finite numbers"),
+    ("planar_quadrotor_payload.toml", "dm = 0.1", "dm = inf", "disturbance.parameters.dm", "finite numbers"),
+    ("small_strip.toml", "seed = 3", "seed = -1", "problem.seed", "an integer >= 0"),
+    ("user_model.toml", 'module = "linear_model.py"', 'module = "../../x"', "model.module",
+     "a dotted importable module name"),
+    ("user_model.toml", 'module = "linear_model.py"', 'module = ".hidden"', "model.module",
+     "a dotted importable module name"),
+    ("user_model.toml", "u_eq = [0]", "u_eq = [0]\nu_min = [1]\nu_max = [-1]", "controller.u_min",
+     "bounds no larger than u_max"),
+    ("user_model.toml", 'factory = "build"', 'factory = "wrong_shape"', "model.factory",
+     "rhs must have shape (2, 1)"),
+    ("user_model.toml", 'factory = "build"', 'factory = "stray_symbol"', "model.factory",
+     "rhs depends on symbols ['k']"),
+    # A problem file that names a module is code: no bare standard-library names, no imported factories.
+    ("user_model.toml", 'module = "linear_model.py"\nfactory = "build"', 'module = "os"\nfactory = "system"',
+     "model.module", "a dotted importable module name"),
+    ("user_model.toml", 'module = "linear_model.py"\nfactory = "build"', 'module = "os.path"\nfactory = "join"',
+     "model.factory", "a function defined in 'os.path'"),
+    ("user_model.toml", 'factory = "build"', 'factory = "ControlSystem"', "model.factory",
+     "a function defined in 'linear_model.py'"),
 ]
 
 
@@ -149,3 +179,51 @@ def test_sos_target_for_a_polynomial_loop():
     sos = local_target(p.closed_loop, p.equilibrium, settings=TargetSettings(method="sos"))
     assert sos.method == "sos" and "lambda_min(Q)" in sos.how and np.array_equal(sos.P, p.target.P)
     assert p.target.level <= sos.level < 2.31  # Drake's rho for this P is 2.3045 (higher lambda degree)
+
+
+def run_cli_expecting_2(capsys, argv, *words):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    for w in words:
+        assert w in err, (w, err)
+    return err
+
+
+def test_bad_command_line_values_name_the_option(tmp_path, capsys):
+    strip = str(DATA / "small_strip.toml")
+    run_cli_expecting_2(capsys, ["run", strip, "--seed", "-1", "--out", str(tmp_path / "a")],
+                        "key '--seed'", "an integer >= 0")
+    run_cli_expecting_2(capsys, ["run", strip, "--estimators", "", "--out", str(tmp_path / "b")],
+                        "key '--estimators'", "a comma-separated list")
+    run_cli_expecting_2(capsys, ["run", str(tmp_path), "--out", str(tmp_path / "c")], str(tmp_path),
+                        "this is a directory")
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_an_output_folder_that_cannot_be_written_is_refused_before_any_work(tmp_path, capsys, monkeypatch):
+    import casroa.problems as problems
+
+    called = []
+    monkeypatch.setattr("casroa.cli.build_problem", lambda *a, **k: called.append(1))
+    strip = str(DATA / "small_strip.toml")
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    run_cli_expecting_2(capsys, ["run", strip, "--out", str(afile)], "key '--out'", "it is a file")
+    run_cli_expecting_2(capsys, ["run", strip, "--out", str(afile / "sub")], "key '--out'", "not a writable folder")
+    assert called == [] and problems.build_problem is not None
+
+
+def test_compiled_engine_on_an_operation_the_emitter_lacks_names_the_key(tmp_path, capsys):
+    path = edit(tmp_path, "user_model.toml", 'factory = "build"', 'factory = "with_erfinv"')
+    path.write_text(path.read_text().replace("horizon = 30.0", 'horizon = 30.0\nengine = "compiled"'))
+    run_cli_expecting_2(capsys, ["run", str(path), "--out", str(tmp_path / "out")], str(path),
+                        "key 'simulation.engine'", "erfinv")
+
+
+def test_an_unknown_key_lists_every_key_of_its_table(tmp_path):
+    path = edit(tmp_path, "small_strip.toml", "n_rays = 32", "n_rays = 32\nn_rayz = 4")
+    with pytest.raises(ProblemFileError) as info:
+        load_problem(path)
+    for key in ("n_rays", "tolerance", "max_radius", "n_scan", "verify_spacing"):
+        assert key in str(info.value)

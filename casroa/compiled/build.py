@@ -19,6 +19,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from casroa.cache_dirs import kernel_cache_dir
 from casroa.errors import CasroaError
 
 __all__ = ["CompileError", "FAST_FLAGS", "STRICT_FLAGS", "Library", "build_library", "find_compiler",
@@ -58,14 +59,6 @@ def find_compiler() -> str | None:
     if cc is not None:
         return shutil.which(cc) if cc else None
     return shutil.which("gcc") or shutil.which("cc")
-
-
-def kernel_cache_dir() -> Path:
-    env = os.environ.get("CASROA_KERNEL_CACHE")
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "casroa" / "kernels"
 
 
 def _compiler_identity(cc: str) -> str:

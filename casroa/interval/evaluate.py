@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
+import scipy.special
 
 from casroa.errors import CasroaError
 from casroa.interval.arithmetic import Interval
@@ -58,6 +59,8 @@ _UNARY = {
     ca.OP_TAN: Interval.tan,
     ca.OP_TANH: Interval.tanh,
     ca.OP_ATAN: Interval.atan,
+    ca.OP_ERF: lambda a: a.monotone(scipy.special.erf, clip=(-1.0, 1.0)),
+    ca.OP_ERFINV: lambda a: a.monotone(scipy.special.erfinv),
     ca.OP_FLOOR: lambda a: Interval(np.floor(a.lo), np.floor(a.hi)),
     ca.OP_CEIL: lambda a: Interval(np.ceil(a.lo), np.ceil(a.hi)),
 }

@@ -50,11 +50,20 @@ class LearnedDisturbanceModel:
                 "label_variance_all": lv.tolist(), "training": t, "architecture": self.mlp.architecture()}
 
 
-def training_key(spec, base_variant) -> str:
-    """Hash of everything that determines the dataset and the trained network."""
+def _function_hash(f) -> str:
+    # CasADi's serialization holds every constant to the bit (its printed form rounds to 6 digits).
+    return hashlib.sha256(f.serialize().encode()).hexdigest()
+
+
+def training_key(spec, model: ControlSystem, base_variant) -> str:
+    """Hash of everything that determines the dataset and the trained network: the data-collecting
+    closed loop and the nominal model (the labels' reference) as serialized CasADi Functions, the
+    converged set where the trajectories end, and every setting."""
     import torch
 
     payload = {
+        "closed_loop": _function_hash(base_variant.closed_loop.function()),
+        "model": _function_hash(model.function()),
         "plant": base_variant.closed_loop.system.name,
         "plant_parameters": dict(base_variant.closed_loop.system.parameters),
         "controller": base_variant.closed_loop.controller.describe(),
@@ -75,7 +84,7 @@ def training_key(spec, base_variant) -> str:
 def learn_disturbance(spec, model: ControlSystem, base_variant, *, cache_dir: Path | None = None,
                       retrain: bool = False, jobs: int = 1, progress: Callable | None = None) -> LearnedDisturbanceModel:
     """Collect data under ``base_variant``'s controller, train (or reuse) the network, build ``f + pi_hat``."""
-    key = training_key(spec, base_variant)
+    key = training_key(spec, model, base_variant)
     folder = None if cache_dir is None else Path(cache_dir) / key
     cached = folder is not None and not retrain and (folder / "training.json").is_file()
     if cached:

@@ -128,7 +128,7 @@ def plot_roa(variant, results: Sequence, path, *, settings: SimulationSettings, 
     return _save(fig, path)
 
 
-def plot_comparison(problem, results: Mapping[str, Sequence], path):
+def plot_comparison(problem, results: Mapping[str, Sequence], path, *, trajectories: bool = True):
     """One panel per controller variant (the paper's Fig. 2(a)/(b) side by side)."""
     plt = _pyplot()
     n = len(problem.variants)
@@ -142,7 +142,7 @@ def plot_comparison(problem, results: Mapping[str, Sequence], path):
             ax.set_axis_off()
             continue
         draw_roa(ax, v, results.get(v.name, ()), problem.spec.simulation,
-                 trajectories=problem.spec.plot_trajectories, legend=True)
+                 trajectories=problem.spec.plot_trajectories if trajectories else 0, legend=True)
         off = v.equilibrium.offset
         ax.set_title(f"{v.name}: x* offset {np.linalg.norm(off):.3g}", fontsize=10)
     for ax in axes.ravel()[n:]:

@@ -77,6 +77,10 @@ def _controller(reader: TableReader) -> ControllerSpec:
         u_min=_tuple(reader.numbers("u_min")),
         u_max=_tuple(reader.numbers("u_max")),
     )
+    if spec.u_min is not None and spec.u_max is not None:
+        if len(spec.u_min) != len(spec.u_max) or any(a > b for a, b in zip(spec.u_min, spec.u_max)):
+            raise reader.fail("u_min", f"bounds no larger than u_max = {list(spec.u_max)}, one per input",
+                              list(spec.u_min))
     reader.finish()
     return spec
 
@@ -90,6 +94,10 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
             data = tomllib.load(fh)
     except FileNotFoundError:
         raise ProblemFileError(path, "", "an existing problem file", detail="no such file") from None
+    except IsADirectoryError:
+        raise ProblemFileError(path, "", "a problem file (.toml)", detail="this is a directory") from None
+    except OSError as exc:
+        raise ProblemFileError(path, "", "a readable problem file", detail=f"{type(exc).__name__}: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ProblemFileError(path, "", "valid TOML", detail=str(exc)) from None
     top = TableReader(path, "", data, None)
@@ -98,6 +106,10 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     name = problem.string("name", path.stem)
     description = problem.string("description", "")
     file_seed = problem.number("seed", 0, integer=True)
+    if file_seed < 0:
+        raise problem.fail("seed", "an integer >= 0 (numpy's generators take no negative seed)", file_seed)
+    if seed is not None and (not isinstance(seed, int) or seed < 0):
+        raise ProblemFileError(path, "--seed", "an integer >= 0 (numpy's generators take no negative seed)", seed)
     paper = problem.raw("paper_table", False)
     if not isinstance(paper, bool):
         raise problem.fail("paper_table", "true or false", paper)

@@ -10,11 +10,13 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import inspect
+import math
+import re
 import sys
 from pathlib import Path
 from typing import Callable
 
-from casroa.errors import ProblemFileError
+from casroa.errors import ModelDefinitionError, ProblemFileError
 from casroa.problems.spec import ComponentSpec
 from casroa.systems import PayloadDragDisturbance, cubic_strip, planar_quadrotor, van_der_pol_reversed
 
@@ -30,6 +32,21 @@ BUILTIN_TERMS: dict[str, Callable] = {
 }
 
 
+# An importable module must be named with at least one dot ("mypackage.models"): a bare name such as
+# "os" would hand the file's parameters to any function of the standard library.
+_DOTTED = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)+")
+
+
+def _non_finite(value) -> bool:
+    if isinstance(value, bool):
+        return False
+    if isinstance(value, (int, float)):
+        return not math.isfinite(value)
+    if isinstance(value, (list, tuple)):
+        return any(_non_finite(v) for v in value)
+    return False
+
+
 def _import(problem_path: Path, module: str, key: str):
     if module.endswith(".py"):
         file = (problem_path.parent / module).resolve()
@@ -37,15 +54,23 @@ def _import(problem_path: Path, module: str, key: str):
             raise ProblemFileError(problem_path, f"{key}.module", "an existing .py file (relative to the problem file)",
                                    module, detail=f"no file at {file.name}")
         mod_name = f"casroa_user_{file.stem}_{abs(hash(str(file)))}"
+        if mod_name in sys.modules:
+            return sys.modules[mod_name]
         spec = importlib.util.spec_from_file_location(mod_name, file)
         mod = importlib.util.module_from_spec(spec)
+        # In sys.modules before it runs, as the import system does: dataclasses (with postponed
+        # annotations) look their module up there while the class is being made.
+        sys.modules[mod_name] = mod
         try:
             spec.loader.exec_module(mod)
         except Exception as exc:
+            del sys.modules[mod_name]
             raise ProblemFileError(problem_path, f"{key}.module", "a Python file that imports cleanly", module,
                                    detail=f"{type(exc).__name__}: {exc}") from None
-        sys.modules.setdefault(mod_name, mod)
         return mod
+    if not _DOTTED.fullmatch(module):
+        raise ProblemFileError(problem_path, f"{key}.module", "a .py file (relative to the problem file) or a dotted "
+                               "importable module name such as 'mypackage.models'", module)
     try:
         return importlib.import_module(module)
     except ImportError as exc:
@@ -60,7 +85,10 @@ def resolve_factory(problem_path: Path, comp: ComponentSpec, builtins: dict[str,
         return builtins[comp.name]
     mod = _import(problem_path, comp.module, comp.key)
     fn = getattr(mod, comp.factory, None)
-    if not callable(fn):
+    # Defined there, not imported into it: `from os import system` must not make `system` a factory
+    # (nor may an alias: os.path is posixpath).
+    expected = mod.__name__ if comp.module.endswith(".py") else comp.module
+    if not callable(fn) or getattr(fn, "__module__", None) != expected:
         raise ProblemFileError(problem_path, f"{comp.key}.factory", f"a function defined in '{comp.module}'",
                                comp.factory)
     return fn
@@ -70,6 +98,9 @@ def build_component(problem_path: Path, comp: ComponentSpec, builtins: dict[str,
                     expected_type: type):
     """Call the component's factory with its parameters and check what it returns."""
     fn = resolve_factory(problem_path, comp, builtins, builtin_key)
+    for name, value in comp.parameters.items():
+        if _non_finite(value):
+            raise ProblemFileError(problem_path, f"{comp.key}.parameters.{name}", "finite numbers", value)
     try:
         sig = inspect.signature(fn)
         sig.bind(**comp.parameters)
@@ -77,11 +108,20 @@ def build_component(problem_path: Path, comp: ComponentSpec, builtins: dict[str,
         accepted = [p for p in inspect.signature(fn).parameters]
         raise ProblemFileError(problem_path, f"{comp.key}.parameters", f"parameters among {accepted}",
                                sorted(comp.parameters), detail=str(exc)) from None
+    where = f"{comp.key}.{builtin_key}" if comp.name is not None else f"{comp.key}.factory"
     try:
         obj = fn(**comp.parameters)
+    except ModelDefinitionError as exc:
+        # The factory ran but built an inconsistent model (shapes, stray symbols): the code is at fault.
+        raise ProblemFileError(problem_path, where, f"a factory that builds a consistent {expected_type.__name__}",
+                               comp.name or f"{comp.module}:{comp.factory}", detail=str(exc)) from None
     except (ValueError, TypeError) as exc:
         raise ProblemFileError(problem_path, f"{comp.key}.parameters", "valid parameters", dict(comp.parameters),
                                detail=str(exc)) from None
+    except Exception as exc:  # user code: any failure is reported, never a traceback
+        raise ProblemFileError(problem_path, where, f"a factory that runs with {dict(comp.parameters)}",
+                               comp.name or f"{comp.module}:{comp.factory}",
+                               detail=f"{type(exc).__name__}: {exc}") from None
     if not isinstance(obj, expected_type):
         raise ProblemFileError(problem_path, f"{comp.key}.factory", f"a function returning a {expected_type.__name__}",
                                f"{type(obj).__name__}")

@@ -29,9 +29,14 @@ class TableReader:
         self.table = dict(table)
         self.allowed = allowed
         self._seen: set[str] = set()
+        self._known: set[str] = set()
 
     def key(self, name: str) -> str:
         return f"{self.prefix}.{name}" if self.prefix else name
+
+    def declare(self, names) -> None:
+        """Keys this table knows even if the file leaves them out (listed when a key is unknown)."""
+        self._known.update(names)
 
     def accept_all(self) -> dict:
         """Take every key as read (a table passed on whole, e.g. a factory's parameters)."""
@@ -105,7 +110,7 @@ class TableReader:
         """Reject keys nobody read (typos are the commonest problem-file error)."""
         unknown = sorted(set(self.table) - self._seen - (self.allowed or set()))
         if unknown:
-            known = sorted(self._seen | (self.allowed or set()))
+            known = sorted(self._seen | self._known | (self.allowed or set()))
             raise ProblemFileError(self.path, self.key(unknown[0]), f"one of the known keys {known}",
                                    detail="unknown key")
 
@@ -118,6 +123,7 @@ def settings_from_table(cls, reader: TableReader, *, fixed: Mapping[str, Any] | 
     """
     hints = typing.get_type_hints(cls)
     kwargs: dict[str, Any] = dict(fixed or {})
+    reader.declare(f.name for f in dataclasses.fields(cls) if f.name not in kwargs)
     for f in dataclasses.fields(cls):
         if f.name in kwargs or not reader.has(f.name):
             continue

@@ -16,7 +16,7 @@ from typing import Mapping
 import casadi as ca
 import numpy as np
 
-from casroa.errors import ModelError
+from casroa.errors import ModelDefinitionError, ModelError
 
 __all__ = ["AdditiveTerm", "ControlSystem"]
 
@@ -54,17 +54,17 @@ class ControlSystem:
         object.__setattr__(self, "parameters", MappingProxyType(dict(self.parameters)))
         nx, nu = len(self.state_names), len(self.input_names)
         if len(set(self.state_names)) != nx or len(set(self.input_names)) != nu:
-            raise ModelError(f"system '{self.name}': state and input names must be unique")
+            raise ModelDefinitionError(f"system '{self.name}': state and input names must be unique")
         if self.x.shape != (nx, 1) or not self.x.is_valid_input():
-            raise ModelError(f"system '{self.name}': x must be a symbolic column of shape ({nx}, 1), got {self.x.shape}")
+            raise ModelDefinitionError(f"system '{self.name}': x must be a symbolic column of shape ({nx}, 1), got {self.x.shape}")
         if self.u.shape not in ((nu, 1), (0, 0), (0, 1)) or (nu and not self.u.is_valid_input()):
-            raise ModelError(f"system '{self.name}': u must be a symbolic column of shape ({nu}, 1), got {self.u.shape}")
+            raise ModelDefinitionError(f"system '{self.name}': u must be a symbolic column of shape ({nu}, 1), got {self.u.shape}")
         if self.rhs.shape != (nx, 1):
-            raise ModelError(f"system '{self.name}': rhs must have shape ({nx}, 1), got {self.rhs.shape}")
+            raise ModelDefinitionError(f"system '{self.name}': rhs must have shape ({nx}, 1), got {self.rhs.shape}")
         allowed = {s.name() for s in ca.symvar(ca.vertcat(self.x, self.u))}
         stray = [s.name() for s in ca.symvar(self.rhs) if s.name() not in allowed]
         if stray:
-            raise ModelError(f"system '{self.name}': rhs depends on symbols {stray} that are neither states nor inputs")
+            raise ModelDefinitionError(f"system '{self.name}': rhs depends on symbols {stray} that are neither states nor inputs")
 
     @property
     def nx(self) -> int:
