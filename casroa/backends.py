@@ -92,8 +92,11 @@ class DaskBackend(Backend):
         self._cluster = None
         try:
             if address is None:
+                # No dashboard; distributed starts its HTTP server all the same (dask/distributed#8136),
+                # so it gets a random loopback port rather than a clash on 8787.
                 self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                             dashboard_address=None, host="127.0.0.1")
+                                             dashboard_address=":0", scheduler_kwargs={"dashboard": False},
+                                             host="127.0.0.1", silence_logs=logging.WARNING)
                 self._client = Client(self._cluster)
             else:
                 self._client = Client(address, timeout=timeout)

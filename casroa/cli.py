@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import os
 import signal
 import sys
 import time
@@ -46,16 +47,20 @@ class ProgressBar:
         self.total = None
         self.done = 0
         self.label = ""
+        self.note = ""
+        self.unit = "trajectories"
         self.t0 = time.perf_counter()
         self.last_draw = 0.0
 
-    def plan(self, total, label):
-        self.total, self.label, self.done, self.t0 = total, label, 0, time.perf_counter()
+    def plan(self, total, label, unit: str = "trajectories"):
+        self.total, self.label, self.done, self.t0, self.note = total, label, 0, time.perf_counter(), ""
+        self.unit = unit
         self.last_draw = 0.0
         self._draw()
 
-    def advance(self, n):
+    def advance(self, n, note: str = ""):
         self.done += n
+        self.note = note
         self._draw()
 
     def _draw(self):
@@ -67,9 +72,11 @@ class ProgressBar:
         if self.total:
             frac = min(self.done / self.total, 1.0)
             bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
-            text = f"\r{self.label:>9} [{bar}] {self.done}/~{self.total} trajectories {el:6.1f} s"
+            text = f"\r{self.label:>9} [{bar}] {self.done}/~{self.total} {self.unit} {el:6.1f} s"
         else:
-            text = f"\r{self.label:>9} {self.done} trajectories {el:6.1f} s"
+            text = f"\r{self.label:>9} {self.done} {self.unit} {el:6.1f} s"
+        if self.note:
+            text += f"  {self.note}"
         self.stream.write(text)
         self.stream.flush()
 
@@ -332,7 +339,12 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    log.setLevel(logging.INFO if getattr(args, "verbose", False) else logging.WARNING)
+    verbose = getattr(args, "verbose", False)
+    log.setLevel(logging.INFO if verbose else logging.WARNING)
+    # dask.distributed logs every scheduler event at INFO and sets its loggers' level from its config
+    # when first imported (here and in each worker process): quiet unless asked for.
+    dask_logging = os.environ.get("DASK_LOGGING__DISTRIBUTED")
+    os.environ["DASK_LOGGING__DISTRIBUTED"] = dask_logging or ("info" if verbose else "warning")
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         return args.func(args)
@@ -344,6 +356,8 @@ def main(argv=None) -> int:
         return EXIT_USAGE
     finally:
         signal.signal(signal.SIGTERM, previous)
+        if dask_logging is None:
+            os.environ.pop("DASK_LOGGING__DISTRIBUTED", None)
 
 
 if __name__ == "__main__":  # pragma: no cover

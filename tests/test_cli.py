@@ -302,3 +302,17 @@ def test_grid_checkpoints_are_keyed_by_content_not_by_printed_constants():
     # A rebuild of the same problem (a new proof, another proof time) gives the same fingerprint.
     again = build_problem(load_problem(DATA / "small_strip.toml"))
     assert grid_fingerprint(problem, v) == grid_fingerprint(again, again.main)
+
+
+def test_the_dask_backend_is_quiet_unless_verbose(tmp_path):
+    """A real process, since distributed reads its logging config once, when first imported."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "DASK_LOGGING__DISTRIBUTED"}
+    run = subprocess.run([sys.executable, "-m", "casroa.cli", "run", str(DATA / "small_strip.toml"), "--estimators",
+                          "rays", "--backend", "dask", "--jobs", "2", "--out", str(tmp_path / "res")],
+                         capture_output=True, text=True, env=env, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert "distributed" not in run.stderr and "dashboard" not in run.stderr

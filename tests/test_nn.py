@@ -111,3 +111,35 @@ def test_training_settings_are_checked():
         TrainingSettings(split="random")
     with pytest.raises(ModelError, match="activation must be one of"):
         TrainingSettings(activation="gelu")
+
+
+def test_training_sets_torch_threads_for_the_call_and_restores_them():
+    X = np.random.default_rng(0).normal(size=(64, 2))
+    Y = X[:, :1] ** 2
+    seen = []
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        train_mlp(X, Y, TrainingSettings(hidden=(4,), epochs=2), threads=1,
+                  progress=lambda epoch, tl, vl: seen.append(torch.get_num_threads()))
+        assert seen == [1, 1] and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_progress_bar_shows_epochs_and_the_loss():
+    import io
+
+    from casroa.cli import ProgressBar
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    stream = Tty()
+    bar = ProgressBar(stream)
+    bar.plan(100, "training", unit="epochs")
+    bar.advance(100, note="loss 0.012 / val 0.015")
+    bar.close()
+    text = stream.getvalue()
+    assert "100/~100 epochs" in text and "loss 0.012 / val 0.015" in text and "trajectories" not in text

@@ -108,10 +108,10 @@ def learn_disturbance(spec, model: ControlSystem, base_variant, *, cache_dir: Pa
         hook = None
         if progress is not None:
             bar = progress("training")
-            bar.plan(spec.learning.training.epochs, "training")
-            hook = lambda epoch, tl, vl: bar.advance(1)  # noqa: E731
+            bar.plan(spec.learning.training.epochs, "training", unit="epochs")
+            hook = lambda epoch, tl, vl: bar.advance(1, note=f"loss {tl:.3g} / val {vl:.3g}")  # noqa: E731
         result = train_mlp(dataset.features, dataset.labels, spec.learning.training, input_names=BODY_FEATURES,
-                           output_names=LABEL_ROWS, progress=hook)
+                           output_names=LABEL_ROWS, progress=hook, threads=jobs)
         mlp = result.mlp
         training = jsonable({**result.summary(), "train_loss": result.train_loss, "val_loss": result.val_loss})
         if folder is not None:

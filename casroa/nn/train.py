@@ -91,9 +91,21 @@ def _std(a: np.ndarray) -> np.ndarray:
 
 
 def train_mlp(X, Y, settings: TrainingSettings = TrainingSettings(), *, input_names=(), output_names=(),
-              progress: Callable[[int, float, float], None] | None = None) -> TrainingResult:
-    """Fit ``Y ~ mlp(X)`` by Adam on minibatches of the normalised data."""
+              progress: Callable[[int, float, float], None] | None = None, threads: int = 1) -> TrainingResult:
+    """Fit ``Y ~ mlp(X)`` by Adam on minibatches of the normalised data, on ``threads`` torch threads
+    (set for the call and restored after: torch's default, one per core, oversubscribes a loaded
+    machine, and the 30- and 15-unit layers gain nothing from more than one or two)."""
     import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(max(1, int(threads)))
+    try:
+        return _train(torch, X, Y, settings, input_names, output_names, progress)
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _train(torch, X, Y, settings, input_names, output_names, progress) -> TrainingResult:
 
     t0 = time.perf_counter()
     X = np.asarray(X, dtype=float)
