@@ -46,7 +46,7 @@ from casroa.compiled.emit import emit_statements
 from casroa.compiled.simulator import CompiledBatchSimulator
 from casroa.control import close_loop, find_equilibrium
 from casroa.problems import build_problem, load_problem
-from casroa.report.atomic import write_text_atomic
+from casroa.atomic import write_text_atomic
 from casroa.roa.rays import estimate_rays
 from casroa.simulate import CasadiBatchSimulator, local_target
 from casroa.simulate.cvodes import CvodesBatchSimulator

@@ -1,25 +1,24 @@
 """casroa: regions of attraction of controlled systems, measured by simulation
 and certified by Lyapunov/SOS analysis, for models with learned parts."""
 
-__version__ = "0.1.0"
-
-from casroa.control import (  # noqa: E402
+from casroa._version import __version__
+from casroa.control import (
     BUILTIN_RECIPES, ClosedLoop, DesignModels, LinearStateFeedback, close_loop, design_controller, design_lqr,
     find_equilibrium, linearize, trim_input,
 )
-from casroa.nn import MLP, mlp_expression, mlp_from_torch, train_mlp  # noqa: E402
-from casroa.problems import build_problem, load_problem  # noqa: E402
-from casroa.sos import SosSettings, certify_roa  # noqa: E402
-from casroa.systems.learned import LearnedDisturbance  # noqa: E402
-from casroa.errors import CasroaError, ModelError, ProblemFileError, SolverError  # noqa: E402
-from casroa.roa import (  # noqa: E402
+from casroa.nn import MLP, mlp_expression, mlp_from_torch, train_mlp
+from casroa.problems import build_problem, load_problem
+from casroa.sos import SosSettings, certify_roa
+from casroa.systems.learned import LearnedDisturbance
+from casroa.errors import CasroaError, ModelError, ProblemFileError, SolverError
+from casroa.roa import (
     GridSettings, RaySettings, SamplingSettings, Slice2D, estimate_grid, estimate_rays, estimate_sampling,
 )
-from casroa.simulate import CasadiBatchSimulator, Outcome, SimulationSettings, local_target  # noqa: E402
-from casroa.backends import DaskBackend, InProcess, ThreadPool, make_backend  # noqa: E402
-from casroa.compiled import CompiledBatchSimulator, export_problem  # noqa: E402
-from casroa.engines import make_simulator  # noqa: E402
-from casroa.systems import (  # noqa: E402
+from casroa.simulate import CasadiBatchSimulator, Outcome, SimulationSettings, local_target
+from casroa.backends import DaskBackend, InProcess, ThreadPool, make_backend
+from casroa.compiled import CompiledBatchSimulator, export_problem
+from casroa.engines import make_simulator
+from casroa.systems import (
     AdditiveTerm, ControlSystem, PayloadDragDisturbance, cubic_strip, planar_quadrotor, van_der_pol_reversed,
 )
 

@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from casroa import __version__
+from casroa._version import __version__
 from casroa.errors import CasroaError, ProblemFileError
 from casroa.problems import build_problem, load_problem
 from casroa.backends import BACKENDS, make_backend

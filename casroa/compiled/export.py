@@ -18,7 +18,7 @@ import casadi as ca
 
 from casroa.compiled.emit import C_HELPERS, emit_statements
 from casroa.nn.embed import mlp_expression
-from casroa.report.atomic import write_text_atomic
+from casroa.atomic import write_text_atomic
 from casroa.simulate.rk4 import rk4_step
 from casroa.simulate.steppers import build_stepper
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from casroa.control.controllers import ClosedLoop
 from casroa.errors import ModelError
-from casroa.report.atomic import write_atomic
+from casroa.atomic import write_atomic
 from casroa.roa.geometry import validated_box
 from casroa.roa.slice import Slice2D
 from casroa.simulate.batch import BatchSimulator

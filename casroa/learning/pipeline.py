@@ -16,12 +16,12 @@ from typing import Callable
 
 import numpy as np
 
-from casroa import __version__
+from casroa._version import __version__
 from casroa.learning.dataset import DisturbanceDataset, collect_dataset, load_dataset
 from casroa.nn.io import load_mlp, save_mlp
 from casroa.nn.mlp import MLP
 from casroa.nn.train import train_mlp
-from casroa.report.atomic import write_text_atomic
+from casroa.atomic import write_text_atomic
 from casroa.report.summary import jsonable
 from casroa.systems.base import ControlSystem
 from casroa.systems.learned import BODY_FEATURES, LABEL_ROWS, LearnedDisturbance

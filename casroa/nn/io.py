@@ -10,7 +10,7 @@ import numpy as np
 
 from casroa.errors import ModelError
 from casroa.nn.mlp import MLP, Layer
-from casroa.report.atomic import write_atomic, write_text_atomic
+from casroa.atomic import write_atomic, write_text_atomic
 
 __all__ = ["save_mlp", "load_mlp"]
 

@@ -6,7 +6,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from casroa.report.atomic import write_atomic
+from casroa.atomic import write_atomic
 from casroa.simulate.settings import Outcome, SimulationSettings
 from casroa.simulate.trajectory import simulate_trajectory
 

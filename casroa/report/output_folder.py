@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from casroa.errors import CasroaError
-from casroa.report.atomic import write_text_atomic
+from casroa.atomic import write_text_atomic
 
 __all__ = ["OutputFolderBusy", "locked_output", "mark_superseded"]
 

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 
-from casroa import __version__
+from casroa._version import __version__
 
 if TYPE_CHECKING:  # the report reads a Problem; importing it here would be circular
     from casroa.problems.build import Problem
