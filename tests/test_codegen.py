@@ -106,3 +106,32 @@ def test_codegen_command(tmp_path, capsys):
     readme = (tmp_path / "gen" / "README.md").read_text()
     assert "small_strip_integrate" in readme
     assert cli.main(["codegen", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "x")]) == 2
+
+
+def test_the_generated_readme_example_compiles_verbatim_and_runs(tmp_path):
+    """The README's example, copied as a user would: it starts at x* plus an offset (absolute
+    states), builds with -std=c99 and gives casroa's own outcome and step count."""
+    import re
+
+    from casroa.engines import make_simulator
+    from casroa.simulate import SimulationSettings
+
+    problem = build_problem(load_problem(ROOT / "problems" / "planar_quadrotor_payload.toml"))
+    out = tmp_path / "c"
+    export_problem(problem, out)
+    readme = (out / "README.md").read_text()
+    (example,) = re.findall(r"```c\n(.*?)```", readme, flags=re.S)
+    build = re.search(r"Build: `(gcc [^`]*)`", readme).group(1).split()
+    (out / "example.c").write_text(example)
+    subprocess.run(build + ["-Wall", "-Wextra", "-Werror", "-pedantic", "-o", "example"], cwd=out, check=True,
+                   capture_output=True, text=True)
+    printed = subprocess.run([str(out / "example")], capture_output=True, text=True, check=True).stdout
+    header = (out / "casroa_planar_quadrotor_payload.h").read_text()
+    for name in ("X_STAR", "X_DES", "TARGET_P", "TARGET_LEVEL", "DIVERGENCE_BOUND", "STATE_NAMES"):
+        assert f"PLANAR_QUADROTOR_PAYLOAD_{name}" in header
+    assert "#define CASROA_CONVERGED 1" in header
+    x0 = problem.equilibrium.x_star + np.array([10.0, 0, 5.0, 0, 0, 0])
+    ref = make_simulator(problem.closed_loop, problem.target,
+                         SimulationSettings(engine="casadi", fast_math=False)).run(x0[None, :])
+    assert printed.startswith(f"converged after {ref.steps[0]} steps; final x = ")
+    assert ref.outcome[0] == 1
