@@ -286,6 +286,7 @@ def _cmd_report(args) -> int:
     text = markdown_table(summary)
     write_text_atomic(folder / "table.md", text)
     print(text)
+    print(f"wrote {folder / 'table.md'} (from {folder / 'summary.json'})")
     return 0
 
 

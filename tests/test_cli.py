@@ -184,6 +184,9 @@ def test_sos_estimator_in_a_run(tmp_path):
     assert sos["rho_upper"] == pytest.approx(0.5, abs=1e-6)
     assert sos["area"] == pytest.approx(np.pi * sos["rho"] / 0.5, rel=1e-9)
     assert "| sos |" in (out / "table.md").read_text() and "lambda degree" in (out / "table.md").read_text()
+    # A certificate simulates nothing: its count cells are "-", not zeros.
+    sos_row = next(line for line in (out / "table.md").read_text().splitlines() if line.startswith("| sos |"))
+    assert sos_row.count(" - |") >= 5 and " 0 |" not in sos_row
 
 
 def test_results_are_readable_by_others(tmp_path):
@@ -199,6 +202,7 @@ def test_report_rewrites_the_table_from_the_summary(tmp_path, capsys):
     (out / "table.md").write_text("stale")
     assert cli.main(["report", str(out)]) == 0
     assert (out / "table.md").read_text() == first
+    assert f"wrote {out / 'table.md'}" in capsys.readouterr().out
     assert cli.main(["report", str(tmp_path / "nothing")]) == 2
     assert "summary.json" in capsys.readouterr().err
 
@@ -316,3 +320,18 @@ def test_the_dask_backend_is_quiet_unless_verbose(tmp_path):
                          capture_output=True, text=True, env=env, timeout=300)
     assert run.returncode == 0, run.stderr
     assert "distributed" not in run.stderr and "dashboard" not in run.stderr
+
+
+def test_the_papers_orderings_are_worded_by_what_the_numbers_allow():
+    from casroa.report.paper import ordering_verdict
+
+    rays = {"area": 10.0, "area_lower": 9.0, "area_upper": 11.0}
+    assert ordering_verdict(rays, dict(rays)).startswith("equal")
+    assert ordering_verdict(rays, {"area": 10.5, "area_lower": 10.0, "area_upper": 12.0}).startswith(
+        "not distinguishable (the bounds overlap)")
+    assert ordering_verdict(rays, {"area": 13.0, "area_lower": 12.0, "area_upper": 14.0}) == "holds"
+    assert ordering_verdict(rays, {"area": 7.0, "area_lower": 6.0, "area_upper": 8.0}) == "does not hold"
+    samp = {"area": 100.0, "area_std": 5.0}
+    assert ordering_verdict(samp, {"area": 103.0, "area_std": 4.0}).startswith("not distinguishable")
+    assert ordering_verdict(samp, {"area": 120.0, "area_std": 4.0}) == "holds"
+    assert ordering_verdict(samp, {"area": 80.0, "area_std": 4.0}) == "does not hold"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Mapping
 
-__all__ = ["PAPER_AREAS", "paper_table"]
+__all__ = ["PAPER_AREAS", "ordering_verdict", "paper_table"]
 
 # m^2, from the paper's Table I (one random draw of 150 points, settings not given).
 PAPER_AREAS = {
@@ -32,6 +32,23 @@ def _graphical_cells(block: Mapping | None) -> list[str]:
 
 def _verdict(ok: bool | None) -> str:
     return "not measured" if ok is None else ("holds" if ok else "does not hold")
+
+
+def ordering_verdict(a: Mapping, b: Mapping) -> str:
+    """Is estimate ``b`` above ``a``?  Equal areas are "equal"; a difference inside the seed spread
+    (sampling) or overlapping bounds (rays, grid) is "not distinguishable"."""
+    diff = b["area"] - a["area"]
+    if diff == 0:
+        return "equal (the same area to every digit)"
+    if "area_std" in a:
+        if abs(diff) <= a["area_std"] + b.get("area_std", 0.0):
+            return "not distinguishable (the difference is inside the seed spread)"
+        return _verdict(diff > 0)
+    if "area_lower" in a:
+        if b["area_lower"] <= a["area_upper"] and a["area_lower"] <= b["area_upper"]:
+            return "not distinguishable (the bounds overlap)"
+        return _verdict(b["area_lower"] > a["area_upper"])
+    return _verdict(diff > 0)
 
 
 def paper_table(summary: Mapping) -> str:
@@ -92,12 +109,8 @@ def paper_table(summary: Mapping) -> str:
             a, b = _est(nominal, est), _est(blocks[name], est)
             if not (a and b):
                 continue
-            spread = a.get("area_std", 0.0) + b.get("area_std", 0.0)
             diff = b["area"] - a["area"]
-            if "area_std" in a:
-                verdict = _verdict(diff > 0) + (" (within the seed spread)" if abs(diff) <= spread else "")
-            else:
-                verdict = _verdict(b["area_lower"] > a["area_upper"]) if "area_lower" in a else _verdict(diff > 0)
-            lines.append(f"- learned ({name}) above nominal, by {est}: {verdict} "
-                         f"({b['area']:,.0f} vs {a['area']:,.0f} m^2, {100 * diff / a['area']:+.1f} %).")
+            change = "" if diff == 0 else f", {100 * diff / a['area']:+.1f} %"
+            lines.append(f"- learned ({name}) above nominal, by {est}: {ordering_verdict(a, b)} "
+                         f"({b['area']:,.0f} vs {a['area']:,.0f} m^2{change}).")
     return "\n".join(lines) + "\n"

@@ -150,15 +150,18 @@ def markdown_table(summary: Mapping) -> str:
         else:
             spread = ""
         c = e["counts"]
-        lines.append(f"| {name} | {_fmt(e['area'])} | {spread} | {c['converged']} | {c['diverged']} | "
-                     f"{c['undecided']} | {c.get('failed', 0)} | {e['n_simulated']} | {e['wall_time_s']:.1f} |")
+        sims = (" - | - | - | - | - |" if not e["n_simulated"] else  # a certificate simulates nothing
+                f" {c['converged']} | {c['diverged']} | {c['undecided']} | {c.get('failed', 0)} | {e['n_simulated']} |")
+        lines.append(f"| {name} | {_fmt(e['area'])} | {spread} |{sims} {e['wall_time_s']:.1f} |")
     notes = [f"- **Warning**: {w}." for w in summary.get("warnings", [])]
     for name, e in summary["estimates"].items():
         if name == "rays":
+            reached = e["fraction_reached_max_radius"]
             notes.append(f"- rays: {e['settings']['n_rays']} rays, tolerance {e['settings']['tolerance']}, "
-                         f"max radius {e['settings']['max_radius']}; {100 * e['fraction_reached_max_radius']:.1f} % "
-                         f"of rays reached the max radius (the area is then of the ROA inside that disk); "
-                         f"{e['rays_with_multiple_crossings']} rays with more than one crossing; inner segments "
+                         f"max radius {e['settings']['max_radius']}; "
+                         + (f"{100 * reached:.1f} % of rays reached the max radius (the area is then of the ROA "
+                            "inside that disk); " if reached else "no ray reached the max radius; ")
+                         + f"{e['rays_with_multiple_crossings']} rays with more than one crossing; inner segments "
                          f"checked at spacing {e['inner_segments_verified_at']:.4g} "
                          f"({e['rays_moved_by_the_check']} rays moved by the check).")
         if name == "grid":
@@ -232,9 +235,9 @@ def comparison_table(summary: Mapping) -> str:
     blocks = summary["controllers"]
     est_names = []
     for b in blocks.values():
-        est_names += [n for n in b["estimates"] if n not in est_names]
+        est_names += [n for n in b["estimates"] if n not in est_names and n != "sos"]
     head = "| controller | gains from | trim from | x* offset | " + " | ".join(f"{n} area" for n in est_names) + \
-        " | undecided |"
+        f" | undecided ({'/'.join(est_names)}) |"
     lines = ["## Controllers compared on the same plant", "", head, "|" + "---|" * (5 + len(est_names))]
     for name, b in blocks.items():
         r = b["recipe"] or {"gains": "-", "trim": "-"}
@@ -243,11 +246,19 @@ def comparison_table(summary: Mapping) -> str:
                          + " | ".join("0 (no ROA)" for _ in est_names) + " | - |")
             continue
         off = ", ".join(f"{n} {o:+.3g}" for n, o in zip(names, b["equilibrium"]["offset"]) if abs(o) > 1e-6) or "0"
-        und = "/".join(str(e["counts"]["undecided"]) for e in b["estimates"].values()) or "-"
+        und = "/".join(str(b["estimates"][n]["counts"]["undecided"]) if n in b["estimates"] else "-"
+                       for n in est_names) or "-"
         cells = " | ".join(_area_cell(b["estimates"].get(n)) for n in est_names)
         lines.append(f"| {name} | {r['gains']} | {r['trim']} | {off} | {cells} | {und} |")
     for name, b in blocks.items():
         lines += [f"- **Warning** ({name}): {w}." for w in b.get("warnings", [])]
+    sos = [(name, b["estimates"]["sos"]) for name, b in blocks.items() if "sos" in b["estimates"]]
+    if sos:
+        model = summary["settings"].get("sos_model", "plant")
+        lines += ["", f"## SOS certificate (model: {model}"
+                  + (", the controller closed around the model without the disturbance" if model == "nominal"
+                     else ", the plant itself") + ")", ""]
+        lines += [f"- {name}: {_area_cell(e)}; {_sos_cell(e)}" for name, e in sos]
     lines += ["", "Converged sets (level proven, never sampled):", ""]
     lines += [f"- {name}: level {b['converged_set']['level']:.4g} by {b['converged_set']['proof_method']} in "
               f"{b['converged_set']['proof_time_s']:.1f} s" for name, b in blocks.items() if b["converged_set"]]
