@@ -153,6 +153,7 @@ def _check_writable(problem: Path, out: Path) -> None:
 def _cmd_run(args) -> int:
     from casroa.report.output_folder import locked_output, mark_superseded
 
+    args.started = time.perf_counter()  # the run's wall time, problem building and training included
     path = resolve_problem(args.problem)
     spec = load_problem(path, seed=args.seed)
     names = spec.estimators
@@ -218,14 +219,20 @@ def _run_estimates(args, spec, problem, names, out, bar, progress, backend) -> i
 
     def save(status: str) -> dict:
         summary = problem_summary(problem, estimates=estimates, jobs=args.jobs, status=status,
-                                  backend=backend.describe())
+                                  backend=backend.describe(), run_wall_time_s=time.perf_counter() - args.started)
         write_text_atomic(out / "summary.json", to_json(summary))
         write_text_atomic(out / "table.md", markdown_table(summary))
         return summary
 
+    last_plot = [0.0]
+
     def plot(trajectories: bool) -> None:
-        # Trajectories (simulated again for the figure) only on the final plot, to keep the
-        # figure written after each estimator cheap.
+        # The figure follows the estimates as they finish, redrawn at most every 5 s (a comparison
+        # of four controllers takes about a second to draw); trajectories, simulated again for
+        # it, only on the final one.
+        if not trajectories and time.perf_counter() - last_plot[0] < 5.0:
+            return
+        last_plot[0] = time.perf_counter()
         if len(problem.variants) == 1:
             plot_roa(problem.main, results[problem.main.name], out / "roa.png", settings=spec.simulation,
                      trajectories=spec.plot_trajectories if trajectories else 0, title_prefix=spec.name)
@@ -251,6 +258,7 @@ def _run_estimates(args, spec, problem, names, out, bar, progress, backend) -> i
         print(f"interrupted; the {done} finished estimate(s) are saved in {out}", file=sys.stderr)
         return _exit_code(exc)
     print(markdown_table(summary))
+    print(f"run time {summary['machine']['run_wall_time_s']:.1f} s")
     for name, block in (summary.get("controllers") or {problem.main.name: summary}).items():
         for w in block.get("warnings", []):
             print(f"casroa: warning ({name}): {w}", file=sys.stderr)

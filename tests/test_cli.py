@@ -25,6 +25,7 @@ def test_run_small_problem_writes_results(tmp_path, capsys):
     assert target["proof_method"] == "interval" and target["level"] > 0 and target["proof_time_s"] > 0
     assert "contraction" in target["how"] and target["P_source"].startswith("J^T P + P J = -I")
     assert summary["warnings"] == []
+    assert 0 < summary["machine"]["run_wall_time_s"] < 120
     est = summary["estimates"]
     assert set(est) == {"rays", "sampling", "grid"}
     # The strip |x| < 1 inside the disk of radius 2: 2 (sqrt(3) + 4 asin(1/2)) = 7.653.
@@ -327,6 +328,7 @@ def test_the_papers_orderings_are_worded_by_what_the_numbers_allow():
 
     rays = {"area": 10.0, "area_lower": 9.0, "area_upper": 11.0}
     assert ordering_verdict(rays, dict(rays)).startswith("equal")
+    assert ordering_verdict(rays, {**rays, "area": 10.0 * (1 + 1e-12)}).startswith("equal")
     assert ordering_verdict(rays, {"area": 10.5, "area_lower": 10.0, "area_upper": 12.0}).startswith(
         "not distinguishable (the bounds overlap)")
     assert ordering_verdict(rays, {"area": 13.0, "area_lower": 12.0, "area_upper": 14.0}) == "holds"

@@ -27,3 +27,43 @@ def test_readme_commands_match_ci():
     assert "pip install torch==2.13.0" in text and "pip install torch==2.13.0" in ci
     assert "pip install -c constraints.txt -e '.[test]'" in text and "pip install -c constraints.txt -e '.[test]'" in ci
     assert "python -m pytest -q" in text and "python -m pytest -q" in ci
+
+
+ROOT = README.parent
+
+
+def _rows(text: str) -> list[str]:
+    return [line for line in text.splitlines() if line.startswith("| ") and not line.startswith("|---")]
+
+
+def test_readme_result_tables_are_the_results_files():
+    """Every table row the README shows for a problem run is a row of that run's results/*/table.md,
+    and the paper's claims are the ones the main command printed."""
+    text = README.read_text()
+    for name in ("planar_quadrotor_payload", "planar_quadrotor_nominal", "van_der_pol_reversed"):
+        section = text.split(f"**{name}**", 1)[1].split("\n\n**", 1)[0]
+        table = (ROOT / "results" / name / "table.md").read_text()
+        rows = [r for r in _rows(section) if r.split("|")[1].strip() in ("rays", "sampling", "grid")]
+        assert len(rows) == 3, name
+        for row in rows:
+            assert row in table, (name, row)
+    paper = (ROOT / "results" / "paper" / "table.md").read_text()
+    section = text.split("## The paper's Table I, reproduced", 1)[1].split("\n## ", 1)[0]
+    rows = [r for r in _rows(section) if not r.startswith("| technique")]
+    claims = [line for line in section.splitlines() if line.startswith("- learned") or line.startswith("- Lyapunov")]
+    assert len(rows) == 5 and len(claims) == 7
+    for line in rows + claims:
+        assert line in paper, line
+
+
+def test_readme_converged_set_levels_are_the_results():
+    import json
+
+    text = README.read_text()
+    section = text.split("### The converged set", 1)[1].split("\n## ", 1)[0]
+    for row in _rows(section)[1:]:
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        name, level = cells[0], float(cells[2])
+        summary = json.loads((ROOT / "results" / name / "summary.json").read_text())
+        proven = summary["settings"]["converged_set"]["level"]
+        assert abs(level - proven) <= 5e-4 * proven, (name, level, proven)

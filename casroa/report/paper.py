@@ -38,8 +38,8 @@ def ordering_verdict(a: Mapping, b: Mapping) -> str:
     """Is estimate ``b`` above ``a``?  Equal areas are "equal"; a difference inside the seed spread
     (sampling) or overlapping bounds (rays, grid) is "not distinguishable"."""
     diff = b["area"] - a["area"]
-    if diff == 0:
-        return "equal (the same area to every digit)"
+    if abs(diff) <= 1e-9 * abs(a["area"]):  # the same region, up to the rounding of the polygon sums
+        return "equal (the same area to 9 digits)"
     if "area_std" in a:
         if abs(diff) <= a["area_std"] + b.get("area_std", 0.0):
             return "not distinguishable (the difference is inside the seed spread)"
@@ -110,7 +110,7 @@ def paper_table(summary: Mapping) -> str:
             if not (a and b):
                 continue
             diff = b["area"] - a["area"]
-            change = "" if diff == 0 else f", {100 * diff / a['area']:+.1f} %"
+            change = "" if abs(diff) <= 1e-9 * abs(a["area"]) else f", {100 * diff / a['area']:+.1f} %"
             lines.append(f"- learned ({name}) above nominal, by {est}: {ordering_verdict(a, b)} "
                          f"({b['area']:,.0f} vs {a['area']:,.0f} m^2{change}).")
     return "\n".join(lines) + "\n"

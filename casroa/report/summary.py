@@ -72,7 +72,7 @@ def _variant_block(variant, estimates: Mapping[str, dict]) -> dict:
 
 
 def problem_summary(problem: "Problem", *, estimates: Mapping[str, Mapping[str, dict]], jobs: int,
-                    status: str, backend: Mapping | None = None) -> dict:
+                    status: str, backend: Mapping | None = None, run_wall_time_s: float | None = None) -> dict:
     """Everything a reader needs to interpret the areas: settings, x*, LQR, estimates.
 
     ``estimates`` maps variant name -> estimator name -> that estimator's summary.
@@ -88,6 +88,7 @@ def problem_summary(problem: "Problem", *, estimates: Mapping[str, Mapping[str, 
         "status": status,
         "casroa_version": __version__,
         "machine": {"python": platform.python_version(), "jobs": jobs, "cores": os.cpu_count(),
+                    "run_wall_time_s": run_wall_time_s,
                     **(dict(backend) if backend else {})},
         "settings": {
             "plant": problem.plant.name,
