@@ -1,4 +1,5 @@
-"""The SOS program of the nominal quadrotor, solved several ways, timed in one run.
+"""The SOS program of the nominal quadrotor, solved several ways, timed in one run (the table is
+also written to results/sos_solvers.md).
 
 For each multiplier ("scaled", "identity") and each solver (Clarabel with the
 faer or qdldl direct solver, SCS), prints the SDP optimum rho, build and solve
@@ -14,11 +15,13 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from casroa.atomic import write_text_atomic
 from casroa.problems import build_problem, load_problem
 from casroa.sos.certify import shifted_polynomials
 from casroa.sos.program import build_program
@@ -38,13 +41,18 @@ def main(argv=None) -> None:
     ap.add_argument("--multipliers", default="scaled,identity")
     ap.add_argument("--solvers", default=",".join(SOLVERS))
     ap.add_argument("--time-limit", type=float, default=None, help="seconds per Clarabel solve")
+    ap.add_argument("--out", default=str(ROOT / "results" / "sos_solvers.md"), help="where the table is written")
     args = ap.parse_args(argv)
+    command = "python benchmarks/sos_solvers.py" + "".join(
+        f" {a}" for a in (argv if argv is not None else sys.argv[1:]) if not a.startswith("--out"))
 
     p = build_problem(load_problem(ROOT / "problems" / "planar_quadrotor_nominal.toml"))
     S = p.lqr.S
-    print(f"cores: {os.cpu_count()}, lambda degree {args.lambda_degree}")
-    print("| multiplier | solver | status | rho (SDP optimum) | build (s) | solve (s) | solve / first |")
-    print("|---|---|---|---|---|---|---|")
+    lines = ["# SOS solvers on the nominal quadrotor's program", "",
+             f"Command: `{command}`. {os.cpu_count()} cores, lambda degree {args.lambda_degree}.", "",
+             "| multiplier | solver | status | rho (SDP optimum) | build (s) | solve (s) | solve / first |",
+             "|---|---|---|---|---|---|---|"]
+    print("\n".join(lines))
     for multiplier in args.multipliers.split(","):
         scale = 1 / np.sqrt(np.diag(S)) if multiplier == "scaled" else np.ones(6)
         t0 = time.perf_counter()
@@ -67,8 +75,10 @@ def main(argv=None) -> None:
             dt = time.perf_counter() - t0
             base = base or dt
             value = "-" if rho.value is None else f"{float(rho.value):.6f}"
-            print(f"| {multiplier} | {label} | {status} | {value} | {build:.2f} | {dt:.1f} | {dt / base:.2f} |",
-                  flush=True)
+            lines.append(f"| {multiplier} | {label} | {status} | {value} | {build:.2f} | {dt:.1f} | {dt / base:.2f} |")
+            print(lines[-1], flush=True)
+    write_text_atomic(Path(args.out), "\n".join(lines) + "\n")
+    print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 
-from casroa.backends import Backend, InProcess
+from casroa.backends import Backend, InProcess, ThreadPool
 from casroa.compiled.build import FAST_FLAGS, STRICT_FLAGS, CompileError
 from casroa.compiled.emit import UnsupportedExpression
 from casroa.compiled.simulator import CompiledBatchSimulator
@@ -39,5 +39,11 @@ def make_simulator(closed_loop: ClosedLoop, target: TargetSet, settings: Simulat
             if settings.engine == "compiled":
                 raise
             log.warning("using CasADi's VM instead of compiled C (10-50x slower): %s", exc)
+    if isinstance(backend, ThreadPool):
+        # CasADi's VM holds the GIL, so Python threads would run its pieces one after another;
+        # its own thread map runs them in parallel.
+        log.info("CasADi's VM: the %d pool threads are replaced by CasADi's own %d-thread map",
+                 backend.workers, backend.workers)
+        jobs, backend = backend.workers, InProcess()
     internal = jobs if isinstance(backend, InProcess) else 1
     return CasadiBatchSimulator(closed_loop, target, settings, jobs=internal, backend=backend)

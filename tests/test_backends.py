@@ -156,3 +156,19 @@ def test_a_worker_without_a_compiler_is_a_clear_error(strip_case, monkeypatch):
                 sim.run(np.zeros((3, 2)))
         finally:
             sim.backend = local
+
+
+def test_casadi_vm_on_a_thread_pool_uses_casadis_own_threads(payload_loop):
+    """The VM holds the GIL: Python threads would run its pieces serially, CasADi's map does not."""
+    from casroa.engines import make_simulator
+    from casroa.simulate import CasadiBatchSimulator, SimulationSettings, local_target
+
+    cl, eq = payload_loop
+    target = local_target(cl, eq)
+    settings = SimulationSettings(engine="casadi", horizon=20.0)
+    with ThreadPool(2) as pool:
+        sim = make_simulator(cl, target, settings, backend=pool)
+    assert isinstance(sim, CasadiBatchSimulator) and sim.jobs == 2 and isinstance(sim.backend, InProcess)
+    X0 = eq.x_star + np.array([[5.0, 0, 3.0, 0, 0, 0], [-4.0, 0, 2.0, 0, 0, 0]])
+    ref = make_simulator(cl, target, settings).run(X0)
+    assert np.array_equal(sim.run(X0).outcome, ref.outcome)
