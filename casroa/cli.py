@@ -210,6 +210,7 @@ def _run_estimates(args, spec, problem, names, out, bar, progress, backend) -> i
     """Run and save the estimates; the caller owns the backend."""
     from casroa.plots.roa import plot_comparison, plot_roa
     from casroa.report import markdown_table, problem_summary, to_json, write_text_atomic
+    from casroa.roa.figure_trajectories import figure_trajectories
     from casroa.runner import run_estimators
 
     results: dict[str, list] = {v.name: [] for v in problem.variants}
@@ -233,11 +234,13 @@ def _run_estimates(args, spec, problem, names, out, bar, progress, backend) -> i
         if not trajectories and time.perf_counter() - last_plot[0] < 5.0:
             return
         last_plot[0] = time.perf_counter()
+        shown = {v.name: figure_trajectories(v, results[v.name], spec.simulation, spec.plot_trajectories)
+                 for v in problem.variants if v.failure is None} if trajectories else {}
         if len(problem.variants) == 1:
-            plot_roa(problem.main, results[problem.main.name], out / "roa.png", settings=spec.simulation,
-                     trajectories=spec.plot_trajectories if trajectories else 0, title_prefix=spec.name)
+            plot_roa(problem.main, results[problem.main.name], out / "roa.png",
+                     trajectories=shown.get(problem.main.name, ()), title_prefix=spec.name)
         else:
-            plot_comparison(problem, results, out / "roa.png", trajectories=trajectories)
+            plot_comparison(problem, results, out / "roa.png", trajectories=shown)
 
     save(f"running: 0 of {total} estimates done")
     try:

@@ -204,3 +204,26 @@ def test_a_roa_that_is_not_star_shaped_is_reported():
                "estimates": {"rays": rays.summary(), "grid": grid.summary()}}
     table = markdown_table(summary)
     assert "**Warning**: rays [" in table and "level proven by interval" in table
+
+
+def test_figure_trajectories_are_simulated_outside_the_plots(strip_sim):
+    import casroa.plots.roa as plots
+    from casroa.roa import RaySettings
+    from casroa.roa.figure_trajectories import figure_trajectories
+    from casroa.simulate import SimulationSettings
+
+    assert not any(name.startswith("simulate") for name in vars(plots))  # plotting only draws
+    sim, sl = strip_sim
+    res = estimate_rays(sim, sl, RaySettings(n_rays=16, tolerance=1e-2, max_radius=2.0, n_scan=4))
+
+    class Variant:  # what a figure needs of a problem's variant
+        slice = sl
+        closed_loop = close_loop(cubic_strip(), NoInput())
+        target = sim.target
+
+    shown = figure_trajectories(Variant, [res], SimulationSettings(dt=0.01, horizon=30.0), 4)
+    assert 1 <= len(shown) <= 4
+    for t in shown:
+        assert t.arrows_at.shape == t.velocity.shape == (12, 2)
+        end = np.array([t.xy[-1][0], t.xy[-1][1]])
+        assert sim.target.contains(end[None, :])[0]  # each ends where it entered the converged set

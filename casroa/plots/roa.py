@@ -7,8 +7,8 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from casroa.atomic import write_atomic
-from casroa.simulate.settings import Outcome, SimulationSettings
-from casroa.simulate.trajectory import simulate_trajectory
+from casroa.roa.figure_trajectories import FigureTrajectory, figure_points
+from casroa.simulate.settings import Outcome
 
 __all__ = ["plot_comparison", "plot_loss", "plot_roa"]
 
@@ -33,25 +33,10 @@ def _save(fig, path):
         plt.close(fig)
 
 
-def _pick_starts(points: np.ndarray, outcomes: np.ndarray, n: int) -> np.ndarray:
-    conv = points[outcomes == Outcome.CONVERGED]
-    if n <= 0 or conv.size == 0:
-        return conv[:0]
-    # Spread the starts around the centre: one per angular sector, the farthest in it.
-    c = conv.mean(axis=0)
-    ang = np.arctan2(*(conv - c).T[::-1])
-    picks = []
-    for k in range(n):
-        lo, hi = -np.pi + 2 * np.pi * k / n, -np.pi + 2 * np.pi * (k + 1) / n
-        sel = np.flatnonzero((ang >= lo) & (ang < hi))
-        if sel.size:
-            picks.append(sel[np.argmax(np.linalg.norm(conv[sel] - c, axis=1))])
-    return conv[picks]
-
-
-def draw_roa(ax, variant, results: Sequence, settings: SimulationSettings, *, trajectories: int = 6,
+def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTrajectory] = (),
              legend: bool = True) -> None:
-    """Every estimator's boundary, sampled points by outcome, trajectories with velocity arrows."""
+    """Every estimator's boundary, sampled points by outcome, and the given trajectories with
+    velocity arrows (see :func:`casroa.roa.figure_trajectories.figure_trajectories`)."""
     from matplotlib.collections import PatchCollection
     from matplotlib.patches import Circle, Rectangle
 
@@ -81,31 +66,24 @@ def draw_roa(ax, variant, results: Sequence, settings: SimulationSettings, *, tr
         ax.plot(t[:, 0], t[:, 1], "--", color="k", lw=1.0, zorder=6,
                 label=f"converged set (level proven by {variant.target.method})")
     samp = by_name.get("sampling")
-    pts_src = samp if samp is not None else (rays if rays is not None else grid)
     if samp is not None and samp.boundary.shape[0] >= 3:
         h = np.vstack([samp.boundary, samp.boundary[:1]])
         ax.plot(h[:, 0], h[:, 1], "-", color="red", lw=1.5,
                 label=f"convex hull, seed {samp.draws[0].seed} (area {samp.draws[0].area:,.4g})")
-    if pts_src is not None:
-        P, O = pts_src.points, pts_src.outcomes
-        if P.shape[0] > 2000:
-            P, O = P[:: P.shape[0] // 2000 + 1], O[:: O.shape[0] // 2000 + 1]
+    shown = figure_points(results)
+    if shown is not None:
+        src, P, O = shown
         for o, col in COLOURS.items():
             sel = O == o
             if sel.any():
-                ax.scatter(P[sel, 0], P[sel, 1], s=9, color=col, label=f"{o.name.lower()} ({pts_src.name})", zorder=3)
-        f_cl = variant.closed_loop.function()
+                ax.scatter(P[sel, 0], P[sel, 1], s=9, color=col, label=f"{o.name.lower()} ({src})", zorder=3)
         span = np.ptp(np.vstack([P, sl.centre2[None, :]]), axis=0).max()
         arrow_len = 0.03 * span if span > 0 else 1.0
-        for start in _pick_starts(P, O, trajectories):
-            _, X = simulate_trajectory(variant.closed_loop, sl.lift(start)[0], settings, variant.target)
-            xy = X[:, list(sl.indices)]
-            line, = ax.plot(xy[:, 0], xy[:, 1], lw=1, zorder=4)
-            k = np.linspace(0, len(X) - 1, 12).astype(int)
-            V = np.asarray(f_cl(X[k].T)).T[:, list(sl.indices)]
+        for t in trajectories:
+            line, = ax.plot(t.xy[:, 0], t.xy[:, 1], lw=1, zorder=4)
             # Arrows show the direction of the velocity; a fixed length keeps fast starts readable.
-            V = arrow_len * V / np.maximum(np.linalg.norm(V, axis=1, keepdims=True), 1e-300)
-            ax.quiver(xy[k, 0], xy[k, 1], V[:, 0], V[:, 1], color=line.get_color(), angles="xy",
+            V = arrow_len * t.velocity / np.maximum(np.linalg.norm(t.velocity, axis=1, keepdims=True), 1e-300)
+            ax.quiver(t.arrows_at[:, 0], t.arrows_at[:, 1], V[:, 0], V[:, 1], color=line.get_color(), angles="xy",
                       scale_units="xy", scale=1, width=0.003, zorder=5)
     ax.plot(*sl.centre2, "k*", ms=12, label="x*", zorder=6)
     ax.set_xlabel(sl.state_names[0])
@@ -116,19 +94,20 @@ def draw_roa(ax, variant, results: Sequence, settings: SimulationSettings, *, tr
     ax.grid(alpha=0.3)
 
 
-def plot_roa(variant, results: Sequence, path, *, settings: SimulationSettings, trajectories: int = 6,
+def plot_roa(variant, results: Sequence, path, *, trajectories: Sequence[FigureTrajectory] = (),
              title_prefix: str = ""):
     """One variant's slice ROA figure, written atomically."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7.5, 7))
-    draw_roa(ax, variant, results, settings, trajectories=trajectories)
+    draw_roa(ax, variant, results, trajectories=trajectories)
     sl = variant.slice
     ax.set_title(f"{title_prefix}: ROA in the {sl.state_names[0]}-{sl.state_names[1]} slice through x*")
     fig.tight_layout()
     return _save(fig, path)
 
 
-def plot_comparison(problem, results: Mapping[str, Sequence], path, *, trajectories: bool = True):
+def plot_comparison(problem, results: Mapping[str, Sequence], path, *,
+                    trajectories: Mapping[str, Sequence[FigureTrajectory]] | None = None):
     """One panel per controller variant (the paper's Fig. 2(a)/(b) side by side)."""
     plt = _pyplot()
     n = len(problem.variants)
@@ -141,8 +120,7 @@ def plot_comparison(problem, results: Mapping[str, Sequence], path, *, trajector
                     transform=ax.transAxes)
             ax.set_axis_off()
             continue
-        draw_roa(ax, v, results.get(v.name, ()), problem.spec.simulation,
-                 trajectories=problem.spec.plot_trajectories if trajectories else 0, legend=True)
+        draw_roa(ax, v, results.get(v.name, ()), trajectories=(trajectories or {}).get(v.name, ()), legend=True)
         off = v.equilibrium.offset
         ax.set_title(f"{v.name}: x* offset {np.linalg.norm(off):.3g}", fontsize=10)
     for ax in axes.ravel()[n:]:
