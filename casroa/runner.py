@@ -11,54 +11,17 @@ from typing import Callable, Iterator, Sequence
 
 from casroa.backends import Backend
 
-from casroa.control import close_loop, find_equilibrium
 from casroa.compiled.build import CompileError
 from casroa.compiled.emit import UnsupportedExpression
-from casroa.errors import CasroaError, NonPolynomialError, ProblemFileError
+from casroa.errors import ProblemFileError
+from casroa.estimators import ESTIMATORS
 from casroa.problems.build import Problem, Variant
 from casroa.roa.checkpoint import PointCheckpoint
-from casroa.roa.grid import estimate_grid
 from casroa.roa.progress import ProgressHook
-from casroa.roa.rays import estimate_rays
-from casroa.roa.sampling import estimate_sampling
-from casroa.sos.certify import SosResult, certify_roa
 
-__all__ = ["ESTIMATORS", "estimate_sos", "run_estimators"]
+__all__ = ["run_estimators"]
 
 log = logging.getLogger(__name__)
-
-# name -> (estimator function, the ProblemSpec attribute holding its settings)
-ESTIMATORS: dict[str, tuple[Callable, str]] = {
-    "rays": (estimate_rays, "rays"),
-    "sampling": (estimate_sampling, "sampling"),
-    "grid": (estimate_grid, "grid"),
-}
-
-
-def estimate_sos(problem: Problem, variant: Variant) -> SosResult:
-    """The SOS certificate for one variant (``V`` from its LQR's S), as an estimator result.
-
-    A model that is not polynomial is a result (status ``not_polynomial``), not an error.
-    """
-    spec = problem.spec.sos
-    loop = variant.closed_loop
-    x_star = variant.equilibrium.x_star
-    if spec.model == "nominal":
-        loop = close_loop(problem.model, variant.closed_loop.controller)
-        x_star = find_equilibrium(loop, variant.equilibrium.x_des).x_star
-    # V = x^T S x with the LQR's S; without an LQR, the P of the linearisation's Lyapunov equation.
-    S = variant.lqr.S if variant.lqr is not None else variant.target.P
-    try:
-        return certify_roa(loop, x_star, S, spec.settings, slice_indices=variant.slice.indices)
-    except CasroaError as exc:
-        log.warning("%s / sos: %s", variant.name, exc)
-        return SosResult(levels=(), rho=0.0, verified=False, rho_upper=float("nan"), upper_point=None, S=S,
-                         centre=x_star, slice_indices=variant.slice.indices, area=float("nan"),
-                         approximation="", polynomial_error=float("nan"), equilibrium_residual=float("nan"),
-                         symmetry=[], wall_time=0.0, settings=spec.settings,
-                         status="not_polynomial" if isinstance(exc, NonPolynomialError) else "failed",
-                         message=str(exc))
-
 
 def grid_fingerprint(problem: Problem, variant: Variant) -> str:
     """A hash of everything that decides a grid point's outcome, to tag its checkpoint: the closed
@@ -95,27 +58,26 @@ def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, bac
                                    detail=str(exc)) from None
         log.info("%s: simulating with %s", variant.name, sim.describe())
         for name in names:
-            if name == "sos":
+            est = ESTIMATORS[name]
+            if not est.simulates:  # a certificate: built from the variant's model, not simulated
                 wanted = problem.spec.sos.controllers
                 if wanted and variant.name not in wanted:
                     continue
-                result = estimate_sos(problem, variant)
-                log.info("%s / sos: rho %.6g (%s) in %.1f s", variant.name, result.rho, result.status,
-                         result.wall_time)
+                result = est.run(problem, variant)
+                log.info("%s / %s: %s in %.1f s", variant.name, name, result.status, result.wall_time)
                 yield variant.name, result
                 continue
-            fn, attr = ESTIMATORS[name]
-            settings = getattr(problem.spec, attr)
+            settings = getattr(problem.spec, est.settings)
             log.info("%s / %s with %s", variant.name, name, settings)
             label = name if len(problem.variants) == 1 else f"{variant.name}/{name}"
             extra = {}
-            if name == "grid" and checkpoint_dir is not None:
-                extra["checkpoint"] = PointCheckpoint(Path(checkpoint_dir) / f"{variant.name}-grid.npz",
+            if est.checkpoints and checkpoint_dir is not None:
+                extra["checkpoint"] = PointCheckpoint(Path(checkpoint_dir) / f"{variant.name}-{name}.npz",
                                                       grid_fingerprint(problem, variant))
                 if not resume:
                     extra["checkpoint"].remove()
-            result = fn(sim, variant.slice, settings, progress=None if progress is None else progress(label),
-                        **extra)
+            result = est.run(sim, variant.slice, settings, progress=None if progress is None else progress(label),
+                             **extra)
             if "checkpoint" in extra:
                 extra["checkpoint"].remove()
             log.info("%s / %s: area %.6g in %.1f s", variant.name, name, result.area, result.wall_time)

@@ -59,13 +59,15 @@ def test_same_problem_same_numbers(tmp_path):
 
 
 def test_interrupt_keeps_finished_estimators(tmp_path, monkeypatch, capsys):
-    from casroa import runner
-    real = runner.ESTIMATORS["grid"]
+    import dataclasses
+
+    from casroa.estimators import ESTIMATORS
+    real = ESTIMATORS["grid"]
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setitem(runner.ESTIMATORS, "grid", (interrupted, real[1]))
+    monkeypatch.setitem(ESTIMATORS, "grid", dataclasses.replace(real, run=interrupted))
     out = tmp_path / "res"
     code = cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(out), "--estimators", "rays,grid"])
     assert code == 130
@@ -209,10 +211,12 @@ def test_report_rewrites_the_table_from_the_summary(tmp_path, capsys):
 
 
 def test_grid_interrupted_then_resumed(tmp_path, monkeypatch, caplog):
-    from casroa import runner
+    import dataclasses
+
+    from casroa.estimators import ESTIMATORS
     from casroa.roa import grid
 
-    real = runner.ESTIMATORS["grid"]
+    real = ESTIMATORS["grid"]
 
     def small_tiles_then_stop(sim, slice_, settings, *, checkpoint=None, **kw):
         calls = {"n": 0}
@@ -227,7 +231,7 @@ def test_grid_interrupted_then_resumed(tmp_path, monkeypatch, caplog):
         monkeypatch.setattr(sim, "run", run)
         return grid.estimate_grid(sim, slice_, settings, checkpoint=checkpoint, tile_size=8, **kw)
 
-    monkeypatch.setitem(runner.ESTIMATORS, "grid", (small_tiles_then_stop, real[1]))
+    monkeypatch.setitem(ESTIMATORS, "grid", dataclasses.replace(real, run=small_tiles_then_stop))
     out = tmp_path / "res"
     args = ["run", str(DATA / "small_strip.toml"), "--out", str(out), "--estimators", "grid"]
     assert cli.main(args) == 130
@@ -235,7 +239,7 @@ def test_grid_interrupted_then_resumed(tmp_path, monkeypatch, caplog):
     assert ck.is_file()
     with np.load(ck) as data:
         assert len(data["codes"]) == 16  # two finished tiles of 8
-    monkeypatch.setitem(runner.ESTIMATORS, "grid", real)
+    monkeypatch.setitem(ESTIMATORS, "grid", real)
     with caplog.at_level("INFO", logger="casroa.roa.checkpoint"):
         assert cli.main(args + ["--resume"]) == 0
     assert "16 points already classified" in caplog.text  # the checkpoint was used, not ignored

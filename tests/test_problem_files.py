@@ -227,3 +227,15 @@ def test_an_unknown_key_lists_every_key_of_its_table(tmp_path):
         load_problem(path)
     for key in ("n_rays", "tolerance", "max_radius", "n_scan", "verify_spacing"):
         assert key in str(info.value)
+
+
+def test_spec_literals_are_checked_at_construction():
+    from casroa.errors import ModelError
+    from casroa.problems.spec import ControllerSpec, SosSpec
+
+    with pytest.raises(ModelError, match="kind must be one of 'lqr', 'none', got 'pid'"):
+        ControllerSpec(kind="pid")
+    with pytest.raises(ModelError, match="design_model must be one of"):
+        ControllerSpec(design_model="learnt")
+    with pytest.raises(ModelError, match="model must be one of 'plant', 'nominal'"):
+        SosSpec(model="oracle")

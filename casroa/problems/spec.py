@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+from casroa.errors import ModelError
+from casroa.estimators import ESTIMATORS as _REGISTRY
 from casroa.learning.dataset import DatasetSettings
 from casroa.nn.train import TrainingSettings
 from casroa.roa.grid import GridSettings
@@ -17,7 +19,13 @@ from casroa.simulate.target import TargetSettings
 
 __all__ = ["ComponentSpec", "ControllerSpec", "LearningSpec", "ProblemSpec", "SosSpec", "ESTIMATORS"]
 
-ESTIMATORS = ("rays", "sampling", "grid", "sos")
+ESTIMATORS = tuple(_REGISTRY)  # names, in the order a run does them
+
+
+def _literal(obj, name: str, choices: tuple[str, ...]) -> None:
+    value = getattr(obj, name)
+    if value not in choices:
+        raise ModelError(f"{name} must be one of {', '.join(repr(c) for c in choices)}, got {value!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -49,6 +57,10 @@ class ControllerSpec:
     u_min: tuple[float, ...] | None = None
     u_max: tuple[float, ...] | None = None
 
+    def __post_init__(self):
+        _literal(self, "kind", ("lqr", "none"))
+        _literal(self, "design_model", ("nominal", "plant"))
+
 
 @dataclass(frozen=True, kw_only=True)
 class LearningSpec:
@@ -68,6 +80,9 @@ class SosSpec:
     settings: SosSettings = field(default_factory=SosSettings)
     model: str = "plant"
     controllers: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        _literal(self, "model", ("plant", "nominal"))
 
 
 @dataclass(frozen=True, kw_only=True)
