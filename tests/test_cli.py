@@ -8,6 +8,7 @@ import casroa
 from casroa import cli
 
 DATA = Path(__file__).resolve().parent / "data"
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def test_run_small_problem_writes_results(tmp_path, capsys):
@@ -89,9 +90,10 @@ def test_sigterm_is_handled_like_ctrl_c(tmp_path):
     import time
 
     out = tmp_path / "res"
-    # CasADi's VM makes the grid slow enough (seconds) to be interrupted reliably.
-    proc = subprocess.Popen([sys.executable, "-m", "casroa.cli", "run", str(DATA / "small_strip.toml"), "--out",
-                             str(out), "--estimators", "rays,grid", "--engine", "casadi"],
+    # CasADi's VM makes the Van der Pol grid slow enough (tens of seconds) to be interrupted reliably.
+    proc = subprocess.Popen([sys.executable, "-m", "casroa.cli", "run",
+                             str(ROOT / "problems" / "van_der_pol_reversed.toml"),
+                             "--out", str(out), "--estimators", "sampling,grid", "--engine", "casadi"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
@@ -106,7 +108,7 @@ def test_sigterm_is_handled_like_ctrl_c(tmp_path):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 128 + signal.SIGTERM
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"].startswith("interrupted: 1 of 2") and set(summary["estimates"]) == {"rays"}
+    assert summary["status"].startswith("interrupted: 1 of 2") and set(summary["estimates"]) == {"sampling"}
     assert "Traceback" not in err and not (out / ".casroa.lock").exists()
 
 

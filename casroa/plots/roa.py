@@ -33,64 +33,117 @@ def _save(fig, path):
         plt.close(fig)
 
 
+TRAJECTORY_COLOUR = "0.15"  # one dark grey for every trajectory: no clash with the estimators' colours
+
+
+def axis_label(system, name: str) -> str:
+    unit = system.unit(name)
+    return f"{name} ({unit})" if unit else name
+
+
+def offset_text(system, variant) -> str:
+    """``x* - x_des`` in words: its nonzero components with units, or that they coincide."""
+    parts = [f"{n} {o:+.3g}{(' ' + system.unit(n)) if system.unit(n) else ''}"
+             for n, o in zip(system.state_names, variant.equilibrium.offset) if abs(o) > 1e-6]
+    return "x* = x_des" if not parts else "x* - x_des: " + ", ".join(parts)
+
+
+def _sos_inset(ax, sos, system, sl) -> None:
+    """A certificate is small on a slice hundreds of metres wide: it gets a zoomed inset, centred
+    where it is (the equilibrium of the model it certifies, which may not be this panel's x*)."""
+    e = sos.boundary()
+    ins = ax.inset_axes([0.7, 0.04, 0.28, 0.28])  # the lower right corner: outside the regions drawn here
+    ins.plot(e[:, 0], e[:, 1], "-", color="tab:purple", lw=1.5)
+    ins.plot(*sos.centre[list(sl.indices)], "+", color="tab:purple", ms=8)
+    ins.set_aspect("equal", adjustable="datalim")
+    ins.tick_params(labelsize=6)
+    ins.set_title(f"SOS: V <= {sos.rho:.4g}, {sos.area:,.4g} {_area_unit(system, sl)}\n"
+                  f"(about its model's x*, +)", fontsize=7)
+    ins.grid(alpha=0.3)
+
+
+def _area_unit(system, sl) -> str:
+    a, b = (system.unit(n) for n in sl.state_names)
+    if a and a == b:
+        return f"{a}^2"
+    return f"{a} {b}".strip() or "(area)"
+
+
 def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTrajectory] = (),
              legend: bool = True) -> None:
     """Every estimator's boundary, sampled points by outcome, and the given trajectories with
-    velocity arrows (see :func:`casroa.roa.figure_trajectories.figure_trajectories`)."""
+    velocity arrows (see :func:`casroa.roa.figure_trajectories.figure_trajectories`); certified
+    sets in a zoomed inset."""
     from matplotlib.collections import PatchCollection
     from matplotlib.patches import Circle, Rectangle
 
     sl = variant.slice
+    system = variant.closed_loop.system
+    au = _area_unit(system, sl)
     by_name = {r.name: r for r in results}
+    rays = by_name.get("rays")
+    if rays is not None:
+        b = np.vstack([rays.boundary, rays.boundary[:1]])
+        # Above the grid's boundary cells, thin, so both stay visible where they coincide.
+        ax.plot(b[:, 0], b[:, 1], "-", color="tab:blue", lw=0.8, zorder=3.5,
+                label=f"rays: boundary ({rays.area:,.4g} {au})")
+        unit = system.unit(sl.state_names[0]) if au.endswith("^2") else ""
+        ax.add_patch(Circle(sl.centre2, rays.settings.max_radius, fill=False, ls=":", color="tab:blue", lw=0.8,
+                            label=f"rays: max radius ({rays.settings.max_radius:g} {unit})".replace(" )", ")")))
     grid = by_name.get("grid")
     if grid is not None:
         inside = grid.cells[grid.cells[:, 3] == 4]
         mixed = grid.cells[(grid.cells[:, 3] > 0) & (grid.cells[:, 3] < 4)]
         ax.add_collection(PatchCollection([Rectangle((x, y), s, s) for x, y, s, _ in inside],
                                           facecolor="tab:green", alpha=0.12, edgecolor="none"))
-        ax.add_collection(PatchCollection([Rectangle((x, y), s, s) for x, y, s, _ in mixed],
-                                          facecolor="k", alpha=0.5, edgecolor="none"))
-        ax.plot([], [], "s", color="k", alpha=0.5, label=f"grid boundary cells (area {grid.area:,.4g})")
-    rays = by_name.get("rays")
-    if rays is not None:
-        b = np.vstack([rays.boundary, rays.boundary[:1]])
-        ax.plot(b[:, 0], b[:, 1], "-", color="tab:blue", lw=1.5, label=f"rays boundary (area {rays.area:,.4g})")
-        ax.add_patch(Circle(sl.centre2, rays.settings.max_radius, fill=False, ls=":", color="tab:blue", lw=0.8))
+        # With an edge: the finest cells are smaller than a pixel on a wide slice.
+        ax.add_collection(PatchCollection([Rectangle((x, y), s, s) for x, y, s, _ in mixed], facecolor="0.35",
+                                          edgecolor="0.35", linewidth=0.8, alpha=0.45, zorder=2.5))
+        ax.plot([], [], "s", color="tab:green", alpha=0.3, label="grid: converged cells")
+        ax.plot([], [], "s", color="0.35", alpha=0.45, label=f"grid: boundary cells ({grid.area:,.4g} {au})")
     sos = by_name.get("sos")
-    if sos is not None and sos.verified:
-        e = sos.boundary()
-        ax.plot(e[:, 0], e[:, 1], "-", color="tab:purple", lw=1.5,
-                label=f"SOS certified V <= {sos.rho:.4g} (area {sos.area:,.4g})")
+    if sos is not None and sos.verified and sos.slice_indices is not None:
+        _sos_inset(ax, sos, system, sl)
+        ax.plot([], [], "-", color="tab:purple", label="SOS certified set (inset)")
     if variant.target is not None:
         t = variant.target.slice_boundary(sl.indices)
         ax.plot(t[:, 0], t[:, 1], "--", color="k", lw=1.0, zorder=6,
                 label=f"converged set (level proven by {variant.target.method})")
     samp = by_name.get("sampling")
-    if samp is not None and samp.boundary.shape[0] >= 3:
-        h = np.vstack([samp.boundary, samp.boundary[:1]])
-        ax.plot(h[:, 0], h[:, 1], "-", color="red", lw=1.5,
-                label=f"convex hull, seed {samp.draws[0].seed} (area {samp.draws[0].area:,.4g})")
+    if samp is not None:
+        (x0, x1), (y0, y1) = samp.settings.box
+        ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ls="--", color="red", lw=0.8,
+                               label="sampling: box"))
+        if samp.boundary.shape[0] >= 3:
+            h = np.vstack([samp.boundary, samp.boundary[:1]])
+            d = samp.draws[0]
+            ax.plot(h[:, 0], h[:, 1], "-", color="red", lw=1.5,
+                    label=f"sampling: hull of seed {d.seed} ({d.area:,.4g} {au}; table: mean of "
+                          f"{len(samp.draws)} seeds)")
     shown = figure_points(results)
     if shown is not None:
         src, P, O = shown
         for o, col in COLOURS.items():
             sel = O == o
             if sel.any():
-                ax.scatter(P[sel, 0], P[sel, 1], s=9, color=col, label=f"{o.name.lower()} ({src})", zorder=3)
+                ax.scatter(P[sel, 0], P[sel, 1], s=9, color=col, label=f"{o.name.lower()} ({src} points)", zorder=3)
         span = np.ptp(np.vstack([P, sl.centre2[None, :]]), axis=0).max()
         arrow_len = 0.03 * span if span > 0 else 1.0
-        for t in trajectories:
-            line, = ax.plot(t.xy[:, 0], t.xy[:, 1], lw=1, zorder=4)
+        for k, t in enumerate(trajectories):
+            ax.plot(t.xy[:, 0], t.xy[:, 1], lw=1, color=TRAJECTORY_COLOUR, zorder=4,
+                    label="trajectories (start o, arrows: velocity)" if k == 0 else None)
+            ax.plot(*t.xy[0], "o", color=TRAJECTORY_COLOUR, ms=4, mfc="white", zorder=5)
             # Arrows show the direction of the velocity; a fixed length keeps fast starts readable.
             V = arrow_len * t.velocity / np.maximum(np.linalg.norm(t.velocity, axis=1, keepdims=True), 1e-300)
-            ax.quiver(t.arrows_at[:, 0], t.arrows_at[:, 1], V[:, 0], V[:, 1], color=line.get_color(), angles="xy",
+            ax.quiver(t.arrows_at[:, 0], t.arrows_at[:, 1], V[:, 0], V[:, 1], color=TRAJECTORY_COLOUR, angles="xy",
                       scale_units="xy", scale=1, width=0.003, zorder=5)
     ax.plot(*sl.centre2, "k*", ms=12, label="x*", zorder=6)
-    ax.set_xlabel(sl.state_names[0])
-    ax.set_ylabel(sl.state_names[1])
+    ax.set_xlabel(axis_label(system, sl.state_names[0]))
+    ax.set_ylabel(axis_label(system, sl.state_names[1]))
     ax.set_aspect("equal", adjustable="datalim")
     if legend:
-        ax.legend(loc="upper left", fontsize=7, framealpha=0.85)
+        # Below the axes: inside, it hid parts of the region.
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2, fontsize=7, framealpha=0.85)
     ax.grid(alpha=0.3)
 
 
@@ -98,35 +151,42 @@ def plot_roa(variant, results: Sequence, path, *, trajectories: Sequence[FigureT
              title_prefix: str = ""):
     """One variant's slice ROA figure, written atomically."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7.5, 7))
+    fig, ax = plt.subplots(figsize=(7.5, 8.6))
     draw_roa(ax, variant, results, trajectories=trajectories)
     sl = variant.slice
-    ax.set_title(f"{title_prefix}: ROA in the {sl.state_names[0]}-{sl.state_names[1]} slice through x*")
+    ax.set_title(f"{title_prefix}: ROA in the {sl.state_names[0]}-{sl.state_names[1]} slice through x*\n"
+                 f"({offset_text(variant.closed_loop.system, variant)})", fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
 
 
 def plot_comparison(problem, results: Mapping[str, Sequence], path, *,
                     trajectories: Mapping[str, Sequence[FigureTrajectory]] | None = None):
-    """One panel per controller variant (the paper's Fig. 2(a)/(b) side by side)."""
+    """One panel per controller variant (the paper's Fig. 2(a)/(b) side by side), one legend."""
     plt = _pyplot()
     n = len(problem.variants)
-    cols = min(n, 3)
+    cols = int(np.ceil(np.sqrt(n)))
     rows = -(-n // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 5.0 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.6 * cols, 5.4 * rows + 1.6), squeeze=False)
+    handles: dict = {}
     for ax, v in zip(axes.ravel(), problem.variants):
         if v.failure is not None:
             ax.text(0.5, 0.5, f"{v.name}:\nno stable equilibrium near x_des", ha="center", va="center",
                     transform=ax.transAxes)
             ax.set_axis_off()
             continue
-        draw_roa(ax, v, results.get(v.name, ()), trajectories=(trajectories or {}).get(v.name, ()), legend=True)
-        off = v.equilibrium.offset
-        ax.set_title(f"{v.name}: x* offset {np.linalg.norm(off):.3g}", fontsize=10)
+        draw_roa(ax, v, results.get(v.name, ()), trajectories=(trajectories or {}).get(v.name, ()), legend=False)
+        for h, label in zip(*ax.get_legend_handles_labels()):
+            key = label.split(" (")[0] if label.startswith(("rays:", "grid:", "sampling: hull")) else label
+            handles.setdefault(key, (h, label.split(" (")[0] if key != label else label))
+        ax.set_title(f"{v.name}: {offset_text(v.closed_loop.system, v)}", fontsize=10)
     for ax in axes.ravel()[n:]:
         ax.axis("off")
-    fig.suptitle(f"{problem.spec.name}: ROA of each controller on the same plant", fontsize=12)
-    fig.tight_layout()
+    # One legend for all panels (areas per panel are in table.md).
+    fig.legend([h for h, _ in handles.values()], [lab for _, lab in handles.values()], loc="lower center",
+               ncol=4, fontsize=8, framealpha=0.9)
+    fig.suptitle(f"{problem.spec.name}: ROA of each controller on the same plant (areas in table.md)", fontsize=12)
+    fig.tight_layout(rect=(0, 1.4 / (5.4 * rows + 1.6), 1, 1))
     return _save(fig, path)
 
 

@@ -37,6 +37,9 @@ class ControlSystem:
         Expression of shape ``(nx, 1)`` in ``x`` and ``u`` only.
     parameters : mapping
         The numeric parameters the model was built with (reported, not used).
+    state_units : tuple of str
+        One unit per state (``"m"``, ``"rad/s"``, ``""`` for dimensionless), for axes and tables;
+        empty if the model gives none.
     """
 
     name: str
@@ -47,12 +50,17 @@ class ControlSystem:
     rhs: ca.SX
     parameters: Mapping[str, object] = field(default_factory=dict)
     terms: tuple[str, ...] = ()
+    state_units: tuple[str, ...] = ()
 
     def __post_init__(self):
         object.__setattr__(self, "state_names", tuple(self.state_names))
         object.__setattr__(self, "input_names", tuple(self.input_names))
+        object.__setattr__(self, "state_units", tuple(self.state_units))
         object.__setattr__(self, "parameters", MappingProxyType(dict(self.parameters)))
         nx, nu = len(self.state_names), len(self.input_names)
+        if self.state_units and len(self.state_units) != nx:
+            raise ModelDefinitionError(f"system '{self.name}': state_units needs one unit per state ({nx}), got "
+                                       f"{len(self.state_units)}")
         if len(set(self.state_names)) != nx or len(set(self.input_names)) != nu:
             raise ModelDefinitionError(f"system '{self.name}': state and input names must be unique")
         if self.x.shape != (nx, 1) or not self.x.is_valid_input():
@@ -114,7 +122,13 @@ class ControlSystem:
             rhs=self.rhs + extra,
             parameters=params,
             terms=self.terms + (term.name,),
+            state_units=self.state_units,
         )
+
+    def unit(self, state: str | int) -> str:
+        """The unit of a state (by name or index), ``""`` if none is given."""
+        i = state if isinstance(state, int) else self.state_index(state)
+        return self.state_units[i] if self.state_units else ""
 
 
 class AdditiveTerm(abc.ABC):

@@ -44,4 +44,5 @@ def planar_quadrotor(*, m: float = 0.486, r: float = 0.25, I: float = 0.00383, g
         u=u,
         rhs=rhs,
         parameters={"m": m, "r": r, "I": I, "g": g, "trig": trig},
+        state_units=("m", "m/s", "m", "m/s", "rad", "rad/s"),
     )
