@@ -343,3 +343,15 @@ def test_the_papers_orderings_are_worded_by_what_the_numbers_allow():
     assert ordering_verdict(samp, {"area": 103.0, "area_std": 4.0}).startswith("not distinguishable")
     assert ordering_verdict(samp, {"area": 120.0, "area_std": 4.0}) == "holds"
     assert ordering_verdict(samp, {"area": 80.0, "area_std": 4.0}) == "does not hold"
+
+
+def test_areas_carry_the_slice_states_units(tmp_path):
+    from casroa.report.summary import area_unit
+
+    assert area_unit(["m", "m"]) == "m^2" and area_unit(["rad", "rad/s"]) == "rad rad/s" and area_unit(["", ""]) == ""
+    out = tmp_path / "res"
+    assert cli.main(["run", str(ROOT / "problems" / "planar_quadrotor_nominal.toml"), "--out", str(out),
+                     "--estimators", "grid"]) == 0
+    table = (out / "table.md").read_text()
+    assert "| estimator | area (m^2) |" in table and "finest cell 1.562 m," in table
+    assert json.loads((out / "summary.json").read_text())["settings"]["slice"]["units"] == ["m", "m"]

@@ -97,10 +97,11 @@ def problem_summary(problem: "Problem", *, estimates: Mapping[str, Mapping[str, 
             "simulation": {"dt": spec.simulation.dt, "horizon": spec.simulation.horizon,
                            "divergence_bound": spec.simulation.divergence_bound, "method": spec.simulation.method,
                            "engine": spec.simulation.engine, "fast_math": spec.simulation.fast_math},
-            "slice": {"states": list(spec.slice_states), "through": "x*"},
+            "slice": {"states": list(spec.slice_states), "through": "x*",
+                      "units": [problem.plant.unit(n) for n in spec.slice_states]},
             "converged_set": main.target.describe(),
             "sos_model": spec.sos.model,
-            "area_units": "product of the slice states' units (m^2 for x, y)",
+            "area_units": area_unit([problem.plant.unit(n) for n in spec.slice_states]),
         },
         "equilibrium": {"state_names": list(problem.plant.state_names), **first["equilibrium"],
                         "poles": main.equilibrium.poles},
@@ -113,6 +114,14 @@ def problem_summary(problem: "Problem", *, estimates: Mapping[str, Mapping[str, 
     if problem.learning is not None:
         out["learning"] = problem.learning.summary()
     return jsonable(out)
+
+
+def area_unit(units) -> str:
+    """``m^2`` for two states in metres, ``m rad`` for mixed ones, ``""`` when the model gives none."""
+    a, b = (list(units) + ["", ""])[:2]
+    if a and a == b:
+        return f"{a}^2"
+    return f"{a} {b}".strip()
 
 
 def _fmt(v: float) -> str:
@@ -136,7 +145,7 @@ def markdown_table(summary: Mapping) -> str:
         f"- status: {summary['status']}",
         _converged_set_line(summary["settings"]["converged_set"]),
         "",
-        "| estimator | area | bounds / spread | converged | diverged | undecided | failed | simulated | "
+        f"| estimator | area{_unit(summary)} | bounds / spread | converged | diverged | undecided | failed | simulated | "
         "wall time (s) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
@@ -167,7 +176,9 @@ def markdown_table(summary: Mapping) -> str:
                          f"({e['rays_moved_by_the_check']} rays moved by the check).")
         if name == "grid":
             clip = e["settings"]["clip_radius"]
-            notes.append(f"- grid: finest cell {e['finest_cell']:.4g}, {e['n_boundary_cells']} boundary cells"
+            units = summary["settings"]["slice"].get("units") or ["", ""]
+            cell_unit = f" {units[0]}" if units[0] and units[0] == units[1] else ""
+            notes.append(f"- grid: finest cell {e['finest_cell']:.4g}{cell_unit}, {e['n_boundary_cells']} boundary cells"
                          + (f", clipped to radius {clip}" if clip else "") + ".")
         if name == "sos":
             notes.append(sos_levels_note(e))
@@ -188,6 +199,11 @@ def markdown_table(summary: Mapping) -> str:
 
         text += "\n" + paper_table(summary)
     return text
+
+
+def _unit(summary: Mapping) -> str:
+    u = summary["settings"].get("area_units", "")
+    return f" ({u})" if u and "product" not in u else ""
 
 
 def _converged_set_line(c: Mapping) -> str:
@@ -237,7 +253,8 @@ def comparison_table(summary: Mapping) -> str:
     est_names = []
     for b in blocks.values():
         est_names += [n for n in b["estimates"] if n not in est_names and n != "sos"]
-    head = "| controller | gains from | trim from | x* offset | " + " | ".join(f"{n} area" for n in est_names) + \
+    head = "| controller | gains from | trim from | x* offset | " + " | ".join(f"{n} area{_unit(summary)}"
+                                                                          for n in est_names) + \
         f" | undecided ({'/'.join(est_names)}) |"
     lines = ["## Controllers compared on the same plant", "", head, "|" + "---|" * (5 + len(est_names))]
     for name, b in blocks.items():
