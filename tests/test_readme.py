@@ -67,3 +67,15 @@ def test_readme_converged_set_levels_are_the_results():
         summary = json.loads((ROOT / "results" / name / "summary.json").read_text())
         proven = summary["settings"]["converged_set"]["level"]
         assert abs(level - proven) <= 5e-4 * proven, (name, level, proven)
+
+
+def test_readme_rk4_artefact_numbers_are_the_results_file():
+    text = README.read_text()
+    para = text.split('**Most "diverged" quadrotor points are an RK4 artefact.**', 1)[1].split("\n\n", 1)[0]
+    table = (ROOT / "results" / "rk4_artefact.md").read_text()
+    rows = {r.split("|")[1].strip(): [c.strip() for c in r.split("|")[2:-1]] for r in _rows(table)[1:]}
+    assert "28,264 points" in para and "the 28264 points" in table
+    for label, value in (("RK4, dt = 0.005", "624"), ("RK4, dt = 0.0025", "418"), ("dopri5, rtol = atol = 1e-6", "0")):
+        assert rows[label][1] == value and value in para
+    assert all(r[-1] == "True" for r in rows.values())
+    assert "716 diverged" in para and "716 diverged" in table
