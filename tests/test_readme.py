@@ -79,3 +79,13 @@ def test_readme_rk4_artefact_numbers_are_the_results_file():
         assert rows[label][1] == value and value in para
     assert all(r[-1] == "True" for r in rows.values())
     assert "716 diverged" in para and "716 diverged" in table
+
+
+def test_readme_sos_solver_table_is_the_results_file():
+    text = README.read_text()
+    section = text.split("Solvers on the degree-1 program", 1)[1].split("\n\n", 2)[1]
+    table = (ROOT / "results" / "sos_solvers.md").read_text()
+    rows = [r for r in _rows(section) if not r.startswith("| multiplier")]
+    assert len(rows) == 6
+    for row in rows:
+        assert row in table, row
