@@ -156,3 +156,34 @@ def test_pendulum_target_is_proven_and_trajectories_are_integrated(u_max):
     assert not target.contains(starts).any()
     res = CasadiBatchSimulator(cl, target, SimulationSettings(horizon=30.0)).run(starts)
     assert np.all(res.steps > 0) and np.all(res.outcome == Outcome.CONVERGED)
+
+
+def test_kinks_and_jumps_are_never_taken_for_smoothness():
+    """CasADi differentiates |x| as sign(x) and sign as 0: a Hessian-based bound would miss the kink
+    and a Jacobian-based contraction the jump.  (Cases from a review.)"""
+    from casroa.interval.level import NoProvenLevel, _Model
+
+    x = ca.SX.sym("x", 2)
+    kink = ca.vertcat(-x[0] + 30 * ca.fabs(x[1]), -x[1])
+    m = _Model(kink, x, np.zeros(2), np.eye(2))
+    lo, hi = np.array([[0.9, -0.1]]), np.array([[1.1, 0.1]])
+    bound = m.vdot_enclosure(lo, hi)[0]
+    P = samples_in(lo[0], hi[0], 4000)
+    sampled = (2 * (P[:, 0] * (-P[:, 0] + 30 * np.abs(P[:, 1])) - P[:, 1] ** 2)).max()
+    assert sampled > 4 and bound >= sampled
+    jump = ca.vertcat(-x[0] + 0.5 * ca.sign(x[0]), -x[1])  # x1 = 0.3 goes to 0.5, not to 0
+    with pytest.raises(NoProvenLevel, match="discontinuous"):
+        prove_level(jump, x, np.zeros(2), np.eye(2), LevelProofSettings(max_level=10.0))
+
+
+def test_a_certificate_for_a_point_that_is_no_equilibrium_is_refused():
+    from casroa.poly import to_polynomials
+    from casroa.sos import CertificateStatus, build_program, check_certificate, solve_program
+
+    x = ca.SX.sym("x", 2)
+    stable = to_polynomials(ca.vertcat(-x[0] + x[0] ** 3, -x[1] + x[1] ** 3), x)
+    prog = build_program(stable, np.eye(2), lambda_degree=0)
+    sol = solve_program(prog)
+    shifted = to_polynomials(ca.vertcat(-x[0] + x[0] ** 3 + 1e-3, -x[1] + x[1] ** 3), x)
+    chk = check_certificate(shifted, np.eye(2), prog, sol.rho, sol.lam, sol.grams)
+    assert chk.status is CertificateStatus.NOT_LOCALLY_DECREASING and "f(0) != 0" in chk.reason

@@ -20,16 +20,16 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["ELEMENTARY_ULPS", "Interval"]
+__all__ = ["ELEMENTARY_ULPS", "Interval", "round_down", "round_up"]
 
 ELEMENTARY_ULPS = 4
 
 
-def _down(x):
+def round_down(x):
     return np.nextafter(x, -np.inf)
 
 
-def _up(x):
+def round_up(x):
     return np.nextafter(x, np.inf)
 
 
@@ -73,24 +73,24 @@ class Interval:
 
     # -- arithmetic ---------------------------------------------------------------------------
     def __add__(self, other: Interval) -> Interval:
-        return Interval(_down(self.lo + other.lo), _up(self.hi + other.hi))
+        return Interval(round_down(self.lo + other.lo), round_up(self.hi + other.hi))
 
     def __sub__(self, other: Interval) -> Interval:
-        return Interval(_down(self.lo - other.hi), _up(self.hi - other.lo))
+        return Interval(round_down(self.lo - other.hi), round_up(self.hi - other.lo))
 
     def __neg__(self) -> Interval:
         return Interval(-self.hi, -self.lo)
 
     def __mul__(self, other: Interval) -> Interval:
         p = _products(self.lo, self.hi, other.lo, other.hi)
-        return Interval(_down(p.min(axis=0)), _up(p.max(axis=0)))
+        return Interval(round_down(p.min(axis=0)), round_up(p.max(axis=0)))
 
     def __truediv__(self, other: Interval) -> Interval:
         zero = other.contains_zero()
         with np.errstate(all="ignore"):
             q = np.stack(np.broadcast_arrays(self.lo / other.lo, self.lo / other.hi,
                                              self.hi / other.lo, self.hi / other.hi))
-        lo, hi = _down(q.min(axis=0)), _up(q.max(axis=0))
+        lo, hi = round_down(q.min(axis=0)), round_up(q.max(axis=0))
         return Interval(np.where(zero, -np.inf, lo), np.where(zero, np.inf, hi))
 
     def twice(self) -> Interval:
@@ -98,8 +98,8 @@ class Interval:
 
     def sq(self) -> Interval:
         a, b = self.lo * self.lo, self.hi * self.hi
-        lo = np.where(self.contains_zero(), 0.0, _down(np.minimum(a, b)))
-        return Interval(lo, _up(np.maximum(a, b)))
+        lo = np.where(self.contains_zero(), 0.0, round_down(np.minimum(a, b)))
+        return Interval(lo, round_up(np.maximum(a, b)))
 
     def inv(self) -> Interval:
         return Interval.point(np.ones_like(self.lo)) / self
@@ -123,8 +123,8 @@ class Interval:
 
     def sqrt(self) -> Interval:
         with np.errstate(invalid="ignore"):
-            lo = np.where(self.lo <= 0, 0.0, _down(np.sqrt(np.maximum(self.lo, 0.0))))
-            hi = _up(np.sqrt(self.hi))  # NaN when hi < 0: no enclosure
+            lo = np.where(self.lo <= 0, 0.0, round_down(np.sqrt(np.maximum(self.lo, 0.0))))
+            hi = round_up(np.sqrt(self.hi))  # NaN when hi < 0: no enclosure
         return Interval(np.where(self.hi < 0, np.nan, lo), hi)
 
     def fmin(self, other: Interval) -> Interval:
@@ -194,7 +194,8 @@ class Interval:
         k0 = np.ceil((self.lo - np.pi / 2) / np.pi - 1e-9)
         k1 = np.floor((self.hi - np.pi / 2) / np.pi + 1e-9)
         r = self.monotone(np.tan)
-        pole = (k1 >= k0) | ~np.isfinite(self.lo) | ~np.isfinite(self.hi)
+        # Huge arguments: the k test would lose its margin, so they count as holding a pole.
+        pole = (k1 >= k0) | ~((np.abs(self.lo) < 1e6) & (np.abs(self.hi) < 1e6))
         return Interval(np.where(pole, -np.inf, r.lo), np.where(pole, np.inf, r.hi))
 
     # -- comparisons: 0/1 valued, [0, 1] where undecided ------------------------------------

@@ -18,9 +18,26 @@ import scipy.special
 from casroa.errors import CasroaError
 from casroa.interval.arithmetic import Interval
 
-__all__ = ["IntervalFunction", "UnsupportedIntervalOperation"]
+__all__ = ["DISCONTINUOUS", "IntervalFunction", "NONSMOOTH", "UnsupportedIntervalOperation", "smoothness"]
 
 _OP_NAMES = {getattr(ca, n): n[3:].lower() for n in dir(ca) if n.startswith("OP_")}
+
+
+# What the proofs may assume of an expression (CasADi differentiates these as if they were smooth:
+# sign' = 0, |x|' = sign(x) with no kink, if_else' ignores the jump).
+DISCONTINUOUS = frozenset({ca.OP_SIGN, ca.OP_FLOOR, ca.OP_CEIL, ca.OP_LT, ca.OP_LE, ca.OP_EQ, ca.OP_NE, ca.OP_NOT,
+                           ca.OP_AND, ca.OP_OR, ca.OP_IF_ELSE_ZERO})
+NONSMOOTH = frozenset({ca.OP_FABS, ca.OP_FMIN, ca.OP_FMAX}) | DISCONTINUOUS  # Lipschitz at best
+
+
+def smoothness(f: ca.Function) -> str:
+    """``"smooth"`` (every operation infinitely differentiable where defined), ``"lipschitz"``
+    (kinks: ``|x|``, ``fmin``, ``fmax``) or ``"discontinuous"`` (``sign``, comparisons, ``if_else``,
+    ``floor``, ``ceil``), from the operations of ``f``'s algorithm."""
+    ops = {f.instruction_id(k) for k in range(f.n_instructions())}
+    if ops & DISCONTINUOUS:
+        return "discontinuous"
+    return "lipschitz" if ops & NONSMOOTH else "smooth"
 
 
 class UnsupportedIntervalOperation(CasroaError, ValueError):

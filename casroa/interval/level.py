@@ -1,7 +1,9 @@
 """A proven level ``c``: the set ``{(x - x*)^T P (x - x*) <= c}`` lies in the region of attraction.
 
-Two interval-arithmetic arguments, for any CasADi closed loop the evaluator can replay
-(trig, ``|v|``, ``sign``, ``tanh`` networks, ``fmin``/``fmax`` saturation, ...):
+Two interval-arithmetic arguments, for any Lipschitz CasADi closed loop the evaluator can
+replay (trig, ``|v|``, ``tanh`` networks, ``fmin``/``fmax`` saturation, ...).  A closed loop
+with a discontinuous operation (``sign``, comparisons, ``if_else``, ``floor``) is refused: the
+Jacobian CasADi builds for it misses the jumps, so neither argument would hold.
 
 1. **Near x*, contraction.**  Boxes covering ``E_c = {V <= c}`` (in ``w = L^T (x - x*)``,
    ``P = L L^T``, where ``E_c`` is a ball) are split until, on each box ``B``, the interval
@@ -17,8 +19,10 @@ Two interval-arithmetic arguments, for any CasADi closed loop the evaluator can 
    ``c_k <= V <= c_{k+1} = growth c_k`` are covered by boxes (an annulus that fails is tried
    again with thinner ones, down to the fourth root of ``growth``); a box is discarded when it lies
    outside the annulus (``|w|^2`` bounded with the computed ``||L^-1 P L^-T - I||``), or when the
-   enclosure of ``Vdot`` over it (the natural extension intersected with the second-order Taylor
-   form) is negative, and is otherwise split along its widest side.  An annulus whose boxes run past
+   enclosure of ``Vdot`` over it is negative: the natural extension, intersected with the
+   second-order Taylor form for smooth loops or with the first-order mean-value form for loops
+   with kinks (``|v|``, ``fmin``, ``fmax``: a Hessian would miss them, the interval gradient
+   still encloses the generalised one), and is otherwise split along its widest side.  An annulus whose boxes run past
    ``max_boxes`` ends the search.  On the proven annuli ``Vdot < 0``, so every trajectory in
    ``{V <= level}`` reaches ``E_local`` in finite time.
 
@@ -41,7 +45,8 @@ import numpy as np
 
 from casroa.errors import CasroaError, ModelError
 from casroa.interval.arithmetic import Interval
-from casroa.interval.evaluate import IntervalFunction
+from casroa.interval.arithmetic import round_down, round_up
+from casroa.interval.evaluate import IntervalFunction, smoothness
 
 __all__ = ["LevelProof", "LevelProofSettings", "NoProvenLevel", "prove_level"]
 
@@ -113,13 +118,21 @@ class _Model:
         self.P = P
         self.L = np.linalg.cholesky(P)
         self.Lit = np.linalg.inv(self.L.T)
-        self.f = IntervalFunction(ca.Function("f_interval", [x], [rhs]))
+        f = ca.Function("f_interval", [x], [rhs])
+        self.smoothness = smoothness(f)
+        if self.smoothness == "discontinuous":
+            raise NoProvenLevel("the closed loop has a discontinuous operation (sign, a comparison, if_else, floor "
+                                "or ceil): the interval proofs need a Lipschitz right-hand side")
+        self.f = IntervalFunction(f)
         self.jac = IntervalFunction(ca.Function("jac_interval", [x], [ca.densify(ca.jacobian(rhs, x))]))
         self._rhs, self._x = rhs, x
         self._vdot = None  # built on first use: the branch and bound alone needs it
         # |w|^2 versus V: V = w^T G w with G = L^-1 P L^-T, which is I up to rounding.
         G = self.Lit.T @ P @ self.Lit
-        self.g_err = float(np.linalg.norm(G - np.eye(n), "fro")) * 2 + 1e-15
+        # ||G - I|| as computed, plus a bound on the rounding of the product itself (it grows with
+        # P's condition number, which the computed difference can hide by cancelling).
+        rounding = 4 * n * np.finfo(float).eps * float(np.linalg.norm(np.abs(self.Lit.T) @ np.abs(P) @ np.abs(self.Lit)))
+        self.g_err = float(np.linalg.norm(G - np.eye(n), "fro")) * 2 + rounding + 1e-15
 
     def jacobian_enclosure(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         a, b = self.jac.boxes(lo[None, :], hi[None, :])
@@ -135,7 +148,8 @@ class _Model:
             H, g = ca.hessian(vdot, w)
             self._vdot = (IntervalFunction(ca.Function("vdot_w", [w], [vdot])),
                           IntervalFunction(ca.Function("vdot_w_taylor", [w], [vdot, ca.densify(g)])),
-                          IntervalFunction(ca.Function("vdot_w_hessian", [w], [ca.densify(H)])))
+                          IntervalFunction(ca.Function("vdot_w_hessian", [w], [ca.densify(H)])),
+                          IntervalFunction(ca.Function("vdot_w_gradient", [w], [ca.densify(g)])))
         return self._vdot
 
     def vdot_enclosure(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -143,13 +157,21 @@ class _Model:
         extension and the second-order Taylor form about the box centre ``m``,
         ``Vdot(m) + g(m) (w - m) + (w - m)^T [H(box)] (w - m) / 2``."""
         n = self.n
-        vdot, vdot_taylor, vdot_hessian = self._vdot_functions()
+        vdot, vdot_taylor, vdot_hessian, vdot_gradient = self._vdot_functions()
         box = [Interval(lo[:, j], hi[:, j]) for j in range(n)]
         natural = vdot(box)[0][0]
         mid = 0.5 * (lo + hi)
         at_mid, grad = vdot_taylor([Interval.point(mid[:, j]) for j in range(n)])
+        d = [Interval(round_down(lo[:, j] - mid[:, j]), round_up(hi[:, j] - mid[:, j])) for j in range(n)]
+        if self.smoothness != "smooth":
+            # Kinks: no Hessian, but the interval gradient over the box encloses the generalised
+            # gradient, so the first-order mean-value form holds.
+            slope = vdot_gradient(box)[0]
+            mv = at_mid[0]
+            for j in range(n):
+                mv = mv + slope[j] * d[j]
+            return np.fmin(natural.hi, mv.hi)
         hess = vdot_hessian(box)[0]
-        d = [Interval(lo[:, j] - mid[:, j], hi[:, j] - mid[:, j]) for j in range(n)]
         taylor = at_mid[0]
         for j in range(n):
             taylor = taylor + grad[j] * d[j]
@@ -214,7 +236,11 @@ def _contraction(model: _Model, c: float, settings: LevelProofSettings) -> tuple
         pert = np.full(lo.shape[0], np.inf)
         if finite.any():
             lam[finite] = np.linalg.eigvalsh(A[finite] + np.swapaxes(A[finite], 1, 2)).max(axis=1)
-            pert[finite] = 2 * np.linalg.norm(absLt @ R[finite] @ absLit, 2, axis=(1, 2)) * (1 + 1e-9)
+            # The perturbation, plus the rounding of forming A = L^T J L^-T and of its eigenvalue,
+            # which scales with |L^T| |J| |L^-T|, not with the eigenvalue itself.
+            scale = np.linalg.norm(absLt @ np.abs(Jm[finite]) @ absLit, 2, axis=(1, 2))
+            pert[finite] = (2 * np.linalg.norm(absLt @ R[finite] @ absLit, 2, axis=(1, 2)) * (1 + 1e-9)
+                            + 8 * n * eps * scale)
         with np.errstate(invalid="ignore"):
             k = -(lam + pert) - margin * (np.abs(lam) + pert)
         good = k > 0

@@ -117,6 +117,7 @@ class CvodesBatchSimulator(BatchSimulator):
                 continue
             steps += int(F.stats()["nsteps"])
             x, t = xn, t + span
+            h = min(2 * h, s.dt)  # back towards dt once past the hard stretch
             code, _ = classify_trajectory(x[None, :], self.target, s.divergence_bound)
             if code != Outcome.UNDECIDED:
                 return x, int(code), steps, int(t / s.dt + 1e-9)

@@ -56,8 +56,12 @@ class CertificateCheck:
 
 def local_decrease_rate(f: list[Polynomial], S: np.ndarray) -> float:
     """``-lambda_max(S J + J^T S)``, ``J`` the linear part of ``f`` at 0: positive iff ``V`` decreases
-    near the equilibrium, less a margin for the eigenvalue's rounding."""
+    near the equilibrium, less a margin for the eigenvalue's rounding; ``-inf`` when ``f(0) != 0``
+    (0 is then no equilibrium of the polynomials checked)."""
     n = len(f)
+    if any(c != 0 for p in f for e, c in p.terms.items() if sum(e) == 0):
+        # f(0) != 0: Vdot has a linear term 2 x^T S f(0), which dominates near 0 with either sign.
+        return -np.inf
     J = np.zeros((n, n))
     for i, p in enumerate(f):
         for e, c in p.terms.items():
@@ -123,9 +127,11 @@ def check_certificate(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho:
     common = dict(local_rate=rate, min_eigenvalue=min_eig, residual_max=res_max, residual_bound=bound,
                   unplaced_monomials=unplaced)
     if not rate > 0:
+        why = ("f(0) != 0, so 0 is no equilibrium of these polynomials" if rate == -np.inf else
+               f"lambda_max(S J + J^T S) = {-rate:.3g} >= 0")
         return CertificateCheck(status=CertificateStatus.NOT_LOCALLY_DECREASING, **common,
-                                reason=f"V does not decrease near x*: lambda_max(S J + J^T S) = {-rate:.3g} >= 0, so "
-                                       "the SOS identity (with a free lambda) certifies nothing")
+                                reason=f"V does not decrease near x*: {why}, so the SOS identity (with a free lambda) "
+                                       "certifies nothing")
     if unplaced:
         return CertificateCheck(status=CertificateStatus.UNREPRESENTABLE_RESIDUAL, **common,
                                 reason=f"{unplaced} residual monomials cannot be represented by the Gram basis")
