@@ -355,3 +355,13 @@ def test_areas_carry_the_slice_states_units(tmp_path):
     table = (out / "table.md").read_text()
     assert "| estimator | area (m^2) |" in table and "finest cell 1.562 m," in table
     assert json.loads((out / "summary.json").read_text())["settings"]["slice"]["units"] == ["m", "m"]
+
+
+def test_one_number_format_per_table():
+    from casroa.report import markdown_table
+
+    summary = json.loads((ROOT / "results" / "planar_quadrotor_payload" / "summary.json").read_text())
+    table = markdown_table(summary)
+    assert "| sampling | 166,499 | ± 4,820 (sd over 5 seeds; min 158,844, max 172,068) |" in table
+    small = json.loads((ROOT / "results" / "van_der_pol_reversed" / "summary.json").read_text())
+    assert "± 0.7867 (sd over 5 seeds; min 10.6006, max 12.3385)" in markdown_table(small)

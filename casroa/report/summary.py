@@ -124,8 +124,21 @@ def area_unit(units) -> str:
     return f"{a} {b}".strip()
 
 
-def _fmt(v: float) -> str:
-    return f"{v:,.6g}" if abs(v) < 1e5 else f"{v:,.0f}"
+def _fmt(v: float, scale: float | None = None) -> str:
+    """One format for every area of a table: the decimals that give the table's largest area
+    (``scale``) 6 significant digits, none at or above 1e4; alone, 6 significant digits."""
+    if scale is None:
+        return f"{v:,.6g}" if abs(v) < 1e5 else f"{v:,.0f}"
+    if not (np.isfinite(v) and np.isfinite(scale)) or scale <= 0:
+        return f"{v:,.6g}"
+    decimals = 0 if scale >= 1e4 else max(0, 5 - int(np.floor(np.log10(scale))))
+    return f"{v:,.{decimals}f}"
+
+
+def _scale(estimates) -> float | None:
+    """The largest simulated area among ``estimates`` (certificates keep their own format)."""
+    areas = [e["area"] for e in estimates if e.get("n_simulated") and np.isfinite(e["area"])]
+    return max(areas) if areas else None
 
 
 def markdown_table(summary: Mapping) -> str:
@@ -149,20 +162,22 @@ def markdown_table(summary: Mapping) -> str:
         "wall time (s) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
+    sc = _scale(summary["estimates"].values())
     for name, e in summary["estimates"].items():
         if "rho" in e:
             spread = _sos_cell(e)
         elif "area_lower" in e:
-            spread = f"[{_fmt(e['area_lower'])}, {_fmt(e['area_upper'])}]"
+            spread = f"[{_fmt(e['area_lower'], sc)}, {_fmt(e['area_upper'], sc)}]"
         elif "area_std" in e:
-            spread = f"± {_fmt(e['area_std'])} (sd over {len(e['areas_by_seed'])} seeds; " \
-                     f"min {_fmt(e['area_min'])}, max {_fmt(e['area_max'])})"
+            spread = f"± {_fmt(e['area_std'], sc)} (sd over {len(e['areas_by_seed'])} seeds; " \
+                     f"min {_fmt(e['area_min'], sc)}, max {_fmt(e['area_max'], sc)})"
         else:
             spread = ""
         c = e["counts"]
         sims = (" - | - | - | - | - |" if not e["n_simulated"] else  # a certificate simulates nothing
                 f" {c['converged']} | {c['diverged']} | {c['undecided']} | {c.get('failed', 0)} | {e['n_simulated']} |")
-        lines.append(f"| {name} | {_fmt(e['area'])} | {spread} |{sims} {e['wall_time_s']:.1f} |")
+        lines.append(f"| {name} | {_fmt(e['area'], None if 'rho' in e else sc)} | {spread} |{sims} "
+                     f"{e['wall_time_s']:.1f} |")
     notes = [f"- **Warning**: {w}." for w in summary.get("warnings", [])]
     for name, e in summary["estimates"].items():
         if name == "rays":
@@ -234,16 +249,16 @@ def sos_levels_note(e: Mapping) -> str:
     return "\n".join(rows)
 
 
-def _area_cell(e: Mapping | None) -> str:
+def _area_cell(e: Mapping | None, sc: float | None = None) -> str:
     if e is None:
         return "-"
     if "rho" in e:
         return f"{_fmt(e['area'])} (rho {e['rho']:.4g})" if e["verified"] else f"0 ({e['status']})"
     if "area_std" in e:
-        return f"{_fmt(e['area'])} ± {_fmt(e['area_std'])}"
+        return f"{_fmt(e['area'], sc)} ± {_fmt(e['area_std'], sc)}"
     if "area_lower" in e:
-        return f"{_fmt(e['area'])} [{_fmt(e['area_lower'])}, {_fmt(e['area_upper'])}]"
-    return _fmt(e["area"])
+        return f"{_fmt(e['area'], sc)} [{_fmt(e['area_lower'], sc)}, {_fmt(e['area_upper'], sc)}]"
+    return _fmt(e["area"], sc)
 
 
 def comparison_table(summary: Mapping) -> str:
@@ -257,6 +272,7 @@ def comparison_table(summary: Mapping) -> str:
                                                                           for n in est_names) + \
         f" | undecided ({'/'.join(est_names)}) |"
     lines = ["## Controllers compared on the same plant", "", head, "|" + "---|" * (5 + len(est_names))]
+    sc = _scale(e for b in blocks.values() for e in b["estimates"].values())
     for name, b in blocks.items():
         r = b["recipe"] or {"gains": "-", "trim": "-"}
         if b["failure"]:
@@ -266,7 +282,7 @@ def comparison_table(summary: Mapping) -> str:
         off = ", ".join(f"{n} {o:+.3g}" for n, o in zip(names, b["equilibrium"]["offset"]) if abs(o) > 1e-6) or "0"
         und = "/".join(str(b["estimates"][n]["counts"]["undecided"]) if n in b["estimates"] else "-"
                        for n in est_names) or "-"
-        cells = " | ".join(_area_cell(b["estimates"].get(n)) for n in est_names)
+        cells = " | ".join(_area_cell(b["estimates"].get(n), sc) for n in est_names)
         lines.append(f"| {name} | {r['gains']} | {r['trim']} | {off} | {cells} | {und} |")
     for name, b in blocks.items():
         lines += [f"- **Warning** ({name}): {w}." for w in b.get("warnings", [])]
