@@ -192,3 +192,27 @@ def test_training_data_come_from_the_nominal_controller_whatever_the_order(tmp_p
     other = build_problem(load_problem(path), cache_dir=cache)
     assert [v.name for v in other.variants] == ["oracle_redesigned", "redesigned"]
     assert other.learning.key == problem.learning.key and other.learning.cached
+
+
+def test_data_collection_and_training_report_progress(tmp_path):
+    """A fresh user sees the trajectories of the data collection and the epochs with their loss."""
+    seen: dict = {}
+
+    class Recorder:
+        def __init__(self, label):
+            self.label = label
+
+        def plan(self, total, label, unit="trajectories"):
+            seen.setdefault(label, {"total": total, "unit": unit, "done": 0, "notes": []})
+
+        def advance(self, n, note=""):
+            seen[self.label]["done"] += n
+            if note:
+                seen[self.label]["notes"].append(note)
+
+    build_problem(load_problem(DATA / "small_learned.toml"), cache_dir=tmp_path / "cache", jobs=2,
+                  progress=Recorder)
+    assert seen["data"]["done"] > 0 and seen["data"]["unit"] == "trajectories"
+    epochs = load_problem(DATA / "small_learned.toml").learning.training.epochs
+    assert seen["training"]["total"] == seen["training"]["done"] == epochs and seen["training"]["unit"] == "epochs"
+    assert seen["training"]["notes"][-1].startswith("loss ")

@@ -15,6 +15,7 @@ import io
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import casadi as ca
 import numpy as np
@@ -79,8 +80,10 @@ def load_dataset(path) -> DisturbanceDataset:
 
 
 def collect_dataset(closed_loop: ClosedLoop, model: ControlSystem, simulator: BatchSimulator, slice_: Slice2D,
-                    settings: DatasetSettings, *, problem_name: str = "") -> DisturbanceDataset:
-    """Record ``settings.n_trajectories`` converging trajectories of ``closed_loop`` (see module doc)."""
+                    settings: DatasetSettings, *, problem_name: str = "",
+                    progress: Callable[[int], None] | None = None) -> DisturbanceDataset:
+    """Record ``settings.n_trajectories`` converging trajectories of ``closed_loop`` (see module doc);
+    ``progress(n)`` is told as candidate trajectories finish."""
     s = settings
     plant = closed_loop.system
     rng = np.random.default_rng(s.seed)
@@ -89,7 +92,7 @@ def collect_dataset(closed_loop: ClosedLoop, model: ControlSystem, simulator: Ba
     for _ in range(50):
         cand = slice_.lift(rng.uniform(lo, hi, size=(2 * s.n_trajectories, 2)))
         drawn += cand.shape[0]
-        ok = simulator.run(cand).outcome == Outcome.CONVERGED
+        ok = simulator.run(cand, progress=progress).outcome == Outcome.CONVERGED
         starts.extend(cand[ok])
         if len(starts) >= s.n_trajectories:
             break

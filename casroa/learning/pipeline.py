@@ -97,10 +97,12 @@ def learn_disturbance(spec, model: ControlSystem, base_variant, *, cache_dir: Pa
             dataset = load_dataset(folder / "dataset.npz")  # an earlier run was stopped while training
         else:
             sim = base_variant.simulator(spec.simulation, jobs=jobs)
+            data_bar = None
             if progress is not None:
-                progress("data").plan(None, "data")
+                data_bar = progress("data")
+                data_bar.plan(None, "data")  # candidates are drawn until enough converge: no total
             dataset = collect_dataset(base_variant.closed_loop, model, sim, base_variant.slice, spec.learning.data,
-                                      problem_name=spec.name)
+                                      problem_name=spec.name, progress=None if data_bar is None else data_bar.advance)
             if folder is not None:
                 dataset.save(folder / "dataset.npz")
         log.info("dataset: %d samples from %d trajectories", dataset.labels.shape[0],
