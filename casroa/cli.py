@@ -192,7 +192,8 @@ def _build_and_run(args, path, spec, names, out) -> int:
         return _exit_code(exc)
     bar.close()
     for v in problem.variants:
-        log.info("%s: x* = %s (offset %s)", v.name, v.equilibrium.x_star, v.equilibrium.offset)
+        if v.equilibrium is not None:  # a design that failed has none
+            log.info("%s: x* = %s (offset %s)", v.name, v.equilibrium.x_star, v.equilibrium.offset)
     if problem.learning is not None:
         from casroa.nn.io import save_mlp
 
