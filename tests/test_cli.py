@@ -326,7 +326,10 @@ def test_the_dask_backend_is_quiet_unless_verbose(tmp_path):
                           "rays", "--backend", "dask", "--jobs", "2", "--out", str(tmp_path / "res")],
                          capture_output=True, text=True, env=env, timeout=300)
     assert run.returncode == 0, run.stderr
-    assert "distributed" not in run.stderr and "dashboard" not in run.stderr
+    # Quiet: none of distributed's INFO chatter (a WARNING, e.g. an event loop slowed by a loaded
+    # machine, may still come through, as it should).
+    info = [line for line in run.stderr.splitlines() if "distributed" in line and "INFO" in line]
+    assert info == [] and "Scheduler at" not in run.stderr and "dashboard at" not in run.stderr, run.stderr
 
 
 def test_the_papers_orderings_are_worded_by_what_the_numbers_allow():
