@@ -145,10 +145,13 @@ class _Model:
             z = ca.mtimes(ca.DM(self.Lit), w)
             fz = ca.substitute(self._rhs, self._x, ca.DM(self.x_star) + z)
             vdot = 2 * ca.dot(ca.mtimes(ca.DM(self.P), z), fz)
-            H, g = ca.hessian(vdot, w)
+            g = ca.gradient(vdot, w)
+            # The Hessian only where it means something: loops with kinks use the gradient alone.
+            hessian = (IntervalFunction(ca.Function("vdot_w_hessian", [w], [ca.densify(ca.jacobian(g, w))]))
+                       if self.smoothness == "smooth" else None)
             self._vdot = (IntervalFunction(ca.Function("vdot_w", [w], [vdot])),
                           IntervalFunction(ca.Function("vdot_w_taylor", [w], [vdot, ca.densify(g)])),
-                          IntervalFunction(ca.Function("vdot_w_hessian", [w], [ca.densify(H)])),
+                          hessian,
                           IntervalFunction(ca.Function("vdot_w_gradient", [w], [ca.densify(g)])))
         return self._vdot
 
