@@ -11,14 +11,18 @@ import logging
 from dataclasses import dataclass
 from typing import Callable
 
+import numpy as np
+
 from casroa.control import close_loop, find_equilibrium
 from casroa.errors import CasroaError, NonPolynomialError
+from casroa.interval.certificate import IntervalCertificate, prove_certificate
 from casroa.roa.grid import estimate_grid
 from casroa.roa.rays import estimate_rays
 from casroa.roa.sampling import estimate_sampling
+from casroa.roa.volume import estimate_volume
 from casroa.sos.certify import SosResult, certify_roa
 
-__all__ = ["ESTIMATORS", "Estimator", "estimate_sos"]
+__all__ = ["ESTIMATORS", "Estimator", "certificate_matrix", "estimate_interval", "estimate_sos"]
 
 log = logging.getLogger(__name__)
 
@@ -26,13 +30,27 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True, kw_only=True)
 class Estimator:
     """``settings``: the :class:`~casroa.problems.spec.ProblemSpec` attribute holding its settings;
-    ``checkpoints``: it takes a ``checkpoint=`` to save finished work (``--resume``)."""
+    ``checkpoints``: it takes a ``checkpoint=`` to save finished work (``--resume``);
+    ``measures_certificates``: it takes the certificates found before it (``certificates=``)."""
 
     name: str
     settings: str
     run: Callable
     simulates: bool = True
     checkpoints: bool = False
+    measures_certificates: bool = False
+
+
+def certificate_matrix(problem, variant) -> tuple[np.ndarray, str]:
+    """The ``P`` of ``V = (x-x*)^T P (x-x*)`` both certificates use: the file's ``[certificate] P``;
+    else the LQR's ``S``; else the converged set's ``P`` (``J^T P + P J = -I`` at x*, what Drake's
+    RegionOfAttraction and LyZNet use)."""
+    P = problem.spec.certificate_P
+    if P is not None:
+        return np.array(P, dtype=float), "the problem file ([certificate] P)"
+    if variant.lqr is not None:
+        return variant.lqr.S, "the LQR's S"
+    return variant.target.P, variant.target.P_source
 
 
 def estimate_sos(problem, variant) -> SosResult:
@@ -46,8 +64,7 @@ def estimate_sos(problem, variant) -> SosResult:
     if spec.model == "nominal":
         loop = close_loop(problem.model, variant.closed_loop.controller)
         x_star = find_equilibrium(loop, variant.equilibrium.x_des).x_star
-    # V = x^T S x with the LQR's S; without an LQR, the P of the linearisation's Lyapunov equation.
-    S = variant.lqr.S if variant.lqr is not None else variant.target.P
+    S, _ = certificate_matrix(problem, variant)
     try:
         return certify_roa(loop, x_star, S, spec.settings, slice_indices=variant.slice.indices)
     except CasroaError as exc:
@@ -60,9 +77,20 @@ def estimate_sos(problem, variant) -> SosResult:
                          message=str(exc))
 
 
+def estimate_interval(problem, variant) -> IntervalCertificate:
+    """The largest level of the same ``V`` proven by interval arithmetic, for the model itself
+    (trig, saturation and networks included; no Taylor truncation)."""
+    P, source = certificate_matrix(problem, variant)
+    return prove_certificate(variant.closed_loop, variant.equilibrium.x_star, P, P_source=source,
+                             settings=problem.spec.interval, slice_indices=variant.slice.indices)
+
+
+# In the order a run does them: the volume estimator measures the certificates found before it.
 ESTIMATORS: dict[str, Estimator] = {e.name: e for e in (
     Estimator(name="rays", settings="rays", run=estimate_rays),
     Estimator(name="sampling", settings="sampling", run=estimate_sampling),
     Estimator(name="grid", settings="grid", run=estimate_grid, checkpoints=True),
     Estimator(name="sos", settings="sos", run=estimate_sos, simulates=False),
+    Estimator(name="interval", settings="interval", run=estimate_interval, simulates=False),
+    Estimator(name="volume", settings="volume", run=estimate_volume, measures_certificates=True),
 )}

@@ -57,7 +57,9 @@ def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, bac
                                    f"'{variant.name}' cannot be compiled)", problem.spec.simulation.engine,
                                    detail=str(exc)) from None
         log.info("%s: simulating with %s", variant.name, sim.describe())
-        for name in names:
+        state_names = problem.plant.state_names
+        certificates = [variant.target.certificate(state_names)]  # the converged set is proven too
+        for name in sorted(names, key=list(ESTIMATORS).index):
             est = ESTIMATORS[name]
             if not est.simulates:  # a certificate: built from the variant's model, not simulated
                 wanted = problem.spec.sos.controllers
@@ -65,12 +67,15 @@ def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, bac
                     continue
                 result = est.run(problem, variant)
                 log.info("%s / %s: %s in %.1f s", variant.name, name, result.status, result.wall_time)
+                cert = result.certificate(state_names)
+                if cert is not None:
+                    certificates.append(cert)
                 yield variant.name, result
                 continue
             settings = getattr(problem.spec, est.settings)
             log.info("%s / %s with %s", variant.name, name, settings)
             label = name if len(problem.variants) == 1 else f"{variant.name}/{name}"
-            extra = {}
+            extra = {"certificates": tuple(certificates)} if est.measures_certificates else {}
             if est.checkpoints and checkpoint_dir is not None:
                 extra["checkpoint"] = PointCheckpoint(Path(checkpoint_dir) / f"{variant.name}-{name}.npz",
                                                       grid_fingerprint(problem, variant))

@@ -154,7 +154,7 @@ def test_chained_problems_load(name):
 
 def test_sos_table_errors(tmp_path):
     path = edit(tmp_path, "small_strip.toml", "lambda_degrees = [2]", "lambda_degrees = [-1]")
-    with pytest.raises(ProblemFileError, match="lambda_degrees must be a non-empty list"):
+    with pytest.raises(ProblemFileError, match="lambda_degrees must be .auto. or a list"):
         load_problem(path)
     path = edit(tmp_path, "small_strip.toml", "lambda_degrees = [2]", 'lambda_degrees = [2]\nsolver = "MOSEK"')
     with pytest.raises(ProblemFileError, match="key 'estimators.sos.solver'"):

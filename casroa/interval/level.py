@@ -17,7 +17,7 @@ Jacobian CasADi builds for it misses the jumps, so neither argument would hold.
    ``log c``; each accepted level is itself proven) is ``local_level``.
 2. **Beyond, branch and bound.**  In ``w = L^T (x - x*)`` (so ``V ~ |w|^2``), annuli
    ``c_k <= V <= c_{k+1} = growth c_k`` are covered by boxes (an annulus that fails is tried
-   again with thinner ones, down to the fourth root of ``growth``); a box is discarded when it lies
+   again with thinner ones, down to the fourth root of ``growth``, or to ``1 + tolerance``); a box is discarded when it lies
    outside the annulus (``|w|^2`` bounded with the computed ``||L^-1 P L^-T - I||``), or when the
    enclosure of ``Vdot`` over it is negative: the natural extension, intersected with the
    second-order Taylor form for smooth loops or with the first-order mean-value form for loops
@@ -73,6 +73,11 @@ class LevelProofSettings:
     bnb_max_states: int = 4
     batch: int = 4096
     linear_algebra_margin: float = 1e-9
+    tolerance: float = 0.0
+
+    # ``tolerance`` > 0: a failed annulus is tried again thinner until its ratio is at most
+    # ``1 + tolerance`` (the level is then within that of what the method can prove);
+    # 0: the fourth root of ``growth`` is the thinnest (a converged set needs no more).
 
     def __post_init__(self):
         if not (self.max_level > 0 and math.isfinite(self.max_level)):
@@ -83,6 +88,8 @@ class LevelProofSettings:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= (0 if name == "max_annuli" else 1)):
                 raise ModelError(f"{name} must be a positive integer, got {v!r}")
+        if not 0 <= self.tolerance < 1:
+            raise ModelError(f"tolerance must be in [0, 1), got {self.tolerance!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -333,6 +340,7 @@ def prove_level(rhs: ca.SX, x: ca.SX, x_star, P, settings: LevelProofSettings = 
     if not stopped and model.n > settings.bnb_max_states:
         stopped = f"branch and bound not tried beyond {settings.bnb_max_states} states (bnb_max_states)"
     growth = settings.growth
+    thinnest = 1 + settings.tolerance if settings.tolerance > 0 else settings.growth ** 0.25
     while not stopped and len(annuli) < settings.max_annuli:
         c_out = min(level * growth, settings.max_level)
         ok, used = _annulus(model, level, c_out, settings)
@@ -341,7 +349,7 @@ def prove_level(rhs: ca.SX, x: ca.SX, x_star, P, settings: LevelProofSettings = 
             annuli.append((level, c_out))
             level = c_out
             stopped = "max_level reached" if level >= settings.max_level else ""
-        elif growth > settings.growth ** 0.25:
+        elif growth > thinnest:
             growth = math.sqrt(growth)  # a thinner annulus before giving up
         else:
             stopped = f"annulus V in [{level:.6g}, {c_out:.6g}] not proven within {settings.max_boxes} boxes"

@@ -208,6 +208,13 @@ def build_problem(spec: ProblemSpec, *, cache_dir: Path | None = None, retrain: 
         except CasroaError as exc:
             raise ProblemFileError(spec.path, spec.disturbance.key, "a term that fits the model",
                                    detail=str(exc)) from None
+    names = list(plant.state_names)
+    if spec.volume.domain is not None and len(spec.volume.domain) != plant.nx:
+        raise ProblemFileError(spec.path, "estimators.volume.domain", f"one [low, high] per state {names}",
+                               [list(s) for s in spec.volume.domain])
+    if spec.certificate_P is not None and len(spec.certificate_P) != plant.nx:
+        raise ProblemFileError(spec.path, "certificate.P", f"a {plant.nx} x {plant.nx} matrix (states {names})",
+                               [list(r) for r in spec.certificate_P])
     c = spec.controller
     if c.kind == "none" and plant.nu:
         raise ProblemFileError(spec.path, "controller.kind", "'lqr' for a model with inputs", c.kind)

@@ -18,7 +18,13 @@ from casroa.errors import ProblemFileError
 from casroa.control.recipes import BUILTIN_RECIPES
 from casroa.learning.dataset import DatasetSettings
 from casroa.nn.train import TrainingSettings
-from casroa.problems.spec import ESTIMATORS, ComponentSpec, ControllerSpec, LearningSpec, ProblemSpec, SosSpec
+import numpy as np
+
+from casroa.interval.certificate import IntervalCertificateSettings
+from casroa.problems.spec import (
+    ESTIMATORS, BenchmarkSpec, ComponentSpec, ControllerSpec, LearningSpec, PeerNumber, ProblemSpec, SosSpec,
+)
+from casroa.roa.volume import VolumeSettings
 from casroa.sos.certify import SosSettings
 from casroa.problems.toml_fields import TableReader, settings_from_table
 from casroa.roa.grid import GridSettings
@@ -32,12 +38,41 @@ __all__ = ["load_problem"]
 
 
 
-def _component(reader: TableReader, builtin_key: str) -> ComponentSpec:
+def _equations(reader: TableReader, title: str) -> ComponentSpec:
+    from casroa.problems.registry import build_equations
+
+    for other in ("system", "module", "factory"):
+        if reader.has(other):
+            raise reader.fail(other, "no built-in or module beside 'equations'", reader.raw(other),
+                              detail="give either equations or a system")
+    states = reader.strings("states")
+    if not states:
+        raise reader.fail("states", "a non-empty list of state names (one per equation)",
+                          detail="the key is missing" if states is None else "")
+    equations = reader.strings("equations")
+    if equations is None or len(equations) != len(states):
+        raise reader.fail("equations", f"a list of {len(states)} strings, one per state {states}", equations)
+    inputs = reader.strings("inputs", [])
+    units = reader.strings("units", [], length=None)
+    if units and len(units) != len(states):
+        raise reader.fail("units", f"a list of {len(states)} strings, one unit per state", units)
+    params = reader.subtable("parameters")
+    values = params.accept_all() if params else {}
+    reader.finish()
+    comp = ComponentSpec(equations=tuple(equations), states=tuple(states), inputs=tuple(inputs), units=tuple(units),
+                         parameters=values, key=reader.prefix, title=title)
+    build_equations(reader.path, comp)  # parse now: a bad equation is an error of the file, found at once
+    return comp
+
+
+def _component(reader: TableReader, builtin_key: str, title: str = "") -> ComponentSpec:
+    if builtin_key == "system" and reader.has("equations"):
+        return _equations(reader, title)
     name = reader.string(builtin_key)
     module = reader.string("module")
     factory = reader.string("factory")
     if (name is None) == (module is None):
-        raise reader.fail(builtin_key, f"either '{builtin_key}' (a built-in) or 'module' + 'factory'",
+        raise reader.fail(builtin_key, f"either '{builtin_key}' (a built-in) or 'module' + 'factory'" + (" or 'equations'" if builtin_key == "system" else ""),
                           detail="give exactly one")
     if module is not None and factory is None:
         raise reader.fail("factory", "the name of a function in the module", detail="the key is missing")
@@ -115,7 +150,7 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
         raise problem.fail("paper_table", "true or false", paper)
     problem.finish()
 
-    model = _component(top.subtable("model", required=True), "system")
+    model = _component(top.subtable("model", required=True), "system", title=name)
     dist_reader = top.subtable("disturbance")
     disturbance = _component(dist_reader, "term") if dist_reader else None
     controller = _controller(top.subtable("controller", required=True))
@@ -134,9 +169,9 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     slice_reader.finish()
 
     est = top.subtable("estimators") or TableReader(path, "estimators", {})
-    run = est.strings("run", list(ESTIMATORS))
-    bad = [e for e in run if e not in ESTIMATORS]
-    if bad or not run:
+    run = est.strings("run")
+    bad = [e for e in run or () if e not in ESTIMATORS]
+    if bad or run == []:
         raise est.fail("run", f"a non-empty list drawn from {list(ESTIMATORS)}", run)
     rays = settings_from_table(RaySettings, est.subtable("rays") or TableReader(path, "estimators.rays", {}))
     samp_reader = est.subtable("sampling") or TableReader(path, "estimators.sampling", {})
@@ -153,9 +188,23 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     sos_bool = sos_reader.raw("use_symmetry", True)
     if not isinstance(sos_bool, bool):
         raise sos_reader.fail("use_symmetry", "true or false", sos_bool)
-    sos_settings = settings_from_table(SosSettings, sos_reader, fixed={"seed": base_seed, "use_symmetry": sos_bool})
+    sos_fixed = {"seed": base_seed, "use_symmetry": sos_bool}
+    if sos_reader.raw("lambda_degrees") == "auto":
+        sos_fixed["lambda_degrees"] = ()
+    sos_settings = settings_from_table(SosSettings, sos_reader, fixed=sos_fixed)
     sos = SosSpec(settings=sos_settings, model=sos_model, controllers=sos_controllers)
+    interval = settings_from_table(IntervalCertificateSettings,
+                                   est.subtable("interval") or TableReader(path, "estimators.interval", {}))
+    volume = settings_from_table(VolumeSettings, est.subtable("volume") or TableReader(path, "estimators.volume", {}),
+                                 fixed={"seed": base_seed})
+    if run is None:  # every estimator; the volume one where a domain says what to sample
+        run = [e for e in ESTIMATORS if e != "volume" or volume.domain is not None]
+    if "volume" in run and volume.domain is None:
+        raise ProblemFileError(path, "estimators.volume.domain", "one [low, high] per state (the box sampled)",
+                               detail="the key is missing")
     est.finish()
+    certificate_P = _certificate_matrix(top.subtable("certificate"))
+    benchmark = _benchmark(top.subtable("benchmark"), name)
 
     # The network is part of the model being estimated: it is trained with the file's own seed, so
     # --seed re-draws only the random parts of the estimators (sampling, the SOS checks).
@@ -174,7 +223,39 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
         controller=controller, simulation=simulation, target=target, slice_states=tuple(states),
         estimators=tuple(run), rays=rays, sampling=sampling, n_sampling_seeds=n_seeds, grid=grid,
         plot_trajectories=n_traj, sos=sos, paper_table=paper, learning=learning, controllers=controllers, custom_recipes=custom,
+        interval=interval, volume=volume, certificate_P=certificate_P, benchmark=benchmark,
     )
+
+
+def _certificate_matrix(reader: TableReader | None):
+    if reader is None:
+        return None
+    P = reader.raw("P")
+    reader.finish()
+    n = len(P) if isinstance(P, list) else 0
+    ok = n > 0 and all(isinstance(r, list) and len(r) == n and all(isinstance(v, (int, float)) and
+                                                                    not isinstance(v, bool) for v in r) for r in P)
+    if ok:
+        M = np.array(P, dtype=float)
+        ok = bool(np.isfinite(M).all() and np.allclose(M, M.T) and np.linalg.eigvalsh(M).min() > 0)
+    if not ok:
+        raise reader.fail("P", "a symmetric positive definite matrix, as a list of rows", P)
+    return tuple(tuple(float(v) for v in r) for r in P)
+
+
+def _benchmark(reader: TableReader | None, name: str) -> BenchmarkSpec | None:
+    if reader is None:
+        return None
+    system = reader.string("system", name)
+    raw = reader.raw("peers", [])
+    if not isinstance(raw, list):
+        raise reader.fail("peers", "an array of tables [[benchmark.peers]]", raw)
+    peers = []
+    for i, entry in enumerate(raw):
+        sub = TableReader(reader.path, f"benchmark.peers[{i}]", entry)
+        peers.append(settings_from_table(PeerNumber, sub))
+    reader.finish()
+    return BenchmarkSpec(system=system, peers=tuple(peers))
 
 
 def _learning(reader: TableReader | None, seed: int) -> LearningSpec | None:

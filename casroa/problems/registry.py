@@ -16,11 +16,13 @@ import sys
 from pathlib import Path
 from typing import Callable
 
-from casroa.errors import ModelDefinitionError, ProblemFileError
+from casroa.errors import ModelDefinitionError, ModelError, ProblemFileError
 from casroa.problems.spec import ComponentSpec
 from casroa.systems import PayloadDragDisturbance, cubic_strip, planar_quadrotor, van_der_pol_reversed
+from casroa.systems.base import ControlSystem
+from casroa.systems.equations import EquationError, system_from_equations
 
-__all__ = ["BUILTIN_SYSTEMS", "BUILTIN_TERMS", "resolve_factory", "build_component"]
+__all__ = ["BUILTIN_SYSTEMS", "BUILTIN_TERMS", "build_component", "build_equations", "resolve_factory"]
 
 BUILTIN_SYSTEMS: dict[str, Callable] = {
     "planar_quadrotor": planar_quadrotor,
@@ -97,6 +99,8 @@ def resolve_factory(problem_path: Path, comp: ComponentSpec, builtins: dict[str,
 def build_component(problem_path: Path, comp: ComponentSpec, builtins: dict[str, Callable], builtin_key: str,
                     expected_type: type):
     """Call the component's factory with its parameters and check what it returns."""
+    if comp.equations is not None:
+        return build_equations(problem_path, comp)
     fn = resolve_factory(problem_path, comp, builtins, builtin_key)
     for name, value in comp.parameters.items():
         if _non_finite(value):
@@ -126,3 +130,17 @@ def build_component(problem_path: Path, comp: ComponentSpec, builtins: dict[str,
         raise ProblemFileError(problem_path, f"{comp.key}.factory", f"a function returning a {expected_type.__name__}",
                                f"{type(obj).__name__}")
     return obj
+
+
+def build_equations(problem_path: Path, comp: ComponentSpec) -> ControlSystem:
+    """The model of a ``[model]`` table written as equations; an error names the equation and column."""
+    try:
+        return system_from_equations(name=comp.title or "equations", states=comp.states, inputs=comp.inputs,
+                                     equations=comp.equations, parameters=comp.parameters, state_units=comp.units)
+    except EquationError as exc:
+        i = exc.index
+        raise ProblemFileError(problem_path, f"{comp.key}.equations[{i}]",
+                               f"an expression for d{comp.states[i]}/dt", comp.equations[i], detail=str(exc)) from None
+    except ModelError as exc:
+        raise ProblemFileError(problem_path, f"{comp.key}.equations", "equations consistent with states, inputs "
+                               "and parameters", list(comp.equations), detail=str(exc)) from None

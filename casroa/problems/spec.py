@@ -9,15 +9,20 @@ from typing import Any, Mapping
 from casroa.errors import ModelError
 from casroa.estimators import ESTIMATORS as _REGISTRY
 from casroa.learning.dataset import DatasetSettings
+from casroa.interval.certificate import IntervalCertificateSettings
 from casroa.nn.train import TrainingSettings
 from casroa.roa.grid import GridSettings
 from casroa.roa.rays import RaySettings
 from casroa.roa.sampling import SamplingSettings
+from casroa.roa.volume import VolumeSettings
 from casroa.sos.certify import SosSettings
 from casroa.simulate.settings import SimulationSettings
 from casroa.simulate.target import TargetSettings
 
-__all__ = ["ComponentSpec", "ControllerSpec", "LearningSpec", "ProblemSpec", "SosSpec", "ESTIMATORS"]
+__all__ = ["BenchmarkSpec", "ComponentSpec", "ControllerSpec", "LearningSpec", "PEER_QUANTITIES", "PeerNumber",
+           "ProblemSpec", "SosSpec", "ESTIMATORS"]
+
+PEER_QUANTITIES = ("quadratic_level", "certified_fraction", "time_s")
 
 ESTIMATORS = tuple(_REGISTRY)  # names, in the order a run does them
 
@@ -31,13 +36,20 @@ def _literal(obj, name: str, choices: tuple[str, ...]) -> None:
 @dataclass(frozen=True, kw_only=True)
 class ComponentSpec:
     """A model or additive term: a built-in ``name``, or ``factory`` in ``module``
-    (a ``.py`` file relative to the problem file, or an importable module)."""
+    (a ``.py`` file relative to the problem file, or an importable module), or, for a
+    model, ``equations`` in ``states``, ``inputs`` and numeric ``parameters``."""
 
     name: str | None = None
     module: str | None = None
     factory: str | None = None
     parameters: Mapping[str, Any] = field(default_factory=dict)
     key: str = ""  # the table it came from, for error messages
+    # A model written as equations (casroa.systems.equations): xdot_i = equations[i].
+    equations: tuple[str, ...] | None = None
+    states: tuple[str, ...] = ()
+    inputs: tuple[str, ...] = ()
+    units: tuple[str, ...] = ()
+    title: str = ""  # the system's name when built from equations
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -86,6 +98,33 @@ class SosSpec:
 
 
 @dataclass(frozen=True, kw_only=True)
+class PeerNumber:
+    """A published number of another tool on this benchmark, with where it comes from.
+
+    ``quantity``: ``"quadratic_level"`` (the level certified for the quadratic ``V``),
+    ``"certified_fraction"`` (of the simulated ROA, for the certificate ``V``: "quadratic",
+    "neural", "sos6", ...), or ``"time_s"`` (of the step ``what``)."""
+
+    tool: str
+    quantity: str
+    value: float
+    V: str = ""
+    what: str = ""
+    source: str = ""
+
+    def __post_init__(self):
+        _literal(self, "quantity", PEER_QUANTITIES)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BenchmarkSpec:
+    """What ``casroa bench`` shows beside our numbers: the system's name and the peers' numbers."""
+
+    system: str
+    peers: tuple[PeerNumber, ...] = ()
+
+
+@dataclass(frozen=True, kw_only=True)
 class ProblemSpec:
     path: Path
     name: str
@@ -109,3 +148,8 @@ class ProblemSpec:
     # Controller designs to compare, by recipe name (built-in or from custom_recipes).
     controllers: tuple[str, ...] = ("main",)
     custom_recipes: Mapping[str, ComponentSpec] = field(default_factory=dict)
+    interval: IntervalCertificateSettings = field(default_factory=IntervalCertificateSettings)
+    volume: VolumeSettings = field(default_factory=VolumeSettings)
+    # [certificate] P: the V of the sos and interval certificates (None: the LQR's S, else -I's P).
+    certificate_P: tuple[tuple[float, ...], ...] | None = None
+    benchmark: BenchmarkSpec | None = None

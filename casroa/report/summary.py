@@ -46,6 +46,12 @@ def consistency_warnings(estimates: Mapping[str, Mapping]) -> list[str]:
                    f"{_fmt(g['area_upper'])}] disagree beyond their bounds: the slice ROA is not star-shaped from "
                    "x* (rays measure the part reachable along rays up to the first crossing), or it has features "
                    "finer than the rays' spacing or the grid's finest cell")
+    for name, c in (estimates.get("volume") or {}).get("certificates", {}).items():
+        if c["samples_inside_not_converged"]:
+            out.append(f"{c['samples_inside_not_converged']} volume samples inside the '{name}' certificate "
+                       f"(V <= {c['level']:.6g}) did not converge, e.g. {c['first_contradictions'][0]}: "
+                       + ("the certificate is unsound, or the simulation is wrong there" if c["proven"] else
+                          "it certifies an approximation of the model, not the model"))
     failed = {n: e["counts"].get("failed", 0) for n, e in estimates.items() if e.get("counts", {}).get("failed")}
     if failed:
         out.append("the integrator failed on " + ", ".join(f"{v} {n} points" for n, v in failed.items())
@@ -166,6 +172,10 @@ def markdown_table(summary: Mapping) -> str:
     for name, e in summary["estimates"].items():
         if "rho" in e:
             spread = _sos_cell(e)
+        elif name == "interval":
+            spread = _interval_cell(e)
+        elif name == "volume":
+            spread = _volume_cell(e)
         elif "area_lower" in e:
             spread = f"[{_fmt(e['area_lower'], sc)}, {_fmt(e['area_upper'], sc)}]"
         elif "area_std" in e:
@@ -176,7 +186,8 @@ def markdown_table(summary: Mapping) -> str:
         c = e["counts"]
         sims = (" - | - | - | - | - |" if not e["n_simulated"] else  # a certificate simulates nothing
                 f" {c['converged']} | {c['diverged']} | {c['undecided']} | {c.get('failed', 0)} | {e['n_simulated']} |")
-        lines.append(f"| {name} | {_fmt(e['area'], None if 'rho' in e else sc)} | {spread} |{sims} "
+        area = "-" if not np.isfinite(e["area"]) else _fmt(e["area"], None if not e["n_simulated"] else sc)
+        lines.append(f"| {name} | {area} | {spread} |{sims} "
                      f"{e['wall_time_s']:.1f} |")
     notes = [f"- **Warning**: {w}." for w in summary.get("warnings", [])]
     for name, e in summary["estimates"].items():
@@ -197,6 +208,8 @@ def markdown_table(summary: Mapping) -> str:
                          + (f", clipped to radius {clip}" if clip else "") + ".")
         if name == "sos":
             notes.append(sos_levels_note(e))
+        if name == "volume":
+            notes.append(certified_fractions_note(e))
         if name == "sampling":
             notes.append(f"- sampling: area is the mean over seeds of the convex hull of converged points "
                          f"({e['settings']['n_initial']} + {e['settings']['n_boundary']} per seed, box "
@@ -233,6 +246,40 @@ def _sos_cell(e: Mapping) -> str:
     ratio = e.get("rho_over_rho_upper")
     return (f"rho = {e['rho']:.5g} ({'verified' if e['verified'] else 'unverified'}); "
             f"rho* <= {up:.5g}" + (f", rho/rho* >= {ratio:.4f}" if ratio else ""))
+
+
+def _interval_cell(e: Mapping) -> str:
+    if e["status"] != "proven":
+        return f"no level: {e['message']}"
+    return f"level = {e['level']:.5g} (proven), P from {e['P_source']}"
+
+
+def _pct(v: float) -> str:
+    return f"{100 * v:.2f} %"
+
+
+def _volume_cell(e: Mapping) -> str:
+    lo, hi = e["fraction_interval"]
+    vlo, vhi = e["volume_interval"]
+    return (f"{_pct(e['fraction'])} of the domain [{_pct(lo)}, {_pct(hi)}]; volume {e['volume']:.5g} "
+            f"[{vlo:.5g}, {vhi:.5g}] of {e['domain_volume']:.5g}")
+
+
+def certified_fractions_note(e: Mapping) -> str:
+    """Each certificate against the volume estimator's samples: the peers' "volume ratio of the
+    verified ROA", and the samples that contradict it (must be none)."""
+    seq = {"random": "pseudo-random (PCG64)", "sobol": "scrambled Sobol'", "halton": "scrambled Halton"}[e["sequence"]]
+    rows = [f"- volume: {e['n_simulated']} {seq} samples of the domain "
+            + " x ".join(f"[{a:g}, {b:g}]" for a, b in e["domain"]) + f"; intervals {e['interval_method']}.", "",
+            "  | certificate | level | proven | certified fraction of the converged samples | samples inside | "
+            "inside, not converged |", "  |---|---|---|---|---|---|"]
+    for name, c in e["certificates"].items():
+        lo, hi = c["certified_fraction_interval"]
+        bad = c["samples_inside_not_converged"]
+        rows.append(f"  | {name} | {c['level']:.6g} | {'yes' if c['proven'] else 'no (approximation)'} | "
+                    f"{_pct(c['certified_fraction'])} [{_pct(lo)}, {_pct(hi)}] | {c['samples_inside']} | "
+                    + (f"**{bad}: the certificate is contradicted**" if bad else "0") + " |")
+    return "\n".join(rows)
 
 
 def sos_levels_note(e: Mapping) -> str:

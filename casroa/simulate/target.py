@@ -32,6 +32,7 @@ from casroa.control.controllers import ClosedLoop
 from casroa.control.equilibrium import Equilibrium
 from casroa.errors import CasroaError, ModelError
 from casroa.interval.level import LevelProofSettings, NoProvenLevel, prove_level
+from casroa.roa.certificate import QuadraticCertificate
 
 __all__ = ["TARGET_METHODS", "TargetSet", "TargetSettings", "local_target"]
 
@@ -79,6 +80,11 @@ class TargetSet:
         t = np.linspace(0, 2 * np.pi, n)
         circle = np.sqrt(self.level) * np.vstack([np.cos(t), np.sin(t)])
         return np.linalg.solve(L.T, circle).T + self.centre[[i, j]]
+
+    def certificate(self, state_names) -> QuadraticCertificate:
+        """The converged set is itself a proven certificate (it lies in the ROA)."""
+        return QuadraticCertificate(name="converged_set", shift=self.centre, P=self.P, level=self.level,
+                                    proven=True, method=f"{self.method}: {self.how}", state_names=tuple(state_names))
 
     def describe(self) -> dict:
         return {"centre": self.centre.tolist(), "P": self.P.tolist(), "P_source": self.P_source,

@@ -14,6 +14,7 @@ from casroa.control.controllers import ClosedLoop
 from casroa.errors import CasroaError, ModelError
 from casroa.poly.extract import check_polynomials, taylor_polynomials, to_polynomials
 from casroa.poly.polynomial import Polynomial
+from casroa.roa.certificate import QuadraticCertificate
 from casroa.sos.check import check_certificate
 from casroa.sos.program import build_program
 from casroa.sos.solve import solve_program
@@ -25,7 +26,10 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True, kw_only=True)
 class SosSettings:
-    """``lambda_degrees``: multiplier degrees to try (each is one SDP).  ``multiplier``: the
+    """``lambda_degrees``: multiplier degrees to try (each is one SDP); empty (the default,
+    ``"auto"`` in a problem file): degrees 1, 2, ... until ``rho`` is within ``rho_gap``
+    (relative) of the bound ``rho*``, ``max_lambda_degree`` is reached, or the next degree would
+    start after ``time_budget_s`` (the last degree's time is taken as its cost).  ``multiplier``: the
     positive factor on ``V - rho`` is ``(w^T w)^d`` with ``w = diag(sqrt(S_ii)) (x - x*)``
     (``"scaled"``, so every state counts at the scale V gives it) or ``(x^T x)^d``
     (``"identity"``, the textbook form); both give valid certificates, and on the
@@ -33,7 +37,10 @@ class SosSettings:
     if set, a non-polynomial closed loop is replaced by its Taylor truncation at x*
     (an explicit approximation, reported as such); otherwise it is refused."""
 
-    lambda_degrees: tuple[int, ...] = (1,)
+    lambda_degrees: tuple[int, ...] = ()
+    max_lambda_degree: int = 8
+    time_budget_s: float = 60.0
+    rho_gap: float = 1e-3
     multiplier: str = "scaled"
     solver: str = "CLARABEL"
     backoff: float = 5e-4
@@ -45,8 +52,14 @@ class SosSettings:
 
     def __post_init__(self):
         object.__setattr__(self, "lambda_degrees", tuple(int(d) for d in self.lambda_degrees))
-        if not self.lambda_degrees or min(self.lambda_degrees) < 0:
-            raise ModelError(f"lambda_degrees must be a non-empty list of degrees >= 0, got {self.lambda_degrees!r}")
+        if self.lambda_degrees and min(self.lambda_degrees) < 0:
+            raise ModelError(f"lambda_degrees must be 'auto' or a list of degrees >= 0, got {self.lambda_degrees!r}")
+        if not (isinstance(self.max_lambda_degree, int) and self.max_lambda_degree >= 1):
+            raise ModelError(f"max_lambda_degree must be an integer >= 1, got {self.max_lambda_degree!r}")
+        if not self.time_budget_s > 0:
+            raise ModelError(f"time_budget_s must be > 0, got {self.time_budget_s!r}")
+        if not 0 <= self.rho_gap < 1:
+            raise ModelError(f"rho_gap must be in [0, 1), got {self.rho_gap!r}")
         if self.multiplier not in ("scaled", "identity"):
             raise ModelError(f"multiplier must be 'scaled' or 'identity', got {self.multiplier!r}")
         if self.solver not in ("CLARABEL", "SCS"):
@@ -114,6 +127,17 @@ class SosResult:
         t = np.linspace(0, 2 * np.pi, n)
         circle = np.vstack([np.cos(t), np.sin(t)]) * np.sqrt(self.rho)
         return (np.linalg.solve(L.T, circle).T + self.centre[[i, j]])
+
+    def certificate(self, state_names) -> "QuadraticCertificate | None":
+        """The certified set, if verified; ``proven`` only if the model itself is polynomial
+        (a Taylor truncation certifies the truncation, not the model)."""
+        if not (self.verified and self.rho > 0):
+            return None
+        exact = self.approximation.startswith("none")
+        method = (f"SOS, lambda degree {max(self.levels, key=lambda lv: lv.rho if lv.verified else -1).lambda_degree}, "
+                  "checked by the floating-point rule and sampling" + ("" if exact else f"; {self.approximation}"))
+        return QuadraticCertificate(name=self.name, shift=self.centre, P=self.S, level=self.rho, proven=exact,
+                                    method=method, state_names=tuple(state_names))
 
     def summary(self) -> dict:
         return {
@@ -226,7 +250,24 @@ def certify_roa(closed_loop: ClosedLoop, x_star, S, settings: SosSettings = SosS
     Sw = S * np.outer(scale, scale)
     levels = []
     gens = []
-    for deg in settings.lambda_degrees:
+    auto = not settings.lambda_degrees
+    rho_upper, upper_point = None, None
+    for deg in (range(1, settings.max_lambda_degree + 1) if auto else settings.lambda_degrees):
+        if auto and levels:
+            if rho_upper is None:  # the bound the search aims at, found once a first level guides it
+                rho_upper, upper_point = level_upper_bound(closed_loop, x_star, S,
+                                                           guess_level=max(levels[-1].rho, 1e-9),
+                                                           n_starts=settings.n_starts, seed=settings.seed)
+            kept = max((lv.rho for lv in levels if lv.verified), default=0.0)
+            cost = levels[-1].build_time_s + levels[-1].solve_time_s
+            if kept >= (1 - settings.rho_gap) * rho_upper:
+                log.info("lambda degree %d: rho within %.3g of rho* = %.6g; stopping", deg - 1, settings.rho_gap,
+                         rho_upper)
+                break
+            if time.perf_counter() - t0 + cost > settings.time_budget_s:
+                log.info("lambda degree %d would pass the time budget (%.0f s); stopping", deg,
+                         settings.time_budget_s)
+                break
         prog = build_program(polys, Sw, lambda_degree=deg, use_symmetry=settings.use_symmetry)
         gens = [g.tolist() for g in prog.generators]
         sol = solve_program(prog, solver=settings.solver, backoff=settings.backoff)
@@ -242,8 +283,9 @@ def certify_roa(closed_loop: ClosedLoop, x_star, S, settings: SosSettings = SosS
                  levels[-1].verified, chk.reason)
     verified = [lv for lv in levels if lv.verified]
     best = max(verified, key=lambda lv: lv.rho) if verified else max(levels, key=lambda lv: lv.rho)
-    rho_upper, upper_point = level_upper_bound(closed_loop, x_star, S, guess_level=max(best.rho, 1e-9),
-                                               n_starts=settings.n_starts, seed=settings.seed)
+    if rho_upper is None:
+        rho_upper, upper_point = level_upper_bound(closed_loop, x_star, S, guess_level=max(best.rho, 1e-9),
+                                                   n_starts=settings.n_starts, seed=settings.seed)
     area = float("nan")
     if slice_indices is not None:
         i, j = slice_indices

@@ -1,0 +1,102 @@
+"""The largest level of a quadratic ``V`` proven by interval arithmetic: a certificate for any
+closed loop the interval evaluator replays (trig, saturation, networks), with no polynomial
+or Taylor approximation of the model."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from casroa.errors import CasroaError
+from casroa.interval.level import LevelProof, LevelProofSettings, prove_level
+from casroa.roa.certificate import QuadraticCertificate
+
+__all__ = ["IntervalCertificate", "IntervalCertificateSettings", "prove_certificate"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class IntervalCertificateSettings(LevelProofSettings):
+    """:class:`LevelProofSettings` with the defaults of a search for the largest level: thin
+    annuli down to a ratio of ``1 + tolerance``, more boxes per annulus, more annuli."""
+
+    max_boxes: int = 50_000
+    max_annuli: int = 60
+    tolerance: float = 1e-3
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class IntervalCertificate:
+    """``{(x - centre)^T P (x - centre) <= level}`` lies in the ROA (``proof``), or ``status`` says why
+    there is no level."""
+
+    proof: LevelProof | None
+    P: np.ndarray
+    P_source: str
+    centre: np.ndarray
+    slice_indices: tuple[int, int] | None
+    wall_time: float
+    settings: IntervalCertificateSettings
+    status: str = "proven"
+    message: str = ""
+
+    name = "interval"
+
+    @property
+    def level(self) -> float:
+        # The simulator's and the volume estimator's own rounding of V must not carry a point past it.
+        return 0.0 if self.proof is None else self.proof.level * (1 - 1e-9)
+
+    @property
+    def area(self) -> float:
+        if self.slice_indices is None:
+            return float("nan")
+        i, j = self.slice_indices
+        return float(np.pi * self.level / np.sqrt(np.linalg.det(self.P[np.ix_([i, j], [i, j])])))
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return {"undecided": 0, "converged": 0, "diverged": 0, "failed": 0}
+
+    def boundary(self, n: int = 400) -> np.ndarray:
+        if self.slice_indices is None or not self.level > 0:
+            return np.zeros((0, 2))
+        i, j = self.slice_indices
+        L = np.linalg.cholesky(self.P[np.ix_([i, j], [i, j])])
+        t = np.linspace(0, 2 * np.pi, n)
+        return np.linalg.solve(L.T, np.sqrt(self.level) * np.vstack([np.cos(t), np.sin(t)])).T + self.centre[[i, j]]
+
+    def certificate(self, state_names) -> QuadraticCertificate | None:
+        if self.proof is None:
+            return None
+        return QuadraticCertificate(name=self.name, shift=self.centre, P=self.P, level=self.level, proven=True,
+                                    method=self.proof.method, state_names=tuple(state_names))
+
+    def summary(self) -> dict:
+        p = self.proof
+        return {
+            "area": self.area, "status": self.status, "message": self.message, "level": self.level,
+            "P": self.P, "P_source": self.P_source, "centre": self.centre,
+            "how": None if p is None else p.method,
+            "local_level": None if p is None else p.local_level,
+            "annuli": 0 if p is None else len(p.annuli), "boxes": 0 if p is None else p.boxes,
+            "counts": self.counts, "n_simulated": 0, "wall_time_s": self.wall_time,
+            "settings": asdict(self.settings),
+        }
+
+
+def prove_certificate(closed_loop, x_star, P, *, P_source: str, settings: IntervalCertificateSettings,
+                      slice_indices: tuple[int, int] | None = None) -> IntervalCertificate:
+    """The largest level of ``V`` that :func:`prove_level` proves with ``settings``."""
+    t0 = time.perf_counter()
+    x_star = np.asarray(x_star, dtype=float)
+    P = np.asarray(P, dtype=float)
+    try:
+        proof = prove_level(closed_loop.rhs, closed_loop.x, x_star, P, settings)
+    except CasroaError as exc:  # no level (not locally decreasing), or an operation without interval rule
+        return IntervalCertificate(proof=None, P=P, P_source=P_source, centre=x_star, slice_indices=slice_indices,
+                                   wall_time=time.perf_counter() - t0, settings=settings, status="no_level",
+                                   message=str(exc))
+    return IntervalCertificate(proof=proof, P=P, P_source=P_source, centre=x_star, slice_indices=slice_indices,
+                               wall_time=time.perf_counter() - t0, settings=settings)

@@ -1,0 +1,56 @@
+"""A certified set ``{V(x) <= level}``, ``V = (x - shift)^T P (x - shift)``, in one form for every
+certificate casroa produces (the converged set, SOS, interval arithmetic), so the volume estimator
+can measure any of them and anyone can re-evaluate it from ``summary.json``."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["QuadraticCertificate"]
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class QuadraticCertificate:
+    """``proven``: ``{V <= level}`` lies in the ROA by a proof (``method`` says which); a set that
+    rests on an approximation of the model (a Taylor truncation) has ``proven = False``."""
+
+    name: str
+    shift: np.ndarray
+    P: np.ndarray
+    level: float
+    proven: bool
+    method: str
+    state_names: tuple[str, ...]
+
+    def values(self, X) -> np.ndarray:
+        D = np.atleast_2d(np.asarray(X, dtype=float)) - self.shift
+        return np.einsum("ni,ij,nj->n", D, self.P, D)
+
+    def contains(self, X) -> np.ndarray:
+        return self.values(X) <= self.level
+
+    def volume(self) -> float:
+        """The ellipsoid's volume (the whole set, not only the part inside a domain)."""
+        n = len(self.shift)
+        unit_ball = math.pi ** (n / 2) / math.gamma(n / 2 + 1)
+        return float(unit_ball * self.level ** (n / 2) / np.sqrt(np.linalg.det(self.P)))
+
+    def describe(self) -> dict:
+        """V as monomials of ``x - shift`` (exponents in ``state_order``) and their coefficients."""
+        n = len(self.shift)
+        monomials, coefficients = [], []
+        for i in range(n):
+            for j in range(i, n):
+                e = [0] * n
+                e[i] += 1
+                e[j] += 1
+                monomials.append(e)
+                coefficients.append(float(self.P[i, i] if i == j else 2 * self.P[i, j]))
+        return {"name": self.name, "proven": self.proven, "method": self.method, "level": self.level,
+                "V": {"form": "sum_k coefficients[k] * prod_i (x_i - shift_i) ** monomials[k][i]",
+                      "state_order": list(self.state_names), "shift": self.shift.tolist(),
+                      "monomials": monomials, "coefficients": coefficients}}
+

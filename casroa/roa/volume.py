@@ -1,0 +1,176 @@
+"""The full-state ROA volume: uniform samples of a box ``domain``, each simulated to its outcome.
+
+This is how the field's tools measure a ROA and a certificate (LyZNet, neural-Lyapunov
+verifiers): the converged fraction of the domain, and the *certified fraction* of a certified
+set, the converged samples inside it over all converged samples.  A sample inside a certified
+set that does not converge contradicts the certificate; the count is reported and must be 0.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from typing import Sequence
+
+import numpy as np
+
+from casroa.errors import ModelError
+from casroa.roa.certificate import QuadraticCertificate
+from casroa.roa.progress import ProgressHook, advance_fn
+from casroa.simulate.batch import BatchSimulator
+from casroa.simulate.settings import Outcome, count_outcomes, step_summary
+
+__all__ = ["SEQUENCES", "VolumeResult", "VolumeSettings", "binomial_interval", "estimate_volume", "volume_samples"]
+
+SEQUENCES = ("random", "sobol", "halton")
+
+
+@dataclass(frozen=True, kw_only=True)
+class VolumeSettings:
+    """``n_samples`` points in ``domain`` (one ``[low, high]`` per state, absolute coordinates):
+    ``sequence = "random"`` draws them pseudo-randomly (numpy's PCG64, ``seed``), so the 95 %
+    Clopper-Pearson intervals are exact binomial intervals; ``"sobol"`` and ``"halton"`` are
+    scrambled quasi-random points (scipy.stats.qmc), whose errors are usually smaller than those
+    intervals say (the intervals are then conservative, not exact)."""
+
+    domain: tuple[tuple[float, float], ...] | None = None
+    n_samples: int = 90_000
+    sequence: str = "random"
+    confidence: float = 0.95
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.domain is not None:
+            box = tuple(tuple(float(v) for v in side) for side in self.domain)
+            if not box or any(len(side) != 2 or not (np.isfinite(side).all() and side[0] < side[1]) for side in box):
+                raise ModelError(f"domain must be one [low, high] per state with low < high, got {self.domain!r}")
+            object.__setattr__(self, "domain", box)
+        if not (isinstance(self.n_samples, int) and self.n_samples >= 1):
+            raise ModelError(f"n_samples must be an integer >= 1, got {self.n_samples!r}")
+        if self.sequence not in SEQUENCES:
+            raise ModelError(f"sequence must be one of {', '.join(SEQUENCES)}, got {self.sequence!r}")
+        if not 0 < self.confidence < 1:
+            raise ModelError(f"confidence must be in (0, 1), got {self.confidence!r}")
+
+
+def binomial_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Clopper-Pearson interval of a proportion ``k / n`` (``(0, 1)`` when ``n = 0``)."""
+    from scipy.stats import beta
+
+    if n == 0:
+        return 0.0, 1.0
+    a = 1 - confidence
+    lo = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
+    hi = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))
+    return lo, hi
+
+
+def volume_samples(settings: VolumeSettings) -> np.ndarray:
+    """The ``n_samples`` points of ``domain`` (rows), reproducible from ``seed``."""
+    lo, hi = np.array(settings.domain).T
+    n, d = settings.n_samples, len(lo)
+    if settings.sequence == "random":
+        U = np.random.default_rng(settings.seed).uniform(size=(n, d))
+    else:
+        from scipy.stats import qmc
+
+        engine = (qmc.Sobol(d, scramble=True, seed=settings.seed) if settings.sequence == "sobol"
+                  else qmc.Halton(d, scramble=True, seed=settings.seed))
+        # Sobol' points are balanced in blocks of 2^m: draw the next power of two, keep the first n.
+        U = engine.random(2 ** int(np.ceil(np.log2(n))))[:n] if settings.sequence == "sobol" else engine.random(n)
+    return lo + U * (hi - lo)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class VolumeResult:
+    """The samples, their outcomes, and the certified fraction of each certificate of the run."""
+
+    settings: VolumeSettings
+    points: np.ndarray
+    outcomes: np.ndarray
+    steps: np.ndarray
+    certificates: tuple[QuadraticCertificate, ...]
+    slice_indices: tuple[int, int] | None
+    wall_time: float
+
+    name = "volume"
+
+    @property
+    def box_volume(self) -> float:
+        return float(np.prod([b - a for a, b in self.settings.domain]))
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return count_outcomes(self.outcomes)
+
+    @property
+    def fraction(self) -> float:
+        return float(np.mean(self.outcomes == Outcome.CONVERGED))
+
+    @property
+    def volume(self) -> float:
+        return self.fraction * self.box_volume
+
+    @property
+    def area(self) -> float:
+        """For a 2-state system the volume is the area of its (only) slice; otherwise not an area."""
+        return self.volume if self.points.shape[1] == 2 else float("nan")
+
+    def certified(self, cert: QuadraticCertificate) -> dict:
+        inside = cert.contains(self.points)
+        converged = self.outcomes == Outcome.CONVERGED
+        k, n = int(np.sum(inside & converged)), int(np.sum(converged))
+        lo, hi = binomial_interval(k, n, self.settings.confidence)
+        bad = inside & ~converged
+        return {
+            **cert.describe(),
+            "certified_fraction": k / n if n else float("nan"),
+            "certified_fraction_interval": [lo, hi],
+            "samples_inside": int(np.sum(inside)),
+            "samples_inside_not_converged": int(np.sum(bad)),
+            "first_contradictions": self.points[bad][:5].tolist(),
+            "fraction_of_domain": float(np.mean(inside)),
+            "volume_of_set": cert.volume(),
+        }
+
+    def summary(self) -> dict:
+        n = self.points.shape[0]
+        k = int(np.sum(self.outcomes == Outcome.CONVERGED))
+        lo, hi = binomial_interval(k, n, self.settings.confidence)
+        return {
+            "area": self.area,
+            "volume": self.volume,
+            "volume_interval": [lo * self.box_volume, hi * self.box_volume],
+            "fraction": self.fraction,
+            "fraction_interval": [lo, hi],
+            "interval_method": f"Clopper-Pearson, {100 * self.settings.confidence:g} %"
+                               + ("" if self.settings.sequence == "random" else
+                                  " (conservative for quasi-random points)"),
+            "domain": [list(side) for side in self.settings.domain],
+            "domain_volume": self.box_volume,
+            "sequence": self.settings.sequence,
+            "certificates": {c.name: self.certified(c) for c in self.certificates},
+            "counts": self.counts,
+            "n_simulated": n,
+            "steps_per_trajectory": step_summary(self.steps),
+            "wall_time_s": self.wall_time,
+            "settings": asdict(self.settings),
+        }
+
+
+def estimate_volume(simulator: BatchSimulator, slice_, settings: VolumeSettings, *,
+                    progress: ProgressHook | None = None,
+                    certificates: Sequence[QuadraticCertificate] = ()) -> VolumeResult:
+    """Simulate every sample of ``settings.domain``; ``certificates`` are measured against them."""
+    t0 = time.perf_counter()
+    if settings.domain is None:
+        raise ModelError("the volume estimator needs a domain: one [low, high] per state")
+    if len(settings.domain) != simulator.nx:
+        raise ModelError(f"domain has {len(settings.domain)} sides, the model has {simulator.nx} states")
+    X = volume_samples(settings)
+    if progress is not None:
+        progress.plan(X.shape[0], "volume")
+    res = simulator.run(X, progress=advance_fn(progress))
+    return VolumeResult(settings=settings, points=X, outcomes=res.outcome, steps=res.steps,
+                        certificates=tuple(certificates), slice_indices=None if slice_ is None else slice_.indices,
+                        wall_time=time.perf_counter() - t0)
