@@ -1,5 +1,5 @@
-"""Command line: ``casroa run PROBLEM``, ``casroa codegen PROBLEM --out DIR``, ``casroa report DIR``,
-``casroa list``, ``casroa --version``.
+"""Command line: ``casroa run PROBLEM``, ``casroa bench [FOLDER]``, ``casroa codegen PROBLEM --out DIR``,
+``casroa report DIR``, ``casroa list``, ``casroa --version``.
 
 Thin by design: argv -> problem spec -> library calls -> files.
 """
@@ -261,6 +261,8 @@ def _run_estimates(args, spec, problem, names, out, bar, progress, backend) -> i
         save(f"interrupted: {done} of {total} estimates done")
         print(f"interrupted; the {done} finished estimate(s) are saved in {out}", file=sys.stderr)
         return _exit_code(exc)
+    if getattr(args, "quiet", False):  # casroa bench prints its own line per problem
+        return 0
     print(markdown_table(summary))
     print(f"run time {summary['machine']['run_wall_time_s']:.1f} s")
     for name, block in (summary.get("controllers") or {problem.main.name: summary}).items():
@@ -268,6 +270,54 @@ def _run_estimates(args, spec, problem, names, out, bar, progress, backend) -> i
             print(f"casroa: warning ({name}): {w}", file=sys.stderr)
     written = ", ".join(str(out / f) for f in ("summary.json", "table.md", "roa.png"))
     print(f"wrote {written}" + (f", {out / 'loss.png'}, {out / 'network.npz'}" if problem.learning else ""))
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    """Run every problem of a folder (default: the shipped benchmarks) and write the benchmark table."""
+    import json
+
+    from casroa.report import to_json, write_text_atomic
+    from casroa.report.bench import bench_rows, bench_table
+
+    folder = Path(args.folder) if args.folder else next(
+        (d / "benchmarks" for d in problem_dirs() if (d / "benchmarks").is_dir()), Path("problems/benchmarks"))
+    files = sorted(folder.glob("*.toml")) if folder.is_dir() else []
+    if not files:
+        raise ProblemFileError(folder, "", "a folder of problem files (*.toml)",
+                               detail="no such folder" if not folder.is_dir() else "it holds no .toml file")
+    specs = [load_problem(f) for f in files]  # every file is checked before any is run
+    out = Path(args.out) if args.out else Path("results") / "benchmarks"
+    for spec in specs:
+        _check_writable(spec.path, out / spec.name)
+    t0 = time.perf_counter()
+    entries = []
+    for k, spec in enumerate(specs, 1):
+        ns = argparse.Namespace(problem=str(spec.path), out=str(out / spec.name), estimators=None, seed=None,
+                                jobs=args.jobs, backend=None, scheduler=None, engine=None, resume=False,
+                                retrain=False, cache_dir=args.cache_dir, verbose=args.verbose, quiet=True)
+        t1 = time.perf_counter()
+        try:
+            code = _cmd_run(ns)
+        except KeyboardInterrupt as exc:  # between two problems' estimates: the finished problems are kept
+            code = _exit_code(exc)
+        if code != 0:
+            print(f"casroa bench: {spec.name} ended with status {code}; the table is not written", file=sys.stderr)
+            return code
+        summary = json.loads((out / spec.name / "summary.json").read_text())
+        entries.append((spec.benchmark, summary))
+        print(f"[{k}/{len(specs)}] {spec.name}: {time.perf_counter() - t1:.1f} s", file=sys.stderr)
+    rows = bench_rows(entries)
+    total = time.perf_counter() - t0
+    import platform
+
+    machine = f"Python {platform.python_version()}, {os.cpu_count()} cores, --jobs {args.jobs}"
+    text = bench_table(rows, total_s=total, machine=machine)
+    write_text_atomic(out / "table.json", to_json({"rows": rows, "total_wall_time_s": total, "machine": machine,
+                                                    "folder": folder.name}))
+    write_text_atomic(out / "table.md", text)
+    print(text)
+    print(f"wrote {out / 'table.md'}, {out / 'table.json'} and one folder per problem (suite {total:.0f} s)")
     return 0
 
 
@@ -336,6 +386,13 @@ def build_parser() -> argparse.ArgumentParser:
                      help="where trained networks are cached (default ~/.cache/casroa/networks)")
     gen.add_argument("-v", "--verbose", action="store_true", help="log what is being done")
     gen.set_defaults(func=_cmd_codegen)
+    ben = sub.add_parser("bench", help="run every benchmark problem and write the table beside the peers' numbers")
+    ben.add_argument("folder", nargs="?", help="a folder of problem files (default: the shipped problems/benchmarks)")
+    ben.add_argument("--out", help="output folder (default results/benchmarks)")
+    ben.add_argument("--jobs", type=int, default=2, help="worker threads for the simulations (default 2)")
+    ben.add_argument("--cache-dir", default=None, help="where trained networks are cached")
+    ben.add_argument("-v", "--verbose", action="store_true", help="log what is being done")
+    ben.set_defaults(func=_cmd_bench)
     rep = sub.add_parser("report", help="rewrite a results folder's table.md from its summary.json")
     rep.add_argument("results", help="a folder written by casroa run")
     rep.set_defaults(func=_cmd_report)

@@ -57,7 +57,8 @@ def _sos_inset(ax, sos, system, sl) -> None:
     ins.plot(*sos.centre[list(sl.indices)], "+", color="tab:purple", ms=8)
     ins.set_aspect("equal", adjustable="datalim")
     ins.tick_params(labelsize=6)
-    ins.set_title(f"SOS: V <= {sos.rho:.4g}, {sos.area:,.4g} {_area_unit(system, sl)}\n"
+    approx = "" if sos.approximation.startswith("none") else " (Taylor model)"
+    ins.set_title(f"SOS{approx}: V <= {sos.rho:.4g}, {sos.area:,.4g} {_area_unit(system, sl)}\n"
                   f"(about its model's x*, +)", fontsize=7)
     ins.grid(alpha=0.3)
 
@@ -105,6 +106,16 @@ def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTra
     if sos is not None and sos.verified and sos.slice_indices is not None:
         _sos_inset(ax, sos, system, sl)
         ax.plot([], [], "-", color="tab:purple", label="SOS certified set (inset)")
+    interval = by_name.get("interval")
+    if interval is not None and interval.level > 0:
+        e = interval.boundary()
+        ax.plot(e[:, 0], e[:, 1], "-.", color="tab:orange", lw=1.4, zorder=5.5,
+                label=f"interval certificate: V <= {interval.level:.5g} (proven, {interval.area:,.4g} {au})")
+    vol = by_name.get("volume")
+    if vol is not None and vol.points.shape[1] == 2:
+        (x0, x1), (y0, y1) = (vol.settings.domain[i] for i in sl.indices)
+        ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ls="--", color="0.4", lw=0.8,
+                               label=f"volume: domain ({100 * vol.fraction:.2f} % of its samples converge)"))
     if variant.target is not None:
         t = variant.target.slice_boundary(sl.indices)
         ax.plot(t[:, 0], t[:, 1], "--", color="k", lw=1.0, zorder=6,

@@ -244,7 +244,9 @@ def _sos_cell(e: Mapping) -> str:
         return f"not certified: {e['status']}"
     up = e["rho_upper"]
     ratio = e.get("rho_over_rho_upper")
-    return (f"rho = {e['rho']:.5g} ({'verified' if e['verified'] else 'unverified'}); "
+    approx = "" if str(e.get("approximation", "none")).startswith("none") else \
+        " for a Taylor truncation of the model: an approximation, not a proof for the model"
+    return (f"rho = {e['rho']:.5g} ({'verified' if e['verified'] else 'unverified'}{approx}); "
             f"rho* <= {up:.5g}" + (f", rho/rho* >= {ratio:.4f}" if ratio else ""))
 
 

@@ -24,10 +24,17 @@ class FigureTrajectory:
 
 
 def figure_points(results: Sequence):
-    """The estimate whose simulated points a figure shows (sampling, else rays, else grid), at
+    """The estimate whose simulated points a figure shows (sampling, else rays, else grid, else the
+    volume estimator's samples of a 2-state system), at
     most about 2000 of them: ``(name, points, outcomes)``, or None."""
     by_name = {r.name: r for r in results}
     src = by_name.get("sampling") or by_name.get("rays") or by_name.get("grid")
+    vol = by_name.get("volume")
+    if src is None and vol is not None and vol.points.shape[1] == 2 and vol.slice_indices is not None:
+        P, O = vol.points[:, list(vol.slice_indices)], vol.outcomes  # 2 states: the samples lie in the slice
+        if P.shape[0] > 2000:
+            P, O = P[:: P.shape[0] // 2000 + 1], O[:: O.shape[0] // 2000 + 1]
+        return "volume", P, O
     if src is None:
         return None
     P, O = src.points, src.outcomes

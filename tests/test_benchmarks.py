@@ -1,0 +1,196 @@
+"""The field's benchmarks: the volume estimator, certified fractions, the interval certificate,
+the automatic multiplier degree, and `casroa bench` with the peers' numbers."""
+
+import dataclasses
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.stats import binomtest
+
+from casroa.cli import main
+from casroa.control import close_loop, find_equilibrium
+from casroa.control.controllers import NoInput
+from casroa.errors import ProblemFileError
+from casroa.estimators import estimate_interval, estimate_sos
+from casroa.problems import build_problem, load_problem
+from casroa.report.bench import compare
+from casroa.roa.certificate import QuadraticCertificate
+from casroa.roa.rays import estimate_rays
+from casroa.roa.volume import VolumeSettings, binomial_interval, estimate_volume, volume_samples
+from casroa.simulate.settings import Outcome
+from casroa.sos.certify import SosSettings, certify_roa
+from casroa.systems import cubic_strip
+
+ROOT = Path(__file__).resolve().parent.parent
+BENCH = ROOT / "problems" / "benchmarks"
+
+
+def small(name: str, tmp_path, n_samples: int = 4000, **replace) -> Path:
+    """A shipped benchmark with fewer samples (and other keys replaced), in tmp_path."""
+    text = (BENCH / f"{name}.toml").read_text()
+    text = re.sub(r"n_samples = \d+", f"n_samples = {n_samples}", text)
+    for old, new in replace.items():
+        assert old in text, old
+        text = text.replace(old, new)
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("k, n", [(0, 50), (50, 50), (17, 90), (39772, 90000)])
+def test_the_interval_is_clopper_pearsons(k, n):
+    lo, hi = binomial_interval(k, n)
+    ref = binomtest(k, n).proportion_ci(confidence_level=0.95, method="exact")
+    assert (lo, hi) == pytest.approx((ref.low, ref.high), abs=1e-12)
+
+
+@pytest.mark.parametrize("sequence", ["random", "sobol", "halton"])
+def test_samples_fill_the_domain_and_depend_only_on_the_seed(sequence):
+    s = VolumeSettings(domain=((-2, 3), (-1, 1), (0, 10)), n_samples=5000, sequence=sequence, seed=3)
+    X = volume_samples(s)
+    assert X.shape == (5000, 3) and np.array_equal(X, volume_samples(s))
+    assert (X.min(axis=0) >= [-2, -1, 0]).all() and (X.max(axis=0) <= [3, 1, 10]).all()
+    assert np.allclose(X.mean(axis=0), [0.5, 0, 5], atol=0.1)
+    assert not np.array_equal(X, volume_samples(dataclasses.replace(s, seed=4)))
+
+
+def strip_loop():
+    cl = close_loop(cubic_strip(), NoInput())
+    return cl, find_equilibrium(cl, np.zeros(2))
+
+
+def test_volume_of_a_known_roa_and_the_certificates_measured_against_it():
+    """x' = -x + x^3, y' = -y: the ROA is exactly |x| < 1, half of the domain [-2, 2] x [-1, 1]."""
+    from casroa.engines import make_simulator
+    from casroa.simulate import SimulationSettings, local_target
+
+    cl, eq = strip_loop()
+    target = local_target(cl, eq)
+    sim = make_simulator(cl, target, SimulationSettings(dt=0.01, horizon=30.0, divergence_bound=10.0))
+    sound = QuadraticCertificate(name="disk", shift=np.zeros(2), P=np.eye(2), level=0.81, proven=True, method="",
+                                 state_names=("x", "y"))
+    unsound = dataclasses.replace(sound, name="too_big", level=4.0)
+    res = estimate_volume(sim, None, VolumeSettings(domain=((-2, 2), (-1, 1)), n_samples=20000),
+                          certificates=(sound, unsound))
+    s = res.summary()
+    lo, hi = s["fraction_interval"]
+    assert lo <= 0.5 <= hi and hi - lo < 0.02
+    assert s["volume"] == pytest.approx(8 * s["fraction"]) and s["area"] == s["volume"]
+    inside = np.abs(res.points[:, 0]) < 1
+    assert np.array_equal(res.outcomes == Outcome.CONVERGED, inside)  # the samples on |x| = 1 have measure 0
+    disk = s["certificates"]["disk"]
+    in_disk = np.sum(res.points ** 2, axis=1) <= 0.81
+    assert disk["samples_inside"] == in_disk.sum() and disk["samples_inside_not_converged"] == 0
+    assert disk["certified_fraction"] == pytest.approx(in_disk.sum() / inside.sum())
+    bad = s["certificates"]["too_big"]
+    assert bad["samples_inside_not_converged"] > 0 and np.abs(bad["first_contradictions"][0][0]) >= 1
+    # Whoever reads summary.json can re-evaluate V from its monomials and coefficients.
+    V = bad["V"]
+    x = res.points[:50] - np.array(V["shift"])
+    vals = sum(c * np.prod(x ** np.array(e), axis=1) for e, c in zip(V["monomials"], V["coefficients"]))
+    assert np.allclose(vals, unsound.values(res.points[:50]))
+
+
+def test_volume_agrees_with_the_slice_estimators_on_a_two_state_system(tmp_path):
+    """For a 2-state system the volume is the area of the only slice: against the rays' bounds."""
+    p = build_problem(load_problem(small("van_der_pol_mu1", tmp_path, n_samples=30000)))
+    v = p.main
+    sim = v.simulator(p.spec.simulation)
+    vol = estimate_volume(sim, v.slice, p.spec.volume).summary()
+    rays = estimate_rays(sim, v.slice, dataclasses.replace(p.spec.rays, n_rays=64)).summary()
+    lo, hi = vol["volume_interval"]
+    assert lo <= rays["area_upper"] and rays["area_lower"] <= hi
+    assert abs(vol["area"] - rays["area"]) < 0.02 * rays["area"]
+
+
+def test_the_acceptance_levels_van_der_pol_by_sos_and_power_system_by_intervals(tmp_path):
+    vdp = build_problem(load_problem(BENCH / "van_der_pol_mu1.toml"))
+    sos = estimate_sos(vdp, vdp.main)
+    assert sos.verified and sos.rho >= 2.3022 and sos.rho <= sos.rho_upper  # Drake: 2.3045
+    degrees = [lv.lambda_degree for lv in sos.levels]
+    assert degrees[0] == 1 and len(degrees) >= 2  # degree 1 stops at 2.2583: the search went on
+    assert sos.rho >= (1 - sos.settings.rho_gap) * sos.rho_upper
+    # P of the Lyapunov equation A^T P + P A = -I at x*, as Drake and LyZNet use.
+    J = vdp.main.equilibrium.jacobian
+    assert np.allclose(J.T @ sos.S + sos.S @ J, -np.eye(2), atol=1e-12)
+    power = build_problem(load_problem(BENCH / "power_system.toml"))
+    cert = estimate_interval(power, power.main)
+    assert np.array_equal(cert.P, [[2, 1], [1, 3]]) and cert.status == "proven"
+    assert cert.level >= 1.040  # LyZNet's level, here proven for the sine itself
+    sos_p = estimate_sos(power, power.main)
+    assert cert.level <= sos_p.rho_upper and "Taylor" in sos_p.approximation
+    assert sos_p.certificate(power.plant.state_names).proven is False  # a truncation is not a proof
+
+
+def test_the_automatic_degree_stops_at_its_budget_and_an_explicit_list_is_kept():
+    from casroa.systems import van_der_pol_reversed
+    from casroa.simulate.target import lyapunov_matrix
+
+    cl = close_loop(van_der_pol_reversed(), NoInput())
+    eq = find_equilibrium(cl, np.zeros(2))
+    P = lyapunov_matrix(eq.jacobian)
+    one = certify_roa(cl, eq.x_star, P, SosSettings(time_budget_s=1e-6, n_starts=5))
+    assert [lv.lambda_degree for lv in one.levels] == [1]  # the next degree would pass the budget
+    listed = certify_roa(cl, eq.x_star, P, SosSettings(lambda_degrees=(3, 1), n_starts=5))
+    assert [lv.lambda_degree for lv in listed.levels] == [3, 1]
+
+
+def test_bench_runs_a_folder_and_puts_the_peers_beside_our_numbers(tmp_path, capsys):
+    folder = tmp_path / "suite"
+    folder.mkdir()
+    small("van_der_pol_mu1", folder, n_samples=3000)
+    small("pendulum_linear", folder, n_samples=3000)
+    out = tmp_path / "out"
+    assert main(["bench", str(folder), "--out", str(out), "--jobs", "1"]) == 0
+    table = (out / "table.md").read_text()
+    data = json.loads((out / "table.json").read_text())
+    assert [r["problem"] for r in data["rows"]] == ["pendulum_linear", "van_der_pol_mu1"]
+    vdp = data["rows"][1]
+    assert vdp["quadratic_level"] >= 2.3022 and vdp["certificates"]["interval"]["samples_inside_not_converged"] == 0
+    drake = next(p for p in vdp["peers"] if p["tool"].startswith("Drake"))
+    assert drake["value"] == 2.3045 and drake["ours"] == vdp["quadratic_level"] and drake["ahead"] == "level"
+    neural = next(p for p in vdp["peers"] if p["V"] == "neural")
+    assert neural["ahead"] == "peer"  # a quadratic V covers less of this ROA than LyZNet's network
+    assert "| reversed Van der Pol, mu = 1 | certified fraction (neural V) | LyZNet | 94.78 % |" in table
+    assert (out / "van_der_pol_mu1" / "summary.json").is_file() and (out / "pendulum_linear" / "roa.png").is_file()
+    (folder / "broken.toml").write_text("[problem]\nname = 3\n")
+    assert main(["bench", str(folder), "--out", str(tmp_path / "out2")]) == 2
+    assert "broken.toml" in capsys.readouterr().err and not (tmp_path / "out2").exists()
+    assert main(["bench", str(tmp_path / "nowhere")]) == 2
+
+
+def test_who_is_ahead():
+    assert compare(2.3033, 2.3045) == "level" and compare(2.2, 2.3045) == "peer"
+    assert compare(0.9, 0.8234) == "**casroa**" and compare(None, 1.0) == "no number of ours"
+    assert compare(3.0, 973, larger_is_better=False) == "**casroa**"
+
+
+@pytest.mark.parametrize("path", sorted(BENCH.glob("*.toml")), ids=lambda p: p.stem)
+def test_every_benchmark_problem_loads_with_a_domain_and_builds(path):
+    spec = load_problem(path)
+    assert "volume" in spec.estimators and spec.volume.n_samples == 90000 and spec.benchmark is not None
+    p = build_problem(spec)
+    assert len(spec.volume.domain) == p.plant.nx and p.equilibrium.stable
+    lo, hi = np.array(spec.volume.domain).T
+    assert (lo < p.equilibrium.x_star).all() and (p.equilibrium.x_star < hi).all()
+
+
+@pytest.mark.parametrize("old, new, key", [
+    ("[certificate]\nP = [[2, 1], [1, 3]]", "[certificate]\nP = [[2, 1], [0, 3]]", "certificate.P"),
+    ("[certificate]\nP = [[2, 1], [1, 3]]", "[certificate]\nP = [[2, 1, 0], [1, 3, 0], [0, 0, 1]]", "certificate.P"),
+    ("domain = [[-2, 3], [-3, 1.5]]", "domain = [[-2, 3]]", "estimators.volume.domain"),
+    ("domain = [[-2, 3], [-3, 1.5]]", "domain = [[3, -2], [-3, 1.5]]", "estimators.volume"),
+    ("domain = [[-2, 3], [-3, 1.5]]", "", "estimators.volume.domain"),
+    ('sequence = "random"', 'sequence = "lattice"', "estimators.volume"),
+    ('quantity = "quadratic_level"', 'quantity = "level"', "benchmark.peers[0]"),
+])
+def test_bad_benchmark_keys_name_the_key(tmp_path, capsys, old, new, key):
+    text = (BENCH / "power_system.toml").read_text().replace("n_samples = 90000", 'n_samples = 90000\nsequence = "random"')
+    assert old in text
+    path = tmp_path / "power.toml"
+    path.write_text(text.replace(old, new, 1))
+    assert main(["run", str(path), "--out", str(tmp_path / "o")]) == 2
+    assert f"key '{key}" in capsys.readouterr().err
