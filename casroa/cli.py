@@ -108,12 +108,13 @@ def resolve_problem(arg: str) -> Path:
 def _cmd_list(args) -> int:
     found = False
     for d in problem_dirs():
-        for f in sorted(d.glob("*.toml")):
+        for f in sorted(d.glob("*.toml")) + sorted(d.glob("benchmarks/*.toml")):
             try:
                 desc = load_problem(f).description
             except CasroaError as exc:
                 desc = f"(invalid: {exc})"
-            print(f"{f.stem:32s} {desc}")
+            name = f.relative_to(d).with_suffix("").as_posix()  # benchmarks/<name> runs as it is listed
+            print(f"{name:38s} {desc}")
             found = True
     if not found:
         print("no problems found (looked in ./problems)", file=sys.stderr)

@@ -156,8 +156,11 @@ def test_list_and_version(capsys, monkeypatch):
     monkeypatch.chdir(Path(__file__).resolve().parent.parent)
     assert cli.main(["list"]) == 0
     out = capsys.readouterr().out
-    for name in ("planar_quadrotor_nominal", "planar_quadrotor_payload", "van_der_pol_reversed"):
+    for name in ("planar_quadrotor_nominal", "planar_quadrotor_payload", "van_der_pol_reversed",
+                 "benchmarks/power_system"):
         assert name in out
+    assert cli.main(["run", "benchmarks/power_system", "--estimators", "nope"]) == 2  # listed names resolve
+    assert "power_system.toml" in capsys.readouterr().err
     with pytest.raises(SystemExit) as info:
         cli.main(["--version"])
     assert info.value.code == 0

@@ -89,3 +89,18 @@ def test_readme_sos_solver_table_is_the_results_file():
     assert len(rows) == 6
     for row in rows:
         assert row in table, row
+
+
+def test_readme_benchmark_tables_are_the_results_files():
+    text = README.read_text()
+    for name in ("results/benchmarks/table.md", "results/volume_speed.md"):
+        section = text.split(f"<!-- {name} -->", 1)[1].split(f"<!-- end of {name} -->", 1)[0]
+        rows = _rows(section)
+        assert len(rows) >= 7, name
+        results = (ROOT / name).read_text()
+        for row in rows:
+            assert row in results, (name, row)
+    # The acceptance numbers the prose quotes are the table's.
+    table = (ROOT / "results" / "benchmarks" / "table.md").read_text()
+    assert "| reversed Van der Pol, mu = 1 | quadratic V level | Drake 1.51 | 2.3045 | 2.3033 | level |" in table
+    assert "| two-machine power system | quadratic V level | LyZNet | 1.04 | 1.0405 | level |" in table

@@ -81,6 +81,8 @@ class IntervalCertificate:
             "how": None if p is None else p.method,
             "local_level": None if p is None else p.local_level,
             "annuli": 0 if p is None else len(p.annuli), "boxes": 0 if p is None else p.boxes,
+            # The search stops at max_level: the proven level is then a lower bound of what holds.
+            "reached_max_level": p is not None and p.level >= self.settings.max_level,
             "counts": self.counts, "n_simulated": 0, "wall_time_s": self.wall_time,
             "settings": asdict(self.settings),
         }

@@ -104,8 +104,16 @@ def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTra
         ax.plot([], [], "s", color="0.35", alpha=0.45, label=f"grid: boundary cells ({grid.area:,.4g} {au})")
     sos = by_name.get("sos")
     if sos is not None and sos.verified and sos.slice_indices is not None:
-        _sos_inset(ax, sos, system, sl)
-        ax.plot([], [], "-", color="tab:purple", label="SOS certified set (inset)")
+        shown = figure_points(results)
+        e = sos.boundary()
+        span = np.ptp(shown[1], axis=0).max() if shown is not None else 0.0
+        approx = "" if sos.approximation.startswith("none") else ", for a Taylor model"
+        if span and np.ptp(e, axis=0).max() > 0.05 * span:  # visible as it is: no inset needed
+            ax.plot(e[:, 0], e[:, 1], "-", color="tab:purple", lw=1.2, zorder=5.4,
+                    label=f"SOS certified set: V <= {sos.rho:.5g}{approx}")
+        else:
+            _sos_inset(ax, sos, system, sl)
+            ax.plot([], [], "-", color="tab:purple", label=f"SOS certified set (inset{approx})")
     interval = by_name.get("interval")
     if interval is not None and interval.level > 0:
         e = interval.boundary()
@@ -148,10 +156,21 @@ def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTra
             V = arrow_len * t.velocity / np.maximum(np.linalg.norm(t.velocity, axis=1, keepdims=True), 1e-300)
             ax.quiver(t.arrows_at[:, 0], t.arrows_at[:, 1], V[:, 0], V[:, 1], color=TRAJECTORY_COLOUR, angles="xy",
                       scale_units="xy", scale=1, width=0.003, zorder=5)
+    if shown is not None:
+        # The view is what was simulated: a certificate larger than that (a global one) is clipped.
+        pts = [shown[1], sl.centre2[None, :]]
+        if rays is not None:
+            pts.append(sl.centre2 + rays.settings.max_radius * np.array([[-1, -1], [1, 1]]))
+        if vol is not None and vol.points.shape[1] == 2:
+            pts.append(np.array([vol.settings.domain[i] for i in sl.indices]).T)
+        lo, hi = np.vstack(pts).min(axis=0), np.vstack(pts).max(axis=0)
+        pad = 0.05 * np.maximum(hi - lo, 1e-12)
+        ax.set_xlim(lo[0] - pad[0], hi[0] + pad[0])
+        ax.set_ylim(lo[1] - pad[1], hi[1] + pad[1])
     ax.plot(*sl.centre2, "k*", ms=12, label="x*", zorder=6)
     ax.set_xlabel(axis_label(system, sl.state_names[0]))
     ax.set_ylabel(axis_label(system, sl.state_names[1]))
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box" if shown is not None else "datalim")  # "box": keep the limits set
     if legend:
         # Below the axes: inside, it hid parts of the region.
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2, fontsize=7, framealpha=0.85)

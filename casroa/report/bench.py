@@ -34,7 +34,8 @@ def _best_level(summary: Mapping) -> tuple[float | None, str]:
     e = summary["estimates"]
     found = []
     if e.get("interval", {}).get("status") == "proven":
-        found.append((e["interval"]["level"], "interval"))
+        capped = e["interval"].get("reached_max_level")
+        found.append((e["interval"]["level"], "interval, its max_level: more holds" if capped else "interval"))
     sos = e.get("sos")
     if sos and sos.get("verified") and str(sos.get("approximation", "")).startswith("none"):
         found.append((sos["rho"], "sos"))
