@@ -28,8 +28,19 @@ def _const_int(p: Polynomial, what: str) -> int:
     return int(v)
 
 
-def to_polynomials(expr: ca.SX, variables: ca.SX) -> list[Polynomial]:
-    """One :class:`Polynomial` per entry of ``expr`` (column), in the symbols of ``variables``."""
+def to_polynomials(expr: ca.SX, variables: ca.SX, *, exact: bool = False) -> list[Polynomial]:
+    """One :class:`Polynomial` per entry of ``expr`` (column), in the symbols of ``variables``.
+
+    ``exact``: coefficients are :class:`fractions.Fraction`: the graph's constants exactly as the
+    floats they are, and every operation on them exact (the polynomial the graph *is*, not a
+    rounded one)."""
+    from fractions import Fraction
+
+    def constant(v) -> Polynomial:
+        if not exact:
+            return Polynomial.constant(n, v)
+        return Polynomial(n, {(0,) * n: Fraction(float(v))} if v != 0 else {})
+
     expr = ca.SX(expr)
     n = variables.numel()
     f = ca.Function("poly_extract", [variables], [ca.densify(expr)])
@@ -45,7 +56,7 @@ def to_polynomials(expr: ca.SX, variables: ca.SX) -> list[Polynomial]:
         elif op == ca.OP_OUTPUT:
             out[o[1]] = work[i[0]]
         elif op == ca.OP_CONST:
-            work[o[0]] = Polynomial.constant(n, f.instruction_constant(k))
+            work[o[0]] = constant(f.instruction_constant(k))
         elif op == ca.OP_ADD:
             work[o[0]] = work[i[0]] + work[i[1]]
         elif op == ca.OP_SUB:
@@ -55,7 +66,7 @@ def to_polynomials(expr: ca.SX, variables: ca.SX) -> list[Polynomial]:
         elif op == ca.OP_NEG:
             work[o[0]] = -work[i[0]]
         elif op == ca.OP_TWICE:
-            work[o[0]] = work[i[0]].scale(2.0)
+            work[o[0]] = work[i[0]].scale(2)
         elif op == ca.OP_SQ:
             work[o[0]] = work[i[0]] * work[i[0]]
         elif op == ca.OP_ASSIGN:
@@ -64,7 +75,8 @@ def to_polynomials(expr: ca.SX, variables: ca.SX) -> list[Polynomial]:
             den = work[i[1]]
             if not den.is_constant() or den.constant_value() == 0:
                 raise NonPolynomialError("division by a non-constant expression is not polynomial")
-            work[o[0]] = work[i[0]].scale(1.0 / den.constant_value())
+            c = den.terms[(0,) * n]
+            work[o[0]] = work[i[0]].scale(Fraction(1) / c if exact else 1.0 / c)
         elif op in (ca.OP_POW, ca.OP_CONSTPOW):
             work[o[0]] = work[i[0]] ** _const_int(work[i[1]], "power")
         else:

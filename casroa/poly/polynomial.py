@@ -1,4 +1,7 @@
-"""Sparse multivariate polynomials with float coefficients (exact monomial bookkeeping)."""
+"""Sparse multivariate polynomials with float coefficients (exact monomial bookkeeping).
+
+The arithmetic is generic: built from :class:`fractions.Fraction` coefficients, sums,
+products, powers and derivatives stay exact (the exact SOS check relies on it)."""
 
 from __future__ import annotations
 
@@ -27,7 +30,7 @@ class Polynomial:
     def variable(cls, nvars: int, i: int) -> "Polynomial":
         e = [0] * nvars
         e[i] = 1
-        return cls(nvars, {tuple(e): 1.0})
+        return cls(nvars, {tuple(e): 1})  # an int: exact coefficients stay exact
 
     @classmethod
     def quadratic_form(cls, P: np.ndarray) -> "Polynomial":
@@ -55,7 +58,7 @@ class Polynomial:
     def __add__(self, other: "Polynomial") -> "Polynomial":
         out = dict(self.terms)
         for e, c in other.terms.items():
-            v = out.get(e, 0.0) + c
+            v = out.get(e, 0) + c
             if v == 0:
                 out.pop(e, None)
             else:
@@ -78,11 +81,11 @@ class Polynomial:
         for e1, c1 in self.terms.items():
             for e2, c2 in other.terms.items():
                 e = tuple(a + b for a, b in zip(e1, e2))
-                out[e] = out.get(e, 0.0) + c1 * c2
+                out[e] = out.get(e, 0) + c1 * c2
         return Polynomial(self.nvars, {e: c for e, c in out.items() if c != 0})
 
     def __pow__(self, k: int) -> "Polynomial":
-        out = Polynomial.constant(self.nvars, 1.0)
+        out = Polynomial(self.nvars, {(0,) * self.nvars: 1})  # an int 1: exact coefficients stay exact
         base = self
         while k:
             if k & 1:

@@ -246,7 +246,14 @@ def _sos_cell(e: Mapping) -> str:
     ratio = e.get("rho_over_rho_upper")
     approx = "" if str(e.get("approximation", "none")).startswith("none") else \
         " for a Taylor truncation of the model: an approximation, not a proof for the model"
-    return (f"rho = {e['rho']:.5g} ({'verified' if e['verified'] else 'unverified'}{approx}); "
+    if e.get("proven"):
+        how = "proven in exact arithmetic"
+    elif e["verified"]:
+        exact = next((lv.get("exact") for lv in e["levels"] if lv["verified"] and lv.get("exact")), None) or {}
+        how = "verified" + (f"; exact except: {exact['not_covered']}" if exact.get("not_covered") else "")
+    else:
+        how = "unverified"
+    return (f"rho = {e['rho']:.5g} ({how}{approx}); "
             f"rho* <= {up:.5g}" + (f", rho/rho* >= {ratio:.4f}" if ratio else ""))
 
 
@@ -289,12 +296,17 @@ def sos_levels_note(e: Mapping) -> str:
     if not e["levels"]:
         return f"- sos: {e['status']}: {e['message']}"
     rows = [f"- sos ({e['approximation']}; symmetry generators {e['symmetry_generators']}):", "",
-            "  | lambda degree | rho (kept) | SDP optimum | verified | sampled Vdot>=0 | Gram blocks | "
-            "build (s) | solve (s) |", "  |---|---|---|---|---|---|---|---|"]
+            "  | lambda degree | rho (kept) | SDP optimum | verified | sampled Vdot>=0 | exact check | Gram blocks | "
+            "build (s) | solve (s) | exact (s) |", "  |---|---|---|---|---|---|---|---|---|---|"]
     for lv in e["levels"]:
+        ex = lv.get("exact")
+        exact = ("not run (the float rule failed)" if not ex else
+                 ("proven" if ex["proven"] and not ex["not_covered"] else
+                  f"exact except: {ex['not_covered']}" if ex["proven"] else f"failed: {ex['reason']}"))
         rows.append(f"  | {lv['lambda_degree']} | {lv['rho']:.6g} | {lv['rho_opt']:.6g} | {lv['verified']} | "
-                    f"{lv['sampled_violations']} of {lv['sampled_points']} | {lv['blocks']} | "
-                    f"{lv['build_time_s']:.2f} | {lv['solve_time_s']:.1f} |")
+                    f"{lv['sampled_violations']} of {lv['sampled_points']} | {exact} | {lv['blocks']} | "
+                    f"{lv['build_time_s']:.2f} | {lv['solve_time_s']:.1f} | "
+                    + ("-" if not ex else f"{ex['time_s']:.2f}") + " |")
     return "\n".join(rows)
 
 

@@ -16,6 +16,7 @@ from casroa.poly.extract import check_polynomials, taylor_polynomials, to_polyno
 from casroa.poly.polynomial import Polynomial
 from casroa.roa.certificate import QuadraticCertificate
 from casroa.sos.check import check_certificate
+from casroa.sos.exact import exact_check
 from casroa.sos.program import build_program
 from casroa.sos.solve import solve_program
 
@@ -89,6 +90,12 @@ class SosLevel:
     solve_time_s: float
     solver: str
     status: str
+    exact: dict | None = None  # casroa.sos.exact.ExactCheck, run when the float rule passes
+
+    @property
+    def proven(self) -> bool:
+        """Exact in every part: identity, Gram PSD, local precondition, nothing left uncovered."""
+        return bool(self.verified and self.exact and self.exact["proven"] and not self.exact["not_covered"])
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -133,11 +140,25 @@ class SosResult:
         (a Taylor truncation certifies the truncation, not the model)."""
         if not (self.verified and self.rho > 0):
             return None
-        exact = self.approximation.startswith("none")
-        method = (f"SOS, lambda degree {max(self.levels, key=lambda lv: lv.rho if lv.verified else -1).lambda_degree}, "
-                  "checked by the floating-point rule and sampling" + ("" if exact else f"; {self.approximation}"))
-        return QuadraticCertificate(name=self.name, shift=self.centre, P=self.S, level=self.rho, proven=exact,
-                                    method=method, state_names=tuple(state_names))
+        polynomial = self.approximation.startswith("none")
+        best = self.best_level
+        ex = best.exact or {}
+        method = (f"SOS, lambda degree {best.lambda_degree}, " + ("proven in exact rational arithmetic"
+                  if ex.get("proven") else "checked by the floating-point rule and sampling")
+                  + (f" (not covered: {ex['not_covered']})" if ex.get("not_covered") else "")
+                  + ("" if polynomial else f"; {self.approximation}"))
+        return QuadraticCertificate(name=self.name, shift=self.centre, P=self.S, level=self.rho,
+                                    proven=polynomial and best.proven, method=method, state_names=tuple(state_names))
+
+    @property
+    def best_level(self) -> SosLevel:
+        """The level the result keeps: the largest verified one (else the largest)."""
+        verified = [lv for lv in self.levels if lv.verified]
+        return max(verified or self.levels, key=lambda lv: lv.rho)
+
+    @property
+    def proven(self) -> bool:
+        return self.verified and self.approximation.startswith("none") and self.best_level.proven
 
     def summary(self) -> dict:
         return {
@@ -146,6 +167,7 @@ class SosResult:
             "message": self.message,
             "rho": self.rho,
             "verified": self.verified,
+            "proven": bool(self.levels) and self.proven,
             "rho_upper": self.rho_upper,
             "rho_over_rho_upper": self.rho / self.rho_upper if self.rho_upper and np.isfinite(self.rho_upper) else None,
             "upper_point": None if self.upper_point is None else self.upper_point.tolist(),
@@ -153,7 +175,7 @@ class SosResult:
             "polynomial_error": self.polynomial_error,
             "equilibrium_residual": self.equilibrium_residual,
             "symmetry_generators": self.symmetry,
-            "levels": [asdict(lv) for lv in self.levels],
+            "levels": [{**asdict(lv), "proven": lv.proven} for lv in self.levels],
             "counts": self.counts,
             "n_simulated": 0,
             "wall_time_s": self.wall_time,
@@ -161,24 +183,26 @@ class SosResult:
         }
 
 
-def shifted_polynomials(closed_loop: ClosedLoop, x_star: np.ndarray, taylor_degree: int | None, scale=None):
+def shifted_polynomials(closed_loop: ClosedLoop, x_star: np.ndarray, taylor_degree: int | None, scale=None, *,
+                        exact: bool = False):
     """The closed loop in ``w = D^-1 (x - x*)`` (``D = diag(scale)``, identity if None) as
-    polynomials, its extraction error, what was approximated, and ``|f(x*)|``."""
+    polynomials, its extraction error, what was approximated, and ``|f(x*)|``.  ``exact``:
+    :class:`Fraction` coefficients (see :func:`to_polynomials`)."""
     nx = closed_loop.nx
     D = np.ones(nx) if scale is None else np.asarray(scale, dtype=float)
     w = ca.SX.sym("w", nx)
     rhs = ca.substitute(closed_loop.rhs, closed_loop.x, ca.DM(x_star) + ca.DM(D) * w) / ca.DM(D)
     try:
-        polys = to_polynomials(rhs, w)
+        polys = to_polynomials(rhs, w, exact=exact)
         approx = "none: the closed loop is polynomial"
     except CasroaError:
         if taylor_degree is None:
             raise
         polys = taylor_polynomials(rhs, w, np.zeros(nx), taylor_degree)
         approx = f"Taylor truncation of degree {taylor_degree} at x* (an approximation of the model)"
-    err = check_polynomials(polys, rhs, w, scale=1.0) if approx.startswith("none") else float("nan")
+    err = check_polynomials(polys, rhs, w, scale=1.0) if approx.startswith("none") and not exact else float("nan")
     # f(x*) is zero up to the root-finder's rounding; the certificate is about the equilibrium itself.
-    residual = max((abs(p.constant_value()) for p in polys), default=0.0)
+    residual = max((abs(float(p.terms.get((0,) * nx, 0))) for p in polys), default=0.0)
     polys = [Polynomial(p.nvars, {e: c for e, c in p.terms.items() if sum(e) > 0}) for p in polys]
     return polys, err, approx, residual
 
@@ -199,13 +223,15 @@ def sample_check(closed_loop: ClosedLoop, x_star, S, rho: float, n: int, seed: i
     return int(np.sum(vdot >= 0))
 
 
-def level_upper_bound(closed_loop: ClosedLoop, x_star, S, *, guess_level: float, n_starts: int, seed: int):
+def level_upper_bound(closed_loop: ClosedLoop, x_star, S, *, guess_level: float, n_starts: int, seed: int,
+                      order: int = 2):
     """Smallest ``V`` found (multi-start IPOPT) with ``Vdot >= 0`` away from x*: an upper
     bound on the level any certificate for this ``V`` can reach.
 
     Points are written ``z = s L^-T w`` with ``|w| = 1`` (``S = L L^T``), so ``V = s^2``;
-    the constraint ``Vdot / s^2 >= 0`` keeps the solver away from ``z = 0``, where
-    ``Vdot / s^2`` tends to a negative value.
+    the constraint ``Vdot / s^order >= 0`` keeps the solver away from ``z = 0``, where
+    ``Vdot / s^order`` tends to a negative value (``order`` is the lowest degree of ``Vdot``:
+    2, or more for a degenerate linearisation).
     """
     nx = closed_loop.nx
     L = np.linalg.cholesky(S)
@@ -215,9 +241,10 @@ def level_upper_bound(closed_loop: ClosedLoop, x_star, S, *, guess_level: float,
     z = sc * ca.mtimes(M, w)
     f = ca.substitute(closed_loop.rhs, closed_loop.x, ca.DM(x_star) + z)
     vdot = 2 * ca.dot(ca.mtimes(ca.DM(S), z), f)
-    nlp = {"x": ca.vertcat(w, sc), "f": sc**2, "g": ca.vertcat(ca.dot(w, w) - 1, vdot / sc**2)}
+    nlp = {"x": ca.vertcat(w, sc), "f": sc**2, "g": ca.vertcat(ca.dot(w, w) - 1, vdot / sc**order)}
     solver = ca.nlpsol("roa_level_bound", "ipopt", nlp,
-                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 1000})
+                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 1000,
+                        "ipopt.bound_relax_factor": 0.0, "show_eval_warnings": False})  # IPOPT steps back from a NaN
     rng = np.random.default_rng(seed)
     best, best_z = np.inf, None
     lbx = [-np.inf] * nx + [1e-9]
@@ -238,6 +265,18 @@ def level_upper_bound(closed_loop: ClosedLoop, x_star, S, *, guess_level: float,
     return best, (None if best_z is None else best_z + x_star)
 
 
+def _lowest_degree(polys: list[Polynomial], S: np.ndarray) -> int:
+    """The lowest degree of ``Vdot = 2 w^T S f`` (2 unless the linearisation is degenerate)."""
+    n = len(polys)
+    V = Polynomial.quadratic_form(S)
+    Vdot = Polynomial(n, {})
+    for i in range(n):
+        Vdot = Vdot + V.derivative(i) * polys[i]
+    big = max((abs(c) for c in Vdot.terms.values()), default=0.0)
+    degrees = [sum(e) for e, c in Vdot.terms.items() if abs(c) > 1e-12 * big]
+    return max(2, min(degrees, default=2))
+
+
 def certify_roa(closed_loop: ClosedLoop, x_star, S, settings: SosSettings = SosSettings(), *,
                 slice_indices: tuple[int, int] | None = None) -> SosResult:
     """Build, solve and check the SOS program for each multiplier degree; keep the best verified level."""
@@ -251,13 +290,16 @@ def certify_roa(closed_loop: ClosedLoop, x_star, S, settings: SosSettings = SosS
     levels = []
     gens = []
     auto = not settings.lambda_degrees
+    exact_polys = None
     rho_upper, upper_point = None, None
+    order = _lowest_degree(polys, Sw)
     for deg in (range(1, settings.max_lambda_degree + 1) if auto else settings.lambda_degrees):
         if auto and levels:
             if rho_upper is None:  # the bound the search aims at, found once a first level guides it
                 rho_upper, upper_point = level_upper_bound(closed_loop, x_star, S,
                                                            guess_level=max(levels[-1].rho, 1e-9),
-                                                           n_starts=settings.n_starts, seed=settings.seed)
+                                                           n_starts=settings.n_starts, seed=settings.seed,
+                                                           order=order)
             kept = max((lv.rho for lv in levels if lv.verified), default=0.0)
             cost = levels[-1].build_time_s + levels[-1].solve_time_s
             if kept >= (1 - settings.rho_gap) * rho_upper:
@@ -273,8 +315,18 @@ def certify_roa(closed_loop: ClosedLoop, x_star, S, settings: SosSettings = SosS
         sol = solve_program(prog, solver=settings.solver, backoff=settings.backoff)
         chk = check_certificate(polys, Sw, prog, sol.rho, sol.lam, sol.grams)
         bad = sample_check(closed_loop, x_star, S, sol.rho, settings.n_check_points, settings.seed)
+        exact = None
+        if chk.verified and bad == 0:  # the float rule is the fast filter; the proof comes after it
+            if exact_polys is None:
+                exact_polys = (shifted_polynomials(closed_loop, x_star, None, scale, exact=True)[0]
+                               if approx.startswith("none") else polys)
+            exact = exact_check(exact_polys, S, prog, sol.rho, sol.lam, sol.grams, scale=scale,
+                                equilibrium_residual=eq_res)
+            log.info("lambda degree %d: exact check %s in %.2f s: %s", deg, exact.proven, exact.time_s, exact.reason)
         levels.append(SosLevel(
-            lambda_degree=deg, d=prog.d, rho_opt=sol.rho_opt, rho=sol.rho, verified=chk.verified and bad == 0,
+            lambda_degree=deg, d=prog.d, rho_opt=sol.rho_opt, rho=sol.rho,
+            verified=chk.verified and bad == 0 and exact is not None and exact.proven, exact=None if exact is None
+            else asdict(exact),
             check=asdict(chk), sampled_points=settings.n_check_points, sampled_violations=bad,
             basis_size=prog.basis_size, basis_size_full=prog.n_basis_full, blocks=[len(b) for b in prog.blocks],
             n_lambda_terms=len(prog.lambda_basis), n_constraints=len(prog.support), build_time_s=prog.build_time,
@@ -285,7 +337,7 @@ def certify_roa(closed_loop: ClosedLoop, x_star, S, settings: SosSettings = SosS
     best = max(verified, key=lambda lv: lv.rho) if verified else max(levels, key=lambda lv: lv.rho)
     if rho_upper is None:
         rho_upper, upper_point = level_upper_bound(closed_loop, x_star, S, guess_level=max(best.rho, 1e-9),
-                                                   n_starts=settings.n_starts, seed=settings.seed)
+                                                   n_starts=settings.n_starts, seed=settings.seed, order=order)
     area = float("nan")
     if slice_indices is not None:
         i, j = slice_indices

@@ -71,6 +71,19 @@ def local_decrease_rate(f: list[Polynomial], S: np.ndarray) -> float:
     return float(-np.linalg.eigvalsh(M).max() - 10 * n * np.finfo(float).eps * np.abs(M).sum())
 
 
+def _vdot_at_test_points(f: list[Polynomial], S: np.ndarray, rho: float) -> float:
+    """The larger ``Vdot`` at ``+-t e_1`` with ``V(t e_1) = rho / 4`` (floating point)."""
+    n = len(f)
+    V = Polynomial.quadratic_form(np.asarray(S, dtype=float))
+    Vdot = Polynomial(n, {})
+    for i in range(n):
+        Vdot = Vdot + V.derivative(i) * f[i]
+    t = np.sqrt(rho / (4 * S[0, 0])) if rho > 0 else 0.0
+    X = np.zeros((2, n))
+    X[:, 0] = [t, -t]
+    return float(Vdot(X).max()) if t > 0 else np.nan
+
+
 def certified_polynomial(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho: float, lam: np.ndarray):
     """``(V - rho) (x^T x)^d - lambda Vdot`` from the exact model data."""
     n = len(f)
@@ -87,6 +100,7 @@ def check_certificate(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho:
                       grams: list[np.ndarray]) -> CertificateCheck:
     """Apply the rule in the module docstring: the local precondition, then the SOS identity."""
     rate = local_decrease_rate(f, np.asarray(S, dtype=float))
+    S = np.asarray(S, dtype=float)
     p = certified_polynomial(f, S, prog, rho, lam)
     gram_terms: dict = {}
     min_eig = np.inf
@@ -126,7 +140,14 @@ def check_certificate(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho:
     res_max = float(max((abs(v) for v in residual.values()), default=0.0))
     common = dict(local_rate=rate, min_eigenvalue=min_eig, residual_max=res_max, residual_bound=bound,
                   unplaced_monomials=unplaced)
-    if not rate > 0:
+    sign_at_point = np.nan
+    if rate == 0 or (0 > rate > -np.inf and -rate < 1e-9 * np.abs(S).max()):
+        # A degenerate linearisation (S J + J^T S only semidefinite): Vdot's sign on the connected set
+        # {0 < V < rho}, where the identity leaves it no zero, is its sign at one point of the set.
+        sign_at_point = _vdot_at_test_points(f, S, rho)
+        if sign_at_point < 0:
+            rate = 0.0
+    if not (rate > 0 or sign_at_point < 0):
         why = ("f(0) != 0, so 0 is no equilibrium of these polynomials" if rate == -np.inf else
                f"lambda_max(S J + J^T S) = {-rate:.3g} >= 0")
         return CertificateCheck(status=CertificateStatus.NOT_LOCALLY_DECREASING, **common,

@@ -1,0 +1,82 @@
+"""Certificates proven in exact rational arithmetic: Drake's star example, a false level rejected."""
+
+from fractions import Fraction
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from casroa.control import close_loop
+from casroa.control.controllers import NoInput
+from casroa.poly.extract import to_polynomials
+from casroa.sos.certify import SosSettings, certify_roa, shifted_polynomials
+from casroa.sos.exact import exact_check, is_positive_definite_integer, is_positive_semidefinite
+from casroa.sos.program import build_program
+from casroa.sos.solve import solve_program
+from casroa.systems.equations import system_from_equations
+
+
+def star_loop():
+    """Drake issue 12876: x' = (U - 1) grad U, U = (x^T A1^T A1 x)(x^T A2^T A2 x), A2 = A1 diag(-1, 1).
+    With V = x^T x the largest certifiable level is 0.05 (min of x^T x on U = 1); the linearisation
+    at 0 is zero."""
+    A1 = np.array([[1, 2], [3, 4]])
+    A2 = A1 @ np.diag([-1, 1])
+    q = lambda M: f"({M[0, 0]}*x1**2 + {2 * M[0, 1]}*x1*x2 + {M[1, 1]}*x2**2)"  # noqa: E731
+    dq = lambda M, i: f"({2 * M[i, 0]}*x1 + {2 * M[i, 1]}*x2)"  # noqa: E731
+    M1, M2 = A1.T @ A1, A2.T @ A2
+    U = f"({q(M1)}*{q(M2)})"
+    grad = [f"({dq(M1, i)}*{q(M2)} + {q(M1)}*{dq(M2, i)})" for i in range(2)]
+    sys = system_from_equations(name="star", states=["x1", "x2"], inputs=[],
+                                equations=[f"({U} - 1)*{g}" for g in grad])
+    return close_loop(sys, NoInput())
+
+
+def test_the_star_is_certified_below_its_true_limit_and_the_proof_is_exact():
+    res = certify_roa(star_loop(), np.zeros(2), np.eye(2), SosSettings(multiplier="identity", n_starts=20))
+    assert res.rho_upper == pytest.approx(0.05, rel=1e-6)  # the bound found by IPOPT: the true limit
+    assert 0.045 <= res.rho <= 0.05 and res.proven and res.verified
+    best = res.best_level
+    assert best.exact["proven"] and best.exact["not_covered"] == "" and best.exact["time_s"] < 5
+    # The automatic degree went on while lower degrees failed to verify or fell short of rho*.
+    assert [lv.lambda_degree for lv in res.levels][0] == 1 and best.lambda_degree > 1
+
+
+def test_gram_matrices_claiming_more_than_the_true_limit_are_rejected():
+    cl = star_loop()
+    polys, *_ = shifted_polynomials(cl, np.zeros(2), None)
+    exact_polys, *_ = shifted_polynomials(cl, np.zeros(2), None, exact=True)
+    prog = build_program(polys, np.eye(2), lambda_degree=4)
+    sol = solve_program(prog)
+    ok = exact_check(exact_polys, np.eye(2), prog, sol.rho, sol.lam, sol.grams)
+    assert ok.proven and sol.rho < 0.05
+    # The solver's own optimum lies just above the truth (as Drake's CSDP did): not a certificate.
+    assert sol.rho_opt > 0.05
+    for claim in (sol.rho_opt, 0.06):
+        bad = exact_check(exact_polys, np.eye(2), prog, claim, sol.lam, sol.grams)
+        assert not bad.proven and "not positive definite" in bad.reason
+    top = solve_program(prog, backoff=0.0)  # the Gram matrices at the optimum itself
+    assert not exact_check(exact_polys, np.eye(2), prog, top.rho, top.lam, top.grams).proven
+
+
+def test_exact_definiteness_tests_agree_with_the_eigenvalues_and_catch_the_singular_case():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        A = rng.integers(-5, 6, size=(5, 5))
+        M = A @ A.T + rng.integers(-3, 4) * np.eye(5)
+        F = [[Fraction(int(v)) for v in row] for row in M]
+        lam = np.linalg.eigvalsh(M).min()
+        if abs(lam) > 1e-9:
+            assert is_positive_definite_integer(F)[0] == (lam > 0)
+            assert is_positive_semidefinite(F)[0] == (lam > 0)
+    singular = [[Fraction(1), Fraction(1)], [Fraction(1), Fraction(1)]]
+    assert is_positive_semidefinite(singular)[0] and not is_positive_definite_integer(singular)[0]
+    assert not is_positive_semidefinite(singular, strict=True)[0]
+
+
+def test_exact_extraction_keeps_every_bit():
+    x = ca.SX.sym("x")
+    expr = (x * 0.1) * (x * 0.2) / 3  # CasADi keeps both constants (it folds only constant * constant)
+    exact = to_polynomials(expr, x, exact=True)[0].terms[(2,)]
+    assert exact == Fraction(0.1) * Fraction(0.2) / 3 and exact != Fraction(0.1 * 0.2 / 3)
+    assert to_polynomials(expr, x)[0].terms[(2,)] == 0.1 * 0.2 / 3  # the float replay rounds
