@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import logging
 import os
+import platform
 import signal
 import sys
 import time
@@ -262,13 +264,13 @@ def _run_estimates(args, spec, problem, names, out, bar, progress, backend) -> i
         save(f"interrupted: {done} of {total} estimates done")
         print(f"interrupted; the {done} finished estimate(s) are saved in {out}", file=sys.stderr)
         return _exit_code(exc)
+    for name, block in (summary.get("controllers") or {problem.main.name: summary}).items():
+        for w in block.get("warnings", []):
+            print(f"casroa: warning ({spec.name}/{name}): {w}", file=sys.stderr)
     if getattr(args, "quiet", False):  # casroa bench prints its own line per problem
         return 0
     print(markdown_table(summary))
     print(f"run time {summary['machine']['run_wall_time_s']:.1f} s")
-    for name, block in (summary.get("controllers") or {problem.main.name: summary}).items():
-        for w in block.get("warnings", []):
-            print(f"casroa: warning ({name}): {w}", file=sys.stderr)
     written = ", ".join(str(out / f) for f in ("summary.json", "table.md", "roa.png"))
     print(f"wrote {written}" + (f", {out / 'loss.png'}, {out / 'network.npz'}" if problem.learning else ""))
     return 0
@@ -276,8 +278,6 @@ def _run_estimates(args, spec, problem, names, out, bar, progress, backend) -> i
 
 def _cmd_bench(args) -> int:
     """Run every problem of a folder (default: the shipped benchmarks) and write the benchmark table."""
-    import json
-
     from casroa.report import to_json, write_text_atomic
     from casroa.report.bench import bench_rows, bench_table
 
@@ -287,36 +287,43 @@ def _cmd_bench(args) -> int:
     if not files:
         raise ProblemFileError(folder, "", "a folder of problem files (*.toml)",
                                detail="no such folder" if not folder.is_dir() else "it holds no .toml file")
+    if args.jobs < 1:
+        raise ProblemFileError(folder, "--jobs", "an integer >= 1", args.jobs)
     specs = [load_problem(f) for f in files]  # every file is checked before any is run
     out = Path(args.out) if args.out else Path("results") / "benchmarks"
     for spec in specs:
         _check_writable(spec.path, out / spec.name)
     t0 = time.perf_counter()
-    entries = []
+    entries, status = [], "complete"
     for k, spec in enumerate(specs, 1):
-        ns = argparse.Namespace(problem=str(spec.path), out=str(out / spec.name), estimators=None, seed=None,
-                                jobs=args.jobs, backend=None, scheduler=None, engine=None, resume=False,
-                                retrain=False, cache_dir=args.cache_dir, verbose=args.verbose, quiet=True)
+        # The run command's own parser: every option of `casroa run` keeps its default here.
+        run_args = build_parser().parse_args(
+            ["run", str(spec.path), "--out", str(out / spec.name), "--jobs", str(args.jobs)]
+            + (["--cache-dir", args.cache_dir] if args.cache_dir else []) + (["-v"] if args.verbose else []))
+        run_args.quiet = True
         t1 = time.perf_counter()
         try:
-            code = _cmd_run(ns)
-        except KeyboardInterrupt as exc:  # between two problems' estimates: the finished problems are kept
+            code = _cmd_run(run_args)
+        except KeyboardInterrupt as exc:  # between two problems' estimates
             code = _exit_code(exc)
         if code != 0:
-            print(f"casroa bench: {spec.name} ended with status {code}; the table is not written", file=sys.stderr)
-            return code
-        summary = json.loads((out / spec.name / "summary.json").read_text())
-        entries.append((spec.benchmark, summary))
+            status = f"interrupted during {spec.name}: {len(entries)} of {len(specs)} problems"
+            print(f"casroa bench: interrupted during {spec.name}; the table below has the {len(entries)} problems "
+                  "that finished", file=sys.stderr)
+            break
+        entries.append((spec.benchmark, json.loads((out / spec.name / "summary.json").read_text())))
         print(f"[{k}/{len(specs)}] {spec.name}: {time.perf_counter() - t1:.1f} s", file=sys.stderr)
     rows = bench_rows(entries)
     total = time.perf_counter() - t0
-    import platform
-
+    shown = os.path.relpath(folder)  # no path of this machine in the table
+    shown = shown if not shown.startswith("..") else folder.name
     machine = f"Python {platform.python_version()}, {os.cpu_count()} cores, --jobs {args.jobs}"
-    text = bench_table(rows, total_s=total, machine=machine)
+    text = bench_table(rows, total_s=total, machine=machine, folder=shown, status=status)
     write_text_atomic(out / "table.json", to_json({"rows": rows, "total_wall_time_s": total, "machine": machine,
-                                                    "folder": folder.name}))
+                                                    "folder": shown, "status": status}))
     write_text_atomic(out / "table.md", text)
+    if status != "complete":
+        return code
     print(text)
     print(f"wrote {out / 'table.md'}, {out / 'table.json'} and one folder per problem (suite {total:.0f} s)")
     return 0
@@ -336,8 +343,6 @@ def _cmd_codegen(args) -> int:
 
 def _cmd_report(args) -> int:
     """Rewrite table.md from a results folder's summary.json (no simulation)."""
-    import json
-
     from casroa.report import markdown_table, write_text_atomic
 
     folder = Path(args.results)

@@ -7,6 +7,7 @@ a certificate (``simulates = False``) is called ``run(problem, variant)``.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
 from typing import Callable
@@ -65,16 +66,20 @@ def estimate_sos(problem, variant) -> SosResult:
         loop = close_loop(problem.model, variant.closed_loop.controller)
         x_star = find_equilibrium(loop, variant.equilibrium.x_des).x_star
     S, _ = certificate_matrix(problem, variant)
+    certifies = "plant" if spec.model == "plant" else "nominal model"
     try:
-        return certify_roa(loop, x_star, S, spec.settings, slice_indices=variant.slice.indices)
+        return dataclasses.replace(certify_roa(loop, x_star, S, spec.settings, slice_indices=variant.slice.indices),
+                                   certifies=certifies)
     except CasroaError as exc:
-        log.warning("%s / sos: %s", variant.name, exc)
+        # A result, not an error: the table says not_polynomial (and the interval certificate needs no polynomial).
+        log.log(logging.INFO if isinstance(exc, NonPolynomialError) else logging.WARNING, "%s / sos: %s",
+                variant.name, exc)
         return SosResult(levels=(), rho=0.0, verified=False, rho_upper=float("nan"), upper_point=None, S=S,
                          centre=x_star, slice_indices=variant.slice.indices, area=float("nan"),
                          approximation="", polynomial_error=float("nan"), equilibrium_residual=float("nan"),
                          symmetry=[], wall_time=0.0, settings=spec.settings,
                          status="not_polynomial" if isinstance(exc, NonPolynomialError) else "failed",
-                         message=str(exc))
+                         message=str(exc), certifies=certifies)
 
 
 def estimate_interval(problem, variant) -> IntervalCertificate:

@@ -164,8 +164,8 @@ def test_bench_runs_a_folder_and_puts_the_peers_beside_our_numbers(tmp_path, cap
 
 def test_who_is_ahead():
     assert compare(2.3033, 2.3045) == "level" and compare(2.2, 2.3045) == "peer"
-    assert compare(0.9, 0.8234) == "**casroa**" and compare(None, 1.0) == "no number of ours"
-    assert compare(3.0, 973, larger_is_better=False) == "**casroa**"
+    assert compare(0.9, 0.8234) == "casroa" and compare(None, 1.0) == "no number of ours"
+    assert compare(3.0, 973, larger_is_better=False) == "casroa"
 
 
 @pytest.mark.parametrize("path", sorted(BENCH.glob("*.toml")), ids=lambda p: p.stem)

@@ -60,11 +60,17 @@ def test_the_reversed_van_der_pol_from_equations_is_the_built_in_model():
     ("  x + (y", 7, "not an expression"),
     ("sin + x", 1, "'sin' is a function"),
     ("", 1, "an expression is required"),
+    ("1/0 + x", 2, "division by zero"),
+    ("x / zero", 3, "division by zero"),
+    ("10**400 * x", 3, "cannot be computed"),
+    ("(-1)**0.5 + x", 5, "not a finite real number"),
+    ("1e400 * x", 1, "not a finite real number"),
+    ("sqrt(-1) + x", 1, "sqrt of these constants"),
 ])
 def test_refused_expressions_name_the_column(text, column, words):
     x, y = ca.SX.sym("x"), ca.SX.sym("y")
     with pytest.raises(EquationError, match=words) as err:
-        parse_expression(text, {"x": x, "y": y})
+        parse_expression(text, {"x": x, "y": y, "zero": 0.0})
     assert err.value.column == column
 
 

@@ -171,13 +171,14 @@ def test_seed_override_leaves_the_training_alone(name):
 
 def test_sos_target_for_a_polynomial_loop():
     """method = "sos": the SOS level of the same V, at least the interval one (it is the largest
-    for this V), with the floating-point check's verdict in ``how``."""
+    for this V), proven by the exact check (its verdict in ``how``)."""
     from casroa.simulate import local_target
     from casroa.simulate.target import TargetSettings
 
     p = build_problem(load_problem(ROOT / "problems" / "van_der_pol_reversed.toml"))
     sos = local_target(p.closed_loop, p.equilibrium, settings=TargetSettings(method="sos"))
-    assert sos.method == "sos" and "lambda_min(Q)" in sos.how and np.array_equal(sos.P, p.target.P)
+    assert sos.method == "sos" and "exact L D L^T" in sos.how and np.array_equal(sos.P, p.target.P)
+    assert sos.proven and sos.certificate(p.plant.state_names).proven
     assert p.target.level <= sos.level < 2.31  # Drake's rho for this P is 2.3045 (higher lambda degree)
 
 

@@ -11,7 +11,8 @@ import numpy as np
 
 from casroa.errors import CasroaError
 from casroa.interval.level import LevelProof, LevelProofSettings, prove_level
-from casroa.roa.certificate import QuadraticCertificate
+from casroa.roa.certificate import QuadraticCertificate, ellipse_slice, ellipse_slice_area
+from casroa.simulate.settings import count_outcomes
 
 __all__ = ["IntervalCertificate", "IntervalCertificateSettings", "prove_certificate"]
 
@@ -50,22 +51,17 @@ class IntervalCertificate:
 
     @property
     def area(self) -> float:
-        if self.slice_indices is None:
-            return float("nan")
-        i, j = self.slice_indices
-        return float(np.pi * self.level / np.sqrt(np.linalg.det(self.P[np.ix_([i, j], [i, j])])))
+        return float("nan") if self.slice_indices is None else ellipse_slice_area(self.P, self.level,
+                                                                                  self.slice_indices)
 
     @property
     def counts(self) -> dict[str, int]:
-        return {"undecided": 0, "converged": 0, "diverged": 0, "failed": 0}
+        return count_outcomes([])  # a certificate simulates nothing
 
     def boundary(self, n: int = 400) -> np.ndarray:
-        if self.slice_indices is None or not self.level > 0:
+        if self.slice_indices is None:
             return np.zeros((0, 2))
-        i, j = self.slice_indices
-        L = np.linalg.cholesky(self.P[np.ix_([i, j], [i, j])])
-        t = np.linspace(0, 2 * np.pi, n)
-        return np.linalg.solve(L.T, np.sqrt(self.level) * np.vstack([np.cos(t), np.sin(t)])).T + self.centre[[i, j]]
+        return ellipse_slice(self.P, self.centre, self.level, self.slice_indices, n)
 
     def certificate(self, state_names) -> QuadraticCertificate | None:
         if self.proof is None:

@@ -57,7 +57,7 @@ def _sos_inset(ax, sos, system, sl) -> None:
     ins.plot(*sos.centre[list(sl.indices)], "+", color="tab:purple", ms=8)
     ins.set_aspect("equal", adjustable="datalim")
     ins.tick_params(labelsize=6)
-    approx = "" if sos.approximation.startswith("none") else " (Taylor model)"
+    approx = " (Taylor model)" if sos.truncated else ""
     ins.set_title(f"SOS{approx}: V <= {sos.rho:.4g}, {sos.area:,.4g} {_area_unit(system, sl)}\n"
                   f"(about its model's x*, +)", fontsize=7)
     ins.grid(alpha=0.3)
@@ -107,7 +107,7 @@ def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTra
         shown = figure_points(results)
         e = sos.boundary()
         span = np.ptp(shown[1], axis=0).max() if shown is not None else 0.0
-        approx = "" if sos.approximation.startswith("none") else ", for a Taylor model"
+        approx = ", for a Taylor model" if sos.truncated else ""
         if span and np.ptp(e, axis=0).max() > 0.05 * span:  # visible as it is: no inset needed
             ax.plot(e[:, 0], e[:, 1], "-", color="tab:purple", lw=1.2, zorder=5.4,
                     label=f"SOS certified set: V <= {sos.rho:.5g}{approx}")

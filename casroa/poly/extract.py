@@ -80,9 +80,10 @@ def to_polynomials(expr: ca.SX, variables: ca.SX, *, exact: bool = False) -> lis
         elif op in (ca.OP_POW, ca.OP_CONSTPOW):
             work[o[0]] = work[i[0]] ** _const_int(work[i[1]], "power")
         else:
-            raise NonPolynomialError(f"operation '{_OP_NAMES.get(op, op)}' is not polynomial, so the expression is "
-                                     "not a polynomial in the states (polynomial models need trig = 'taylor3' and "
-                                     "no |v| or sign terms); taylor_polynomials() offers an explicit truncation")
+            raise NonPolynomialError(f"operation '{_OP_NAMES.get(op, op)}' is not polynomial, so the closed loop is "
+                                     "not a polynomial in the states; [estimators.sos] taylor_degree = k certifies its "
+                                     "Taylor truncation instead (an approximation), and the 'interval' estimator "
+                                     "proves a level for the model itself")
     return [zero if p is None else p for p in out]
 
 

@@ -166,7 +166,8 @@ def build_variant(spec: ProblemSpec, name: str, models: DesignModels | None, pla
     """Design the controller ``name`` (a recipe, ``"main"``, or a custom recipe) and close the loop."""
     c = spec.controller
     if c.kind == "none":
-        return _finish_variant(spec, name, plant, NoInput(), np.zeros(plant.nx))
+        x_des = _vec(spec, "x_des", c.x_des, plant.nx, f"one per state {list(plant.state_names)}")
+        return _finish_variant(spec, name, plant, NoInput(), np.zeros(plant.nx) if x_des is None else x_des)
     if name == "main":
         recipe = Recipe(gains=c.design_model, trim=c.design_model)
     elif name in BUILTIN_RECIPES:

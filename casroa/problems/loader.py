@@ -14,28 +14,27 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-from casroa.errors import ProblemFileError
-from casroa.control.recipes import BUILTIN_RECIPES
-from casroa.learning.dataset import DatasetSettings
-from casroa.nn.train import TrainingSettings
 import numpy as np
 
+from casroa.control.recipes import BUILTIN_RECIPES
+from casroa.errors import ProblemFileError
 from casroa.interval.certificate import IntervalCertificateSettings
+from casroa.interval.level import LevelProofSettings
+from casroa.learning.dataset import DatasetSettings
+from casroa.nn.train import TrainingSettings
 from casroa.problems.spec import (
     ESTIMATORS, BenchmarkSpec, ComponentSpec, ControllerSpec, LearningSpec, PeerNumber, ProblemSpec, SosSpec,
 )
-from casroa.roa.volume import VolumeSettings
-from casroa.sos.certify import SosSettings
 from casroa.problems.toml_fields import TableReader, settings_from_table
 from casroa.roa.grid import GridSettings
 from casroa.roa.rays import RaySettings
 from casroa.roa.sampling import SamplingSettings
+from casroa.roa.volume import VolumeSettings
 from casroa.simulate.settings import SimulationSettings
 from casroa.simulate.target import TARGET_METHODS, TargetSettings
-from casroa.interval.level import LevelProofSettings
+from casroa.sos.certify import SosSettings
 
 __all__ = ["load_problem"]
-
 
 
 def _equations(reader: TableReader, title: str) -> ComponentSpec:
@@ -72,7 +71,8 @@ def _component(reader: TableReader, builtin_key: str, title: str = "") -> Compon
     module = reader.string("module")
     factory = reader.string("factory")
     if (name is None) == (module is None):
-        raise reader.fail(builtin_key, f"either '{builtin_key}' (a built-in) or 'module' + 'factory'" + (" or 'equations'" if builtin_key == "system" else ""),
+        alternatives = " or 'equations'" if builtin_key == "system" else ""
+        raise reader.fail(builtin_key, f"either '{builtin_key}' (a built-in) or 'module' + 'factory'{alternatives}",
                           detail="give exactly one")
     if module is not None and factory is None:
         raise reader.fail("factory", "the name of a function in the module", detail="the key is missing")
@@ -88,9 +88,10 @@ def _tuple(v):
 
 def _controller(reader: TableReader) -> ControllerSpec:
     kind = reader.string("kind", "lqr", choices=("lqr", "none"))
-    if kind == "none":
+    if kind == "none":  # x_des: where to look for the equilibrium studied (default the origin)
+        x_des = reader.numbers("x_des")
         reader.finish()
-        return ControllerSpec(kind="none")
+        return ControllerSpec(kind="none", x_des=_tuple(x_des))
     u_eq_raw = reader.raw("u_eq", "trim")
     if u_eq_raw == "trim":
         u_eq = None

@@ -19,10 +19,11 @@ from casroa.sos.certify import SosSettings
 from casroa.simulate.settings import SimulationSettings
 from casroa.simulate.target import TargetSettings
 
-__all__ = ["BenchmarkSpec", "ComponentSpec", "ControllerSpec", "LearningSpec", "PEER_QUANTITIES", "PeerNumber",
+__all__ = ["BenchmarkSpec", "ComponentSpec", "ControllerSpec", "LearningSpec", "PEER_QUANTITIES", "PEER_STEPS", "PeerNumber",
            "ProblemSpec", "SosSpec", "ESTIMATORS"]
 
 PEER_QUANTITIES = ("quadratic_level", "certified_fraction", "time_s")
+PEER_STEPS = ("ground_truth", "verification", "training")  # what a time_s measures, beside which of ours
 
 ESTIMATORS = tuple(_REGISTRY)  # names, in the order a run does them
 
@@ -103,17 +104,22 @@ class PeerNumber:
 
     ``quantity``: ``"quadratic_level"`` (the level certified for the quadratic ``V``),
     ``"certified_fraction"`` (of the simulated ROA, for the certificate ``V``: "quadratic",
-    "neural", "sos6", ...), or ``"time_s"`` (of the step ``what``)."""
+    "neural", "SOS, degree 6", ...), or ``"time_s"`` of a ``step`` (``ground_truth``: the
+    simulated ROA; ``verification``: proving the certificate; ``training``: finding a neural
+    ``V``), described in ``what``."""
 
     tool: str
     quantity: str
     value: float
     V: str = ""
+    step: str = ""
     what: str = ""
     source: str = ""
 
     def __post_init__(self):
         _literal(self, "quantity", PEER_QUANTITIES)
+        if self.quantity == "time_s":
+            _literal(self, "step", PEER_STEPS)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -15,12 +15,13 @@ TIE = 1e-3
 
 
 def compare(ours: float | None, theirs: float, *, larger_is_better: bool = True) -> str:
+    """``"casroa"``, ``"peer"``, ``"level"`` (within :data:`TIE`) or ``"no number of ours"``."""
     if ours is None or not math.isfinite(ours):
         return "no number of ours"
     if abs(ours - theirs) <= TIE * max(abs(theirs), 1e-300):
         return "level"
     ahead = ours > theirs if larger_is_better else ours < theirs
-    return "**casroa**" if ahead else "peer"
+    return "casroa" if ahead else "peer"
 
 
 def _proven(summary: Mapping) -> dict:
@@ -30,15 +31,16 @@ def _proven(summary: Mapping) -> dict:
 
 
 def _best_level(summary: Mapping) -> tuple[float | None, str]:
-    """The largest proven level of the certificates' quadratic V (interval, or SOS on a polynomial model)."""
+    """The largest proven level of the certificates' quadratic V: the interval proof's, or the SOS
+    level where it is proven exactly for the plant itself."""
     e = summary["estimates"]
     found = []
     if e.get("interval", {}).get("status") == "proven":
-        capped = e["interval"].get("reached_max_level")
-        found.append((e["interval"]["level"], "interval, its max_level: more holds" if capped else "interval"))
+        found.append((e["interval"]["level"], "interval, where its search stopped (max_level)"
+                      if e["interval"].get("reached_max_level") else "interval"))
     sos = e.get("sos")
-    if sos and sos.get("verified") and str(sos.get("approximation", "")).startswith("none"):
-        found.append((sos["rho"], "sos"))
+    if sos and sos.get("proven") and sos.get("certifies", "plant") == "plant":
+        found.append((sos["rho"], "sos, exact"))
     return max(found) if found else (None, "")
 
 
@@ -51,24 +53,25 @@ def bench_rows(entries: Sequence[tuple[BenchmarkSpec | None, Mapping]]) -> list[
         certs = _proven(s)
         best = max(certs.items(), key=lambda kv: kv[1]["certified_fraction"], default=(None, None))
         level, level_by = _best_level(s)
-        times = {"build (x*, LQR, converged set)": None}
+        times = {"other": None}  # building (x*, LQR, converged set), the figure, the files
         run = s["machine"].get("run_wall_time_s")
         spent = sum(v["wall_time_s"] for v in e.values())
         if run is not None:
-            times["build (x*, LQR, converged set)"] = max(run - spent, 0.0)
+            times["other"] = max(run - spent, 0.0)
         times.update({name: v["wall_time_s"] for name, v in e.items()})
         ours = {
             "quadratic_level": level,
             "certified_fraction": None if best[1] is None else best[1]["certified_fraction"],
-            "ground truth (90,000 samples)": None if vol is None else vol["wall_time_s"],
-            "verification (dReal)": e.get("interval", {}).get("wall_time_s"),
+            "ground_truth": None if vol is None else vol["wall_time_s"],
+            # Our proof is of the quadratic V (the interval certificate): the row says so beside their V.
+            "verification": e.get("interval", {}).get("wall_time_s"),
+            "training": None,  # casroa trains no V
         }
         peers = []
         for p in (bench.peers if bench else ()):
-            key = p.quantity if p.quantity != "time_s" else p.what
-            mine = ours.get(key)
-            peers.append({"tool": p.tool, "quantity": p.quantity, "V": p.V, "what": p.what, "value": p.value,
-                          "source": p.source, "ours": mine,
+            mine = ours.get(p.step if p.quantity == "time_s" else p.quantity)
+            peers.append({"tool": p.tool, "quantity": p.quantity, "V": p.V, "step": p.step, "what": p.what,
+                          "value": p.value, "source": p.source, "ours": mine,
                           "ahead": compare(mine, p.value, larger_is_better=p.quantity != "time_s")})
         rows.append({
             "system": bench.system if bench else s["problem"]["name"],
@@ -80,7 +83,7 @@ def bench_rows(entries: Sequence[tuple[BenchmarkSpec | None, Mapping]]) -> list[
             "quadratic_level": level, "quadratic_level_by": level_by,
             "sos": e.get("sos") and {k: e["sos"].get(k) for k in ("status", "rho", "rho_upper", "verified",
                                                                    "approximation")},
-            "certificates": vol and {n: {k: c[k] for k in ("level", "proven", "certified_fraction",
+            "certificates": vol and {n: {k: c[k] for k in ("level", "proven", "certified_fraction", "samples_inside",
                                                             "certified_fraction_interval",
                                                             "samples_inside_not_converged", "method")}
                                      for n, c in vol["certificates"].items()},
@@ -100,9 +103,10 @@ def _num(v, fmt=".5g") -> str:
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
 
 
-def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machine: str = "") -> str:
+def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machine: str = "",
+                folder: str = "problems/benchmarks", status: str = "complete") -> str:
     lines = ["# casroa on the field's ROA benchmarks", "",
-             "Written by `casroa bench` from the problems in `problems/benchmarks/`. The simulated ROA is the "
+             f"Written by `casroa bench` from the problems in `{folder}/` ({status}). The simulated ROA is the "
              "converged fraction of uniform samples of each problem's domain (95 % Clopper-Pearson interval); a "
              "certified fraction is the share of the converged samples inside a certified set, counted only for "
              "certificates proven for the model itself (no Taylor truncation). Every certificate is also checked "
@@ -110,8 +114,9 @@ def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machin
     if machine:
         lines += [f"Machine: {machine}." + (f" Whole suite: {total_s:.0f} s." if total_s is not None else ""), ""]
     lines += ["| system | states | simulated ROA: converged fraction of the domain | quadratic V level (proven) | "
-              "SOS rho (rho*) | certified fraction: converged set / SOS / interval | contradicted | times (s): "
-              "build / SOS / interval / volume |", "|---|---|---|---|---|---|---|---|"]
+              "SOS rho (rho*) | certified fraction: converged set / SOS / interval | samples inside a certificate "
+              "that did not converge | times (s): other (build, figure) / SOS / interval / volume |",
+              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         v = r["volume"]
         frac = "-" if v is None else (f"{_pct(v['fraction'])} [{_pct(v['fraction_interval'][0])}, "
@@ -125,33 +130,44 @@ def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machin
             return _pct(c["certified_fraction"]) + ("" if c["proven"] else " (approx.)")
 
         bad = sum(c["samples_inside_not_converged"] for c in certs.values())
+        inside = max((c["samples_inside"] for c in certs.values()), default=0)
+        checked = (f"**{bad}: a certificate is contradicted**" if bad else
+                   f"0 (of {inside:,} inside)" if inside else "0 (no sample inside: not checked)")
         sos = r["sos"]
-        sos_cell = "-" if sos is None else (
-            f"{_num(sos['rho'])} ({_num(sos['rho_upper'])})" + ("" if str(sos["approximation"]).startswith("none")
-                                                                else ", Taylor")
-            if sos["status"] in ("verified", "ok", "unverified") else sos["status"])
+        if sos is None:
+            sos_cell = "-"
+        elif sos["status"] in ("verified", "unverified"):
+            how = ("exact" if sos.get("proven") else "Taylor model" if sos.get("truncated") else
+                   "float rule" if sos.get("verified") else "unverified")
+            sos_cell = f"{_num(sos['rho'])} ({_num(sos['rho_upper'])}), {how}"
+        else:
+            sos_cell = sos["status"]
         t = r["times_s"]
-        times = " / ".join(_num(t.get(k), ".2g") for k in ("build (x*, LQR, converged set)", "sos", "interval",
-                                                            "volume"))
+        times = " / ".join(_num(t.get(k), ".2g") for k in ("other", "sos", "interval", "volume"))
         level = "-" if r["quadratic_level"] is None else f"{r['quadratic_level']:.5g} ({r['quadratic_level_by']})"
+        if r["quadratic_level"] is not None and "max_level" in r["quadratic_level_by"]:
+            level = ">= " + level
         lines.append(f"| {r['system']} | {r['states']} | {frac} | {level} | {sos_cell} | "
-                     f"{cf('converged_set')} / {cf('sos')} / {cf('interval')} | {bad if bad else 0} | {times} |")
-    lines += ["", "## Beside the peers' published numbers", "",
-              "Ours: the quadratic level is the largest proven level of the same V; the certified fraction is our "
-              "best proven certificate's (a quadratic V, against the peers' V named in the row); times are this "
-              "machine's wall times (ground truth: the volume estimator; verification: the interval proof), the "
-              "peers' are their publications', on their machines.", "",
-              "| system | quantity | peer | peer's number | casroa | ahead |", "|---|---|---|---|---|---|"]
+                     f"{cf('converged_set')} / {cf('sos')} / {cf('interval')} | {checked} | {times} |")
+    if any(r["peers"] for r in rows):
+        lines += ["", "## Beside the peers' published numbers", "",
+                  "Ours: the quadratic level is the largest proven level of the same V; the certified fraction is our "
+                  "best proven certificate's (a quadratic V, against the peers' V named in the row); times are this "
+                  "machine's wall times (ground truth: the volume estimator; verification: our interval proof of "
+                  "the quadratic V, beside theirs of the V named), the peers' are their publications', on their "
+                  "machines.", "",
+                  "| system | quantity | peer | peer's number | casroa | ahead |", "|---|---|---|---|---|---|"]
     for r in rows:
         for p in r["peers"]:
             if p["quantity"] == "time_s":
                 what, theirs, ours = f"time: {p['what']}", f"{p['value']:g} s", _num(p["ours"], ".3g")
-                ours = ours if ours == "-" else f"{ours} s"
+                ours = ours if ours == "-" else f"{ours} s" + (" (quadratic V)" if p["step"] == "verification" else "")
             elif p["quantity"] == "quadratic_level":
                 what, theirs, ours = "quadratic V level", f"{p['value']:g}", _num(p["ours"], ".5g")
             else:
                 what, theirs, ours = f"certified fraction ({p['V']} V)", _pct(p["value"]), _pct(p["ours"])
-            lines.append(f"| {r['system']} | {what} | {p['tool']} | {theirs} | {ours} | {p['ahead']} |")
+            ahead = "**casroa**" if p["ahead"] == "casroa" else p["ahead"]
+            lines.append(f"| {r['system']} | {what} | {p['tool']} | {theirs} | {ours} | {ahead} |")
     sources = sorted({p["source"] for r in rows for p in r["peers"] if p["source"]})
     if sources:
         lines += ["", "Sources: " + "; ".join(sources) + "."]

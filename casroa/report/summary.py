@@ -244,8 +244,10 @@ def _sos_cell(e: Mapping) -> str:
         return f"not certified: {e['status']}"
     up = e["rho_upper"]
     ratio = e.get("rho_over_rho_upper")
-    approx = "" if str(e.get("approximation", "none")).startswith("none") else \
-        " for a Taylor truncation of the model: an approximation, not a proof for the model"
+    approx = " for a Taylor truncation of the model: an approximation, not a proof for the model" \
+        if e.get("truncated") else ""
+    if e.get("certifies") == "nominal model":
+        approx += "; for the model without the disturbance, not the plant"
     if e.get("proven"):
         how = "proven in exact arithmetic"
     elif e["verified"]:
@@ -253,8 +255,10 @@ def _sos_cell(e: Mapping) -> str:
         how = "verified" + (f"; exact except: {exact['not_covered']}" if exact.get("not_covered") else "")
     else:
         how = "unverified"
+    above = (" **rho > rho*: a point of the model with Vdot >= 0 lies inside, so this set certifies the "
+             "truncation only**" if e["verified"] and np.isfinite(up) and e["rho"] > up else "")
     return (f"rho = {e['rho']:.5g} ({how}{approx}); "
-            f"rho* <= {up:.5g}" + (f", rho/rho* >= {ratio:.4f}" if ratio else ""))
+            f"rho* <= {up:.5g}" + (f", rho/rho* >= {ratio:.4f}" if ratio and not above else "") + above)
 
 
 def _interval_cell(e: Mapping) -> str:

@@ -9,7 +9,25 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["QuadraticCertificate"]
+__all__ = ["QuadraticCertificate", "ellipse_slice", "ellipse_slice_area"]
+
+
+def ellipse_slice(P: np.ndarray, centre: np.ndarray, level: float, indices: tuple[int, int],
+                  n: int = 400) -> np.ndarray:
+    """The cut of ``{(x-c)^T P (x-c) <= level}`` by the plane of states ``indices`` through ``c``,
+    as a closed polygon (empty if the level is not positive)."""
+    if not level > 0:
+        return np.zeros((0, 2))
+    i, j = indices
+    L = np.linalg.cholesky(P[np.ix_([i, j], [i, j])])
+    t = np.linspace(0, 2 * np.pi, n)
+    return np.linalg.solve(L.T, np.sqrt(level) * np.vstack([np.cos(t), np.sin(t)])).T + centre[[i, j]]
+
+
+def ellipse_slice_area(P: np.ndarray, level: float, indices: tuple[int, int]) -> float:
+    """``pi level / sqrt(det P_ij)``: the area of that cut."""
+    i, j = indices
+    return float(np.pi * max(level, 0.0) / np.sqrt(np.linalg.det(P[np.ix_([i, j], [i, j])])))
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

@@ -30,8 +30,8 @@ class VolumeSettings:
     """``n_samples`` points in ``domain`` (one ``[low, high]`` per state, absolute coordinates):
     ``sequence = "random"`` draws them pseudo-randomly (numpy's PCG64, ``seed``), so the 95 %
     Clopper-Pearson intervals are exact binomial intervals; ``"sobol"`` and ``"halton"`` are
-    scrambled quasi-random points (scipy.stats.qmc), whose errors are usually smaller than those
-    intervals say (the intervals are then conservative, not exact)."""
+    scrambled quasi-random points (scipy.stats.qmc): the same intervals are then reported, but
+    they are not derived for such points (whose errors are usually smaller)."""
 
     domain: tuple[tuple[float, float], ...] | None = None
     n_samples: int = 90_000
@@ -74,10 +74,14 @@ def volume_samples(settings: VolumeSettings) -> np.ndarray:
     else:
         from scipy.stats import qmc
 
+        import warnings
+
         engine = (qmc.Sobol(d, scramble=True, seed=settings.seed) if settings.sequence == "sobol"
                   else qmc.Halton(d, scramble=True, seed=settings.seed))
-        # Sobol' points are balanced in blocks of 2^m: draw the next power of two, keep the first n.
-        U = engine.random(2 ** int(np.ceil(np.log2(n))))[:n] if settings.sequence == "sobol" else engine.random(n)
+        with warnings.catch_warnings():
+            # Sobol' points are balanced only in blocks of 2^m (scipy warns for other n): the docs say so.
+            warnings.simplefilter("ignore", UserWarning)
+            U = engine.random(n)
     return lo + U * (hi - lo)
 
 
@@ -145,7 +149,7 @@ class VolumeResult:
             "fraction_interval": [lo, hi],
             "interval_method": f"Clopper-Pearson, {100 * self.settings.confidence:g} %"
                                + ("" if self.settings.sequence == "random" else
-                                  " (conservative for quasi-random points)"),
+                                  " (derived for independent samples, not for quasi-random points)"),
             "domain": [list(side) for side in self.settings.domain],
             "domain_volume": self.box_volume,
             "sequence": self.settings.sequence,

@@ -9,8 +9,8 @@ region of attraction, never sampled:
   interval arithmetic (:mod:`casroa.interval.level`);
 - ``method = "sos"`` (polynomial closed loops): the SOS program of
   :mod:`casroa.sos` for this ``V``, accepted only if :func:`check_certificate`
-  (a floating-point rule with a margin, and the local-stability precondition)
-  verifies it.
+  (the floating-point filter) and then :func:`casroa.sos.exact.exact_check` (exact
+  rational arithmetic) verify it.
 
 ``P`` is the LQR's ``S`` when the controller has one and ``S`` is a strict
 Lyapunov matrix of the linearisation at ``x*`` (else the solution of
@@ -32,7 +32,7 @@ from casroa.control.controllers import ClosedLoop
 from casroa.control.equilibrium import Equilibrium
 from casroa.errors import CasroaError, ModelError
 from casroa.interval.level import LevelProofSettings, NoProvenLevel, prove_level
-from casroa.roa.certificate import QuadraticCertificate
+from casroa.roa.certificate import QuadraticCertificate, ellipse_slice
 
 __all__ = ["TARGET_METHODS", "TargetSet", "TargetSettings", "local_target"]
 
@@ -64,6 +64,7 @@ class TargetSet:
     how: str = ""
     P_source: str = ""
     proof_time_s: float = 0.0
+    proven: bool = True  # False: proven only up to what ``how`` says is not covered
 
     def contains(self, X) -> np.ndarray:
         D = np.atleast_2d(X) - self.centre
@@ -75,21 +76,18 @@ class TargetSet:
 
     def slice_boundary(self, indices: tuple[int, int], n: int = 200) -> np.ndarray:
         """The set's cut by the plane of states ``indices`` through its centre, as a closed polygon."""
-        i, j = indices
-        L = np.linalg.cholesky(self.P[np.ix_([i, j], [i, j])])
-        t = np.linspace(0, 2 * np.pi, n)
-        circle = np.sqrt(self.level) * np.vstack([np.cos(t), np.sin(t)])
-        return np.linalg.solve(L.T, circle).T + self.centre[[i, j]]
+        return ellipse_slice(self.P, self.centre, self.level, indices, n)
 
     def certificate(self, state_names) -> QuadraticCertificate:
-        """The converged set is itself a proven certificate (it lies in the ROA)."""
+        """The converged set is itself a certificate (it lies in the ROA)."""
         return QuadraticCertificate(name="converged_set", shift=self.centre, P=self.P, level=self.level,
-                                    proven=True, method=f"{self.method}: {self.how}", state_names=tuple(state_names))
+                                    proven=self.proven, method=f"{self.method}: {self.how}",
+                                    state_names=tuple(state_names))
 
     def describe(self) -> dict:
         return {"centre": self.centre.tolist(), "P": self.P.tolist(), "P_source": self.P_source,
                 "level": self.level, "proof_method": self.method, "how": self.how,
-                "proof_time_s": self.proof_time_s}
+                "proof_time_s": self.proof_time_s, "proven": self.proven}
 
 
 def lyapunov_matrix(J: np.ndarray, Q: np.ndarray | None = None) -> np.ndarray:
@@ -107,10 +105,11 @@ def _is_lyapunov_matrix(P: np.ndarray, J: np.ndarray) -> bool:
     return bool(np.linalg.eigvalsh(P @ J + J.T @ P).max() < 0)
 
 
-def _sos_level(closed_loop: ClosedLoop, x_star: np.ndarray, P: np.ndarray) -> tuple[float, str]:
+def _sos_level(closed_loop: ClosedLoop, x_star: np.ndarray, P: np.ndarray) -> tuple[float, str, bool]:
     # Imported here: cvxpy is loaded only when an SOS target is asked for.
     from casroa.sos.check import check_certificate
     from casroa.sos.certify import shifted_polynomials
+    from casroa.sos.exact import exact_check
     from casroa.sos.program import build_program
     from casroa.sos.solve import solve_program
 
@@ -122,8 +121,12 @@ def _sos_level(closed_loop: ClosedLoop, x_star: np.ndarray, P: np.ndarray) -> tu
     chk = check_certificate(polys, Pw, prog, sol.rho, sol.lam, sol.grams)
     if not chk.verified:
         raise NoProvenLevel(f"the SOS certificate for the target set is not verified: {chk.reason}")
-    return sol.rho, (f"SOS (lambda degree 1), checked by the floating-point rule: {chk.reason}; "
-                     f"|f(x*)| = {residual:.2g}")
+    exact = exact_check(shifted_polynomials(closed_loop, x_star, None, scale, exact=True)[0], P, prog, sol.rho,
+                        sol.lam, sol.grams, scale=scale, equilibrium_residual=residual)
+    if not exact.proven:
+        raise NoProvenLevel(f"the SOS certificate for the target set fails the exact check: {exact.reason}")
+    how = f"SOS (lambda degree 1), {exact.reason}" + (f"; not covered: {exact.not_covered}" if exact.not_covered else "")
+    return sol.rho, how, not exact.not_covered
 
 
 def local_target(closed_loop: ClosedLoop, equilibrium: Equilibrium, *, P: np.ndarray | None = None,
@@ -157,12 +160,12 @@ def local_target(closed_loop: ClosedLoop, equilibrium: Equilibrium, *, P: np.nda
     xs = equilibrium.x_star.copy()
     if settings.method == "sos":
         try:
-            level, how = _sos_level(closed_loop, xs, P)
+            level, how, proven = _sos_level(closed_loop, xs, P)
         except CasroaError as exc:
             raise NoProvenLevel(f"method 'sos': {exc}") from None
         level *= 1 - 1e-6  # the simulator's own rounding of V must not carry a point past the proven level
         return TargetSet(centre=xs, P=P, level=level, method="sos", how=how, P_source=P_source,
-                         proof_time_s=time.perf_counter() - t0)
+                         proof_time_s=time.perf_counter() - t0, proven=proven)
     proof = prove_level(closed_loop.rhs, closed_loop.x, xs, P, settings.proof)
     level = proof.level * (1 - 1e-6)
     return TargetSet(centre=xs, P=P, level=level, method="interval", how=proof.method, P_source=P_source,

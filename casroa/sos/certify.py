@@ -14,7 +14,7 @@ from casroa.control.controllers import ClosedLoop
 from casroa.errors import CasroaError, ModelError
 from casroa.poly.extract import check_polynomials, taylor_polynomials, to_polynomials
 from casroa.poly.polynomial import Polynomial
-from casroa.roa.certificate import QuadraticCertificate
+from casroa.roa.certificate import QuadraticCertificate, ellipse_slice, ellipse_slice_area
 from casroa.sos.check import check_certificate
 from casroa.sos.exact import exact_check
 from casroa.sos.program import build_program
@@ -29,8 +29,10 @@ log = logging.getLogger(__name__)
 class SosSettings:
     """``lambda_degrees``: multiplier degrees to try (each is one SDP); empty (the default,
     ``"auto"`` in a problem file): degrees 1, 2, ... until ``rho`` is within ``rho_gap``
-    (relative) of the bound ``rho*``, ``max_lambda_degree`` is reached, or the next degree would
-    start after ``time_budget_s`` (the last degree's time is taken as its cost).  ``multiplier``: the
+    (relative) of the bound ``rho*``, a degree gains less than ``rho_gap`` over the one before,
+    ``max_lambda_degree`` is reached, or the next degree would pass ``time_budget_s`` (its cost
+    taken as the last degree's times the growth from the one before: an estimate, so the budget
+    is a soft limit).  ``multiplier``: the
     positive factor on ``V - rho`` is ``(w^T w)^d`` with ``w = diag(sqrt(S_ii)) (x - x*)``
     (``"scaled"``, so every state counts at the scale V gives it) or ``(x^T x)^d``
     (``"identity"``, the textbook form); both give valid certificates, and on the
@@ -117,6 +119,8 @@ class SosResult:
     settings: SosSettings
     status: str = "ok"
     message: str = ""
+    truncated: bool = False  # the model was replaced by its Taylor truncation (``approximation``)
+    certifies: str = "plant"  # or "nominal model": then it is no certificate of the plant simulated
 
     name = "sos"
 
@@ -126,29 +130,23 @@ class SosResult:
 
     def boundary(self, n: int = 400) -> np.ndarray:
         """The slice of ``{V <= rho}`` as a closed polygon (empty if none)."""
-        if self.slice_indices is None or not self.rho > 0:
+        if self.slice_indices is None:
             return np.zeros((0, 2))
-        i, j = self.slice_indices
-        Sxy = self.S[np.ix_([i, j], [i, j])]
-        L = np.linalg.cholesky(Sxy)
-        t = np.linspace(0, 2 * np.pi, n)
-        circle = np.vstack([np.cos(t), np.sin(t)]) * np.sqrt(self.rho)
-        return (np.linalg.solve(L.T, circle).T + self.centre[[i, j]])
+        return ellipse_slice(self.S, self.centre, self.rho, self.slice_indices, n)
 
     def certificate(self, state_names) -> "QuadraticCertificate | None":
         """The certified set, if verified; ``proven`` only if the model itself is polynomial
         (a Taylor truncation certifies the truncation, not the model)."""
-        if not (self.verified and self.rho > 0):
+        if not (self.verified and self.rho > 0) or self.certifies != "plant":
             return None
-        polynomial = self.approximation.startswith("none")
         best = self.best_level
         ex = best.exact or {}
         method = (f"SOS, lambda degree {best.lambda_degree}, " + ("proven in exact rational arithmetic"
                   if ex.get("proven") else "checked by the floating-point rule and sampling")
                   + (f" (not covered: {ex['not_covered']})" if ex.get("not_covered") else "")
-                  + ("" if polynomial else f"; {self.approximation}"))
+                  + (f"; {self.approximation}" if self.truncated else ""))
         return QuadraticCertificate(name=self.name, shift=self.centre, P=self.S, level=self.rho,
-                                    proven=polynomial and best.proven, method=method, state_names=tuple(state_names))
+                                    proven=self.proven, method=method, state_names=tuple(state_names))
 
     @property
     def best_level(self) -> SosLevel:
@@ -158,7 +156,7 @@ class SosResult:
 
     @property
     def proven(self) -> bool:
-        return self.verified and self.approximation.startswith("none") and self.best_level.proven
+        return self.verified and not self.truncated and self.best_level.proven
 
     def summary(self) -> dict:
         return {
@@ -172,6 +170,8 @@ class SosResult:
             "rho_over_rho_upper": self.rho / self.rho_upper if self.rho_upper and np.isfinite(self.rho_upper) else None,
             "upper_point": None if self.upper_point is None else self.upper_point.tolist(),
             "approximation": self.approximation,
+            "truncated": self.truncated,
+            "certifies": self.certifies,
             "polynomial_error": self.polynomial_error,
             "equilibrium_residual": self.equilibrium_residual,
             "symmetry_generators": self.symmetry,
@@ -286,6 +286,7 @@ def certify_roa(closed_loop: ClosedLoop, x_star, S, settings: SosSettings = SosS
     # In w = D^-1 (x - x*), V = w^T (D S D) w: the same level sets, the same rho.
     scale = 1 / np.sqrt(np.diag(S)) if settings.multiplier == "scaled" else np.ones(len(x_star))
     polys, err, approx, eq_res = shifted_polynomials(closed_loop, x_star, settings.taylor_degree, scale)
+    truncated = not approx.startswith("none")  # the one place the text is read: every other reads the flag
     Sw = S * np.outer(scale, scale)
     levels = []
     gens = []
@@ -301,10 +302,17 @@ def certify_roa(closed_loop: ClosedLoop, x_star, S, settings: SosSettings = SosS
                                                            n_starts=settings.n_starts, seed=settings.seed,
                                                            order=order)
             kept = max((lv.rho for lv in levels if lv.verified), default=0.0)
-            cost = levels[-1].build_time_s + levels[-1].solve_time_s
+            before = max((lv.rho for lv in levels[:-1] if lv.verified), default=0.0)
+            costs = [lv.build_time_s + lv.solve_time_s for lv in levels]
+            # The next degree costs at least the last one, times the growth from the one before.
+            cost = costs[-1] * (max(1.0, costs[-1] / costs[-2]) if len(costs) > 1 and costs[-2] > 0 else 1.0)
             if kept >= (1 - settings.rho_gap) * rho_upper:
                 log.info("lambda degree %d: rho within %.3g of rho* = %.6g; stopping", deg - 1, settings.rho_gap,
                          rho_upper)
+                break
+            if before > 0 and kept <= before * (1 + settings.rho_gap):
+                log.info("lambda degree %d gained less than %.3g over degree %d; stopping", deg - 1, settings.rho_gap,
+                         deg - 2)
                 break
             if time.perf_counter() - t0 + cost > settings.time_budget_s:
                 log.info("lambda degree %d would pass the time budget (%.0f s); stopping", deg,
@@ -319,7 +327,7 @@ def certify_roa(closed_loop: ClosedLoop, x_star, S, settings: SosSettings = SosS
         if chk.verified and bad == 0:  # the float rule is the fast filter; the proof comes after it
             if exact_polys is None:
                 exact_polys = (shifted_polynomials(closed_loop, x_star, None, scale, exact=True)[0]
-                               if approx.startswith("none") else polys)
+                               if not truncated else polys)
             exact = exact_check(exact_polys, S, prog, sol.rho, sol.lam, sol.grams, scale=scale,
                                 equilibrium_residual=eq_res)
             log.info("lambda degree %d: exact check %s in %.2f s: %s", deg, exact.proven, exact.time_s, exact.reason)
@@ -340,11 +348,10 @@ def certify_roa(closed_loop: ClosedLoop, x_star, S, settings: SosSettings = SosS
                                                    n_starts=settings.n_starts, seed=settings.seed, order=order)
     area = float("nan")
     if slice_indices is not None:
-        i, j = slice_indices
-        area = float(np.pi * best.rho / np.sqrt(np.linalg.det(S[np.ix_([i, j], [i, j])]))) if best.verified else 0.0
+        area = ellipse_slice_area(S, best.rho, slice_indices) if best.verified else 0.0
     return SosResult(levels=tuple(levels), rho=best.rho if best.verified else 0.0, verified=best.verified,
                      rho_upper=rho_upper, upper_point=upper_point, S=S, centre=x_star, slice_indices=slice_indices,
                      area=area, approximation=approx, polynomial_error=err, equilibrium_residual=eq_res,
                      symmetry=gens, wall_time=time.perf_counter() - t0, settings=settings,
-                     status="verified" if best.verified else "unverified",
+                     status="verified" if best.verified else "unverified", truncated=truncated,
                      message="" if best.verified else "no multiplier degree gave a verified certificate")

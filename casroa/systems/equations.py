@@ -54,6 +54,12 @@ def parse_expression(text: str, symbols: Mapping[str, ca.SX]) -> ca.SX:
     return ca.SX(_node(tree.body, symbols, offset, text.strip()))
 
 
+def _finite(v, col: int) -> float:
+    if isinstance(v, complex) or not math.isfinite(float(v)):
+        raise EquationError(f"the constant {v!r} is not a finite real number", col)
+    return float(v)
+
+
 def _operator_column(node: ast.BinOp, source: str) -> int:
     """0-based position of a binary operator: the first character after the left operand
     that is neither a space nor a closing parenthesis."""
@@ -68,7 +74,7 @@ def _node(node: ast.AST, symbols, offset: int, source: str):
     if isinstance(node, ast.Constant):
         if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
             raise EquationError(f"only numbers are allowed as constants, got {node.value!r}", col)
-        return float(node.value)
+        return _finite(node.value, col)
     if isinstance(node, ast.Name):
         if node.id in symbols:
             return symbols[node.id]
@@ -84,7 +90,16 @@ def _node(node: ast.AST, symbols, offset: int, source: str):
             hint = _HINTS.get(type(node.op), "")
             raise EquationError(f"operator {type(node.op).__name__} is not allowed"
                                 + (f" ({hint})" if hint else "") + "; allowed: + - * / **", col)
-        return op(_node(node.left, symbols, offset, source), _node(node.right, symbols, offset, source))
+        a, b = _node(node.left, symbols, offset, source), _node(node.right, symbols, offset, source)
+        col = offset + _operator_column(node, source) + 1
+        if isinstance(node.op, ast.Div) and isinstance(b, float) and b == 0:
+            raise EquationError("division by zero (a constant or parameter that is 0)", col)
+        if isinstance(a, float) and isinstance(b, float):  # folded here, so it must be a real number
+            try:
+                return _finite(op(a, b), col)
+            except (ArithmeticError, TypeError) as exc:
+                raise EquationError(f"the constant part cannot be computed ({exc})", col) from None
+        return op(a, b)
     if isinstance(node, ast.UnaryOp):
         op = _UNARY.get(type(node.op))
         if op is None:
@@ -99,7 +114,10 @@ def _node(node: ast.AST, symbols, offset: int, source: str):
         if node.keywords or len(node.args) != n_args:
             raise EquationError(f"{name} takes {n_args} positional argument{'s' if n_args > 1 else ''}, "
                                 f"got {len(node.args)}" + (" and keywords" if node.keywords else ""), col)
-        return fn(*(ca.SX(_node(a, symbols, offset, source)) for a in node.args))
+        out = fn(*(ca.SX(_node(a, symbols, offset, source)) for a in node.args))
+        if out.is_constant() and not math.isfinite(float(out)):
+            raise EquationError(f"{name} of these constants is not a finite real number ({float(out)})", col)
+        return out
     raise EquationError(f"{type(node).__name__} is not allowed in an equation "
                         "(numbers, names, + - * / **, unary minus and the listed functions only)", col)
 
