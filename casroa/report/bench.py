@@ -36,7 +36,7 @@ def _best_level(summary: Mapping) -> tuple[float | None, str]:
     e = summary["estimates"]
     found = []
     if e.get("interval", {}).get("status") == "proven":
-        found.append((e["interval"]["level"], "interval, where its search stopped (max_level)"
+        found.append((e["interval"]["level"], "interval; its search stopped at max_level"
                       if e["interval"].get("reached_max_level") else "interval"))
     sos = e.get("sos")
     if sos and sos.get("proven") and sos.get("certifies", "plant") == "plant":
@@ -81,8 +81,9 @@ def bench_rows(entries: Sequence[tuple[BenchmarkSpec | None, Mapping]]) -> list[
             "volume": vol and {k: vol[k] for k in ("fraction", "fraction_interval", "n_simulated", "counts",
                                                    "wall_time_s", "domain", "sequence")},
             "quadratic_level": level, "quadratic_level_by": level_by,
-            "sos": e.get("sos") and {k: e["sos"].get(k) for k in ("status", "rho", "rho_upper", "verified",
-                                                                   "approximation")},
+            "sos": e.get("sos") and {k: e["sos"].get(k) for k in ("status", "rho", "rho_upper", "verified", "proven",
+                                                                   "truncated", "certifies", "approximation",
+                                                                   "not_covered")},
             "certificates": vol and {n: {k: c[k] for k in ("level", "proven", "certified_fraction", "samples_inside",
                                                             "certified_fraction_interval",
                                                             "samples_inside_not_converged", "method")}
@@ -109,7 +110,8 @@ def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machin
              f"Written by `casroa bench` from the problems in `{folder}/` ({status}). The simulated ROA is the "
              "converged fraction of uniform samples of each problem's domain (95 % Clopper-Pearson interval); a "
              "certified fraction is the share of the converged samples inside a certified set, counted only for "
-             "certificates proven for the model itself (no Taylor truncation). Every certificate is also checked "
+             "certificates proven for the model itself (no Taylor truncation, nothing left uncovered). Every "
+             "certificate is also checked "
              "against the samples: a sample inside it that does not converge is counted (must be 0).", ""]
     if machine:
         lines += [f"Machine: {machine}." + (f" Whole suite: {total_s:.0f} s." if total_s is not None else ""), ""]
@@ -127,7 +129,7 @@ def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machin
             c = certs.get(name)
             if c is None:
                 return "-"
-            return _pct(c["certified_fraction"]) + ("" if c["proven"] else " (approx.)")
+            return _pct(c["certified_fraction"]) + ("" if c["proven"] else " (not proven)")
 
         bad = sum(c["samples_inside_not_converged"] for c in certs.values())
         inside = max((c["samples_inside"] for c in certs.values()), default=0)
@@ -138,7 +140,8 @@ def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machin
             sos_cell = "-"
         elif sos["status"] in ("verified", "unverified"):
             how = ("exact" if sos.get("proven") else "Taylor model" if sos.get("truncated") else
-                   "float rule" if sos.get("verified") else "unverified")
+                   "exact but for the dropped f(x*)" if sos.get("verified") and sos.get("not_covered") else
+                   "verified" if sos.get("verified") else "unverified")
             sos_cell = f"{_num(sos['rho'])} ({_num(sos['rho_upper'])}), {how}"
         else:
             sos_cell = sos["status"]

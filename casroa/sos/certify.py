@@ -166,6 +166,8 @@ class SosResult:
             "rho": self.rho,
             "verified": self.verified,
             "proven": bool(self.levels) and self.proven,
+            # What the exact check of the kept level does not cover ("" if nothing, None if not run).
+            "not_covered": (self.best_level.exact or {}).get("not_covered") if self.levels else None,
             "rho_upper": self.rho_upper,
             "rho_over_rho_upper": self.rho / self.rho_upper if self.rho_upper and np.isfinite(self.rho_upper) else None,
             "upper_point": None if self.upper_point is None else self.upper_point.tolist(),

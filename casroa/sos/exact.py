@@ -161,8 +161,8 @@ def exact_check(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho: float
     rho_q = _fraction(rho)
     p = (V - Polynomial(n, {(0,) * n: rho_q})) * r2 - lam_poly * Vdot
     not_covered = ("" if equilibrium_residual == 0 else
-                   f"the equilibrium residual |f(x*)| = {equilibrium_residual:.2g} was dropped from the model: the "
-                   "certificate is exact for f - f(x*)")
+                   f"the equilibrium residual f(x*) (largest entry {equilibrium_residual:.2g}) was dropped from the "
+                   "model: the certificate is exact for f - f(x*)")
 
     def result(proven, reason, min_pivot=float("nan"), corr=float("nan")):
         return ExactCheck(proven=proven, reason=reason, bits=bits, min_pivot=min_pivot, max_correction=corr,
