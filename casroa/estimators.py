@@ -44,13 +44,13 @@ class Estimator:
 
 def certificate_matrix(problem, variant) -> tuple[np.ndarray, str]:
     """The ``P`` of ``V = (x-x*)^T P (x-x*)`` both certificates use: the file's ``[certificate] P``;
-    else the LQR's ``S``; else the converged set's ``P`` (``J^T P + P J = -I`` at x*, what Drake's
-    RegionOfAttraction and LyZNet use)."""
+    else the converged set's ``P``: the LQR's ``S`` where it is a Lyapunov matrix at x*, and
+    ``J^T P + P J = -I`` at x* without a controller (what Drake's RegionOfAttraction and LyZNet use)."""
     P = problem.spec.certificate_P
     if P is not None:
         return np.array(P, dtype=float), "the problem file ([certificate] P)"
-    if variant.lqr is not None:
-        return variant.lqr.S, "the LQR's S"
+    # The converged set's P is the LQR's S wherever S is a Lyapunov matrix at x*, and otherwise the
+    # shifted Lyapunov equation's solution (a re-designed loop on the plant): both certificates follow it.
     return variant.target.P, variant.target.P_source
 
 

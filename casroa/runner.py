@@ -62,8 +62,8 @@ def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, bac
         for name in sorted(names, key=list(ESTIMATORS).index):
             est = ESTIMATORS[name]
             if not est.simulates:  # a certificate: built from the variant's model, not simulated
-                wanted = problem.spec.sos.controllers
-                if wanted and variant.name not in wanted:
+                wanted = problem.spec.sos.controllers  # [estimators.sos] controllers: the SOS program only
+                if name == "sos" and wanted and variant.name not in wanted:
                     continue
                 result = est.run(problem, variant)
                 log.info("%s / %s: %s in %.1f s", variant.name, name, result.status, result.wall_time)

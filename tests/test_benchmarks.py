@@ -194,3 +194,24 @@ def test_bad_benchmark_keys_name_the_key(tmp_path, capsys, old, new, key):
     path.write_text(text.replace(old, new, 1))
     assert main(["run", str(path), "--out", str(tmp_path / "o")]) == 2
     assert f"key '{key}" in capsys.readouterr().err
+
+
+def test_the_interval_certificate_runs_for_every_controller_the_sos_filter_names_only_sos(tmp_path):
+    """[estimators.sos] controllers limits the SOS program; the interval certificate is every loop's,
+    and the paper table shows a row per controller."""
+    from casroa.report.paper import paper_table
+    from casroa.runner import run_estimators
+
+    spec = load_problem(ROOT / "tests" / "data" / "small_learned.toml")
+    spec = dataclasses.replace(spec, sos=dataclasses.replace(spec.sos, controllers=(spec.controllers[0],)))
+    problem = build_problem(spec, cache_dir=tmp_path)
+    blocks = {v.name: {"estimates": {}} for v in problem.variants}
+    done = []
+    for v, r in run_estimators(problem, ["interval", "sos"]):
+        done.append((v, r.name))
+        blocks[v]["estimates"][r.name] = r.summary()
+    live = [v.name for v in problem.variants if v.failure is None]
+    assert [v for v, n in done if n == "interval"] == live
+    assert [v for v, n in done if n == "sos"] == [spec.controllers[0]]
+    table = paper_table({"controllers": {k: blocks[k] for k in live}, "settings": {}, "estimates": {}})
+    assert table.count("| Lyapunov analysis (interval arithmetic, the plant itself) |") == len(live)

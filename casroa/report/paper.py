@@ -84,8 +84,20 @@ def paper_table(summary: Mapping) -> str:
         lines.append(f"| Lyapunov analysis (SOS) | {PAPER_AREAS['Lyapunov analysis']:.3f} | {name} "
                      f"(model: {summary['settings'].get('sos_model', 'plant')}) | certified area "
                      f"{e['area']:.4g} m^2 ({levels}); rho* <= {e['rho_upper']:.4g} | - | - |")
+    for name, b in blocks.items():
+        iv = _est(b, "interval")
+        if iv is None:
+            continue
+        cell = (f"certified area {iv['area']:.4g} m^2 (level {iv['level']:.4g} of V with P from {iv['P_source']}, "
+                f"proven in {iv['wall_time_s']:.1f} s)" if iv["status"] == "proven" else f"no level: {iv['message']}")
+        lines.append(f"| Lyapunov analysis (interval arithmetic, the plant itself) | - | {name} | {cell} | - | - |")
     lines += ["", "The paper's 12.715 m^2 is exactly the slice of {V <= 100} for the nominal S "
               "(pi 100 / sqrt(det S_xy) = 12.715)."]
+    if any(_est(b, "interval") for b in blocks.values()):
+        lines.append("The interval rows are the certificates the paper lacks: proven for the payload plant itself "
+                     "(drag included) and for the learned closed loops (the tanh network inside), with no polynomial "
+                     "approximation; in 6 states they are proven by contraction only (branch and bound is off beyond "
+                     "4 states), so they are small.")
     if sos is not None:
         e = sos[1]
         if e["rho"] >= 100:
