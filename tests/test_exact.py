@@ -80,3 +80,19 @@ def test_exact_extraction_keeps_every_bit():
     exact = to_polynomials(expr, x, exact=True)[0].terms[(2,)]
     assert exact == Fraction(0.1) * Fraction(0.2) / 3 and exact != Fraction(0.1 * 0.2 / 3)
     assert to_polynomials(expr, x)[0].terms[(2,)] == 0.1 * 0.2 / 3  # the float replay rounds
+
+
+def test_an_equilibrium_the_floats_cannot_hold_is_exact_only_for_f_minus_f_of_x_star():
+    """x' = 1 - 3 x - x^3 ... at a float x*, f(x*) != 0 in exact arithmetic: the certificate is said
+    to be exact for f - f(x*), and not counted as proven."""
+    sys = system_from_equations(name="offset", states=["x1", "x2"], inputs=[],
+                                equations=["1 - 3*x1 + x2", "-x2 - x1**3 + 1/27"])
+    cl = close_loop(sys, NoInput())
+    from casroa.control import find_equilibrium
+
+    eq = find_equilibrium(cl, np.zeros(2))
+    res = certify_roa(cl, eq.x_star, np.eye(2), SosSettings(lambda_degrees=(2,), n_starts=5))
+    best = res.best_level
+    assert best.exact is not None and best.exact["proven"]
+    assert best.exact["not_covered"].startswith("the equilibrium residual") and not res.proven
+    assert res.certificate(("x1", "x2")) is not None and not res.certificate(("x1", "x2")).proven

@@ -147,7 +147,7 @@ def test_chained_problems_load(name):
         assert {"nominal", "compensated", "redesigned"} <= set(spec.controllers)
     if name == "paper":
         assert spec.paper_table and spec.sos.model == "nominal" and spec.sos.controllers == ("nominal",)
-        assert set(spec.estimators) == {"rays", "sampling", "grid", "sos"}
+        assert set(spec.estimators) == {"rays", "sampling", "grid", "sos", "interval"}
     if name == "planar_quadrotor_sos":
         assert spec.estimators == ("sos",) and spec.sos.settings.lambda_degrees == (1, 3)
 

@@ -109,7 +109,8 @@ def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTra
         span = np.ptp(shown[1], axis=0).max() if shown is not None else 0.0
         approx = ", for a Taylor model" if sos.truncated else ""
         if span and np.ptp(e, axis=0).max() > 0.05 * span:  # visible as it is: no inset needed
-            ax.plot(e[:, 0], e[:, 1], "-", color="tab:purple", lw=1.2, zorder=5.4,
+            # Wide and pale: the interval certificate of the same V often lies on it, drawn over it.
+            ax.plot(e[:, 0], e[:, 1], "-", color="tab:purple", lw=3.0, alpha=0.5, zorder=5.4,
                     label=f"SOS certified set: V <= {sos.rho:.5g}{approx}")
         else:
             _sos_inset(ax, sos, system, sl)

@@ -205,7 +205,8 @@ def shifted_polynomials(closed_loop: ClosedLoop, x_star: np.ndarray, taylor_degr
     err = check_polynomials(polys, rhs, w, scale=1.0) if approx.startswith("none") and not exact else float("nan")
     # f(x*) is zero up to the root-finder's rounding; the certificate is about the equilibrium itself.
     residual = max((abs(float(p.terms.get((0,) * nx, 0))) for p in polys), default=0.0)
-    polys = [Polynomial(p.nvars, {e: c for e, c in p.terms.items() if sum(e) > 0}) for p in polys]
+    if not exact:  # the exact check drops (and reports) the constant itself, exactly
+        polys = [Polynomial(p.nvars, {e: c for e, c in p.terms.items() if sum(e) > 0}) for p in polys]
     return polys, err, approx, residual
 
 

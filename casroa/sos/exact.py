@@ -139,11 +139,16 @@ def exact_check(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho: float
     """Prove the certificate ``(rho, lam, grams)`` of ``prog`` exactly for the closed loop ``f`` in
     ``w = D^-1 (x - x*)`` (``D = diag(scale)``, the identity if None) and ``V = w^T (D S D) w``, with
     ``D S D`` formed exactly, so the certificate is for ``V = (x-x*)^T S (x-x*)`` itself.  ``f``'s
-    coefficients are taken as exact (give :class:`Fraction` ones from ``to_polynomials(exact=True)``)."""
+    coefficients are taken as exact (give :class:`Fraction` ones from ``to_polynomials(exact=True)``).
+    A constant term of ``f`` (``f(x*) != 0``) is dropped and reported in ``not_covered``, as is a
+    nonzero ``equilibrium_residual`` the caller measured before dropping it itself."""
     t0 = time.perf_counter()
     n = len(f)
     D = [Fraction(1)] * n if scale is None else [_fraction(v) for v in scale]
     fq = [Polynomial(n, {e: c if isinstance(c, Fraction) else _fraction(c) for e, c in p.terms.items()}) for p in f]
+    # f(x*) != 0 exactly (the root-finder's x* is a float): the constant is dropped, and said to be.
+    constant = max((abs(q.terms.get((0,) * n, 0)) for q in fq), default=0)
+    fq = [Polynomial(n, {e: c for e, c in q.terms.items() if sum(e) > 0}) for q in fq]
     Sq = [[_fraction(S[i, j]) * D[i] * D[j] for j in range(n)] for i in range(n)]
     V = Polynomial(n, {})
     for i in range(n):
@@ -160,8 +165,9 @@ def exact_check(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho: float
     r2 = Polynomial(n, {tuple(2 if k == i else 0 for k in range(n)): 1 for i in range(n)}) ** prog.d
     rho_q = _fraction(rho)
     p = (V - Polynomial(n, {(0,) * n: rho_q})) * r2 - lam_poly * Vdot
-    not_covered = ("" if equilibrium_residual == 0 else
-                   f"the equilibrium residual f(x*) (largest entry {equilibrium_residual:.2g}) was dropped from the "
+    residual = max(float(constant), float(equilibrium_residual))
+    not_covered = ("" if residual == 0 else
+                   f"the equilibrium residual f(x*) (largest entry {residual:.2g}) was dropped from the "
                    "model: the certificate is exact for f - f(x*)")
 
     def result(proven, reason, min_pivot=float("nan"), corr=float("nan")):
@@ -171,8 +177,8 @@ def exact_check(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho: float
     # Which sign: the identity leaves Vdot no zero on {0 < V < rho}, which is connected for n >= 2
     # (two intervals for n = 1), so Vdot has one sign there: the sign at the points +-t e_1, evaluated
     # exactly.  (This also covers a degenerate linearisation, where S J + J^T S is only semidefinite.)
-    if any(sum(e) == 0 and c != 0 for q in fq for e, c in q.terms.items()):
-        return result(False, "f(0) != 0 in the polynomials checked: 0 is no equilibrium of them")
+    if not is_positive_semidefinite(Sq, strict=True)[0]:  # {V < rho}: a bounded ellipsoid, connected minus 0
+        return result(False, "S is not positive definite (exact L D L^T): {V < rho} is no bounded neighbourhood")
     t = Fraction(1)
     while t * t * Sq[0][0] * 4 >= rho_q:  # V(t e_1) = t^2 S_11 <= rho / 4
         t /= 2
