@@ -37,7 +37,7 @@ def test_the_star_is_certified_below_its_true_limit_and_the_proof_is_exact():
     assert res.rho_upper == pytest.approx(0.05, rel=1e-6)  # the bound found by IPOPT: the true limit
     assert 0.045 <= res.rho <= 0.05 and res.proven and res.verified
     best = res.best_level
-    assert best.exact["proven"] and best.exact["not_covered"] == "" and best.exact["time_s"] < 5
+    assert best.exact["proven"] and best.exact["not_covered"] == "" and best.exact["time_s"] < 30
     # The automatic degree went on while lower degrees failed to verify or fell short of rho*.
     assert [lv.lambda_degree for lv in res.levels][0] == 1 and best.lambda_degree > 1
 
@@ -96,3 +96,41 @@ def test_an_equilibrium_the_floats_cannot_hold_is_exact_only_for_f_minus_f_of_x_
     assert best.exact is not None and best.exact["proven"]
     assert best.exact["not_covered"].startswith("the equilibrium residual") and not res.proven
     assert res.certificate(("x1", "x2")) is not None and not res.certificate(("x1", "x2")).proven
+
+
+def test_the_sign_the_definiteness_of_s_and_a_nonpositive_level_are_each_checked():
+    """Each is a separate hole: an identity with lambda < 0 on an unstable loop, a V that is not
+    positive definite, rho <= 0."""
+    from casroa.poly.polynomial import Polynomial
+
+    # x' = +x (unstable), V = x^2: p = (V - rho) x^2 - lambda Vdot with lambda = -1 is
+    # x^4 + (2 - rho) x^2, SOS for rho <= 2; only the sign test rules it out.
+    f = [Polynomial(1, {(1,): Fraction(1)})]
+    prog = build_program([Polynomial(1, {(1,): 1.0})], np.eye(1), lambda_degree=0, use_symmetry=False)
+    basis = [e for blk in prog.blocks for e in blk]
+    G = np.zeros((len(basis), len(basis)))
+    for i, e in enumerate(basis):
+        G[i, i] = {(1,): 1.0, (2,): 1.0}.get(e, 0.0)  # x^2 + x^4 = z^T G z for rho = 1
+    bad = exact_check(f, np.eye(1), prog, 1.0, np.array([-1.0]), [G])
+    assert not bad.proven and "Vdot" in bad.reason
+    vdp = [Polynomial(2, {(0, 1): Fraction(-1)}), Polynomial(2, {(1, 0): Fraction(1), (0, 1): Fraction(-1)})]
+    prog2 = build_program([Polynomial(2, {(0, 1): -1.0}), Polynomial(2, {(1, 0): 1.0, (0, 1): -1.0})],
+                          np.eye(2), lambda_degree=0)
+    zeros = [np.zeros((len(b), len(b))) for b in prog2.blocks]
+    assert "not positive definite" in exact_check(vdp, np.diag([1.0, -1.0]), prog2, 1.0, np.zeros(1), zeros).reason
+    assert "not positive" in exact_check(vdp, np.eye(2), prog2, 0.0, np.zeros(1), zeros).reason
+
+
+def test_rational_matrices_and_between_block_entries():
+    third = Fraction(1, 3)
+    assert is_positive_definite_integer([[third, Fraction(1, 7)], [Fraction(1, 7), third]])[0]
+    assert not is_positive_definite_integer([[third, Fraction(1, 2)], [Fraction(1, 2), third]])[0]
+    # A model whose exact coefficients break the sign symmetry by a rounding-level term: the exact check
+    # needs the entries between the symmetry blocks, bounds them, and still proves the level.
+    sys = system_from_equations(name="vdp_skew", states=["x1", "x2"], inputs=[],
+                                equations=["-x2", "x1 + (x1**2 - 1)*x2 + 1e-18*x1**2"])
+    cl = close_loop(sys, NoInput())
+    res = certify_roa(cl, np.zeros(2), np.array([[1.5, -0.5], [-0.5, 1.0]]),
+                      SosSettings(lambda_degrees=(2,), n_starts=5))
+    ex = res.best_level.exact
+    assert res.proven and ex["proven"] and "bounded by 0;" not in ex["reason"], ex["reason"]

@@ -132,9 +132,10 @@ def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machin
             return _pct(c["certified_fraction"]) + ("" if c["proven"] else " (not proven)")
 
         bad = sum(c["samples_inside_not_converged"] for c in certs.values())
-        inside = max((c["samples_inside"] for c in certs.values()), default=0)
+        # The converged set's count is 0 by construction (a sample starting in it is converged at once).
+        inside = max((c["samples_inside"] for n, c in certs.items() if n != "converged_set"), default=0)
         checked = (f"**{bad}: a certificate is contradicted**" if bad else
-                   f"0 (of {inside:,} inside)" if inside else "0 (no sample inside: not checked)")
+                   f"0 (of {inside:,} inside)" if inside else "0 (no sample inside sos or interval: not checked)")
         sos = r["sos"]
         if sos is None:
             sos_cell = "-"

@@ -286,6 +286,7 @@ def certify_roa(closed_loop: ClosedLoop, x_star, S, settings: SosSettings = SosS
     t0 = time.perf_counter()
     x_star = np.asarray(x_star, dtype=float)
     S = np.asarray(S, dtype=float)
+    S = 0.5 * (S + S.T)  # V sees only the symmetric part; the certificate is stated for it
     # In w = D^-1 (x - x*), V = w^T (D S D) w: the same level sets, the same rho.
     scale = 1 / np.sqrt(np.diag(S)) if settings.multiplier == "scaled" else np.ones(len(x_star))
     polys, err, approx, eq_res = shifted_polynomials(closed_loop, x_star, settings.taylor_degree, scale)

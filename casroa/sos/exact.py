@@ -57,7 +57,7 @@ def _dyadic_sqrt_above(v: Fraction) -> Fraction:
     """A dyadic rational ``t`` with ``t^2 >= v`` (within a factor 1 + 2^-30 of ``sqrt(v)``)."""
     import math
 
-    k = 60 - (max(v.numerator.bit_length() - v.denominator.bit_length(), -1000) // 2)
+    k = max(0, 60 - (v.numerator.bit_length() - v.denominator.bit_length()) // 2)
     t = Fraction(math.isqrt(v.numerator * 4 ** k // v.denominator) + 1, 2 ** k)
     assert t * t >= v
     return t
@@ -149,7 +149,8 @@ def exact_check(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho: float
     # f(x*) != 0 exactly (the root-finder's x* is a float): the constant is dropped, and said to be.
     constant = max((abs(q.terms.get((0,) * n, 0)) for q in fq), default=0)
     fq = [Polynomial(n, {e: c for e, c in q.terms.items() if sum(e) > 0}) for q in fq]
-    Sq = [[_fraction(S[i, j]) * D[i] * D[j] for j in range(n)] for i in range(n)]
+    # V uses every entry of S, so its symmetric part is what V is (taken exactly).
+    Sq = [[(_fraction(S[i, j]) + _fraction(S[j, i])) / 2 * D[i] * D[j] for j in range(n)] for i in range(n)]
     V = Polynomial(n, {})
     for i in range(n):
         for j in range(n):
@@ -166,7 +167,7 @@ def exact_check(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho: float
     rho_q = _fraction(rho)
     p = (V - Polynomial(n, {(0,) * n: rho_q})) * r2 - lam_poly * Vdot
     residual = max(float(constant), float(equilibrium_residual))
-    not_covered = ("" if residual == 0 else
+    not_covered = ("" if constant == 0 and equilibrium_residual == 0 else  # exactly zero, not zero as a float
                    f"the equilibrium residual f(x*) (largest entry {residual:.2g}) was dropped from the "
                    "model: the certificate is exact for f - f(x*)")
 
@@ -177,6 +178,8 @@ def exact_check(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho: float
     # Which sign: the identity leaves Vdot no zero on {0 < V < rho}, which is connected for n >= 2
     # (two intervals for n = 1), so Vdot has one sign there: the sign at the points +-t e_1, evaluated
     # exactly.  (This also covers a degenerate linearisation, where S J + J^T S is only semidefinite.)
+    if not rho_q > 0:
+        return result(False, f"rho = {float(rho_q):.3g} is not positive: no set to certify")
     if not is_positive_semidefinite(Sq, strict=True)[0]:  # {V < rho}: a bounded ellipsoid, connected minus 0
         return result(False, "S is not positive definite (exact L D L^T): {V < rho} is no bounded neighbourhood")
     t = Fraction(1)
