@@ -120,6 +120,7 @@ def test_the_acceptance_levels_van_der_pol_by_sos_and_power_system_by_intervals(
     cert = estimate_interval(power, power.main)
     assert np.array_equal(cert.P, [[2, 1], [1, 3]]) and cert.status == "proven"
     assert cert.level >= 1.040  # LyZNet's level, here proven for the sine itself
+    assert cert.sampled_violations == 0 and cert.summary()["sampled_points"] == 100_000  # the cross-check ran
     sos_p = estimate_sos(power, power.main)
     assert cert.level <= sos_p.rho_upper and "Taylor" in sos_p.approximation
     assert sos_p.certificate(power.plant.state_names).proven is False  # a truncation is not a proof
@@ -215,3 +216,19 @@ def test_the_interval_certificate_runs_for_every_controller_the_sos_filter_names
     assert [v for v, n in done if n == "sos"] == [spec.controllers[0]]
     table = paper_table({"controllers": {k: blocks[k] for k in live}, "settings": {}, "estimates": {}})
     assert table.count("| Lyapunov analysis (interval arithmetic, the plant itself) |") == len(live)
+
+
+def test_an_interval_proof_the_samples_contradict_certifies_nothing(monkeypatch):
+    """A bug in the proof would show as sampled points of the set with Vdot >= 0: then no level."""
+    import casroa.interval.certificate as ic
+
+    p = build_problem(load_problem(BENCH / "van_der_pol_mu1.toml"))
+    real = ic.prove_level
+
+    def too_large(*args, **kwargs):
+        return dataclasses.replace(real(*args, **kwargs), level=10.0)  # the true limit for this V is 2.3045
+
+    monkeypatch.setattr(ic, "prove_level", too_large)
+    cert = estimate_interval(p, p.main)
+    assert cert.status == "contradicted" and cert.sampled_violations > 0 and cert.level == 0
+    assert cert.certificate(p.plant.state_names) is None

@@ -4,6 +4,7 @@ or Taylor approximation of the model."""
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import asdict, dataclass
 
@@ -11,10 +12,12 @@ import numpy as np
 
 from casroa.errors import CasroaError
 from casroa.interval.level import LevelProof, LevelProofSettings, prove_level
-from casroa.roa.certificate import QuadraticCertificate, ellipse_slice, ellipse_slice_area
+from casroa.roa.certificate import QuadraticCertificate, ellipse_slice, ellipse_slice_area, sample_check
 from casroa.simulate.settings import count_outcomes
 
 __all__ = ["IntervalCertificate", "IntervalCertificateSettings", "prove_certificate"]
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -25,6 +28,8 @@ class IntervalCertificateSettings(LevelProofSettings):
     max_boxes: int = 50_000
     max_annuli: int = 60
     tolerance: float = 1e-3
+    n_check_points: int = 100_000  # a sampled cross-check of Vdot < 0 in the set (not part of the proof)
+    seed: int = 0
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -41,6 +46,7 @@ class IntervalCertificate:
     settings: IntervalCertificateSettings
     status: str = "proven"
     message: str = ""
+    sampled_violations: int = 0  # points of the set with Vdot >= 0 found by sampling: must be 0
 
     name = "interval"
 
@@ -79,6 +85,8 @@ class IntervalCertificate:
             "annuli": 0 if p is None else len(p.annuli), "boxes": 0 if p is None else p.boxes,
             # The search stops at max_level: the proven level is then a lower bound of what holds.
             "reached_max_level": p is not None and p.level >= self.settings.max_level,
+            "sampled_points": self.settings.n_check_points if p is not None else 0,
+            "sampled_violations": self.sampled_violations,
             "counts": self.counts, "n_simulated": 0, "wall_time_s": self.wall_time,
             "settings": asdict(self.settings),
         }
@@ -96,5 +104,13 @@ def prove_certificate(closed_loop, x_star, P, *, P_source: str, settings: Interv
         return IntervalCertificate(proof=None, P=P, P_source=P_source, centre=x_star, slice_indices=slice_indices,
                                    wall_time=time.perf_counter() - t0, settings=settings, status="no_level",
                                    message=str(exc))
+    bad = sample_check(closed_loop, x_star, P, proof.level, settings.n_check_points, settings.seed)
+    if bad:  # a proof the samples contradict is a bug: say so, and certify nothing
+        log.error("interval certificate contradicted: %d of %d sampled points of V <= %.6g have Vdot >= 0", bad,
+                  settings.n_check_points, proof.level)
+        return IntervalCertificate(proof=None, P=P, P_source=P_source, centre=x_star, slice_indices=slice_indices,
+                                   wall_time=time.perf_counter() - t0, settings=settings, status="contradicted",
+                                   message=f"{bad} sampled points of the proven set have Vdot >= 0",
+                                   sampled_violations=bad)
     return IntervalCertificate(proof=proof, P=P, P_source=P_source, centre=x_star, slice_indices=slice_indices,
                                wall_time=time.perf_counter() - t0, settings=settings)

@@ -195,7 +195,8 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     sos_settings = settings_from_table(SosSettings, sos_reader, fixed=sos_fixed)
     sos = SosSpec(settings=sos_settings, model=sos_model, controllers=sos_controllers)
     interval = settings_from_table(IntervalCertificateSettings,
-                                   est.subtable("interval") or TableReader(path, "estimators.interval", {}))
+                                   est.subtable("interval") or TableReader(path, "estimators.interval", {}),
+                                   fixed={"seed": base_seed})
     volume = settings_from_table(VolumeSettings, est.subtable("volume") or TableReader(path, "estimators.volume", {}),
                                  fixed={"seed": base_seed})
     if run is None:  # every estimator; the volume one where a domain says what to sample

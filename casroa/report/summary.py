@@ -264,7 +264,8 @@ def _sos_cell(e: Mapping) -> str:
 def _interval_cell(e: Mapping) -> str:
     if e["status"] != "proven":
         return f"no level: {e['message']}"
-    return f"level = {e['level']:.5g} (proven), P from {e['P_source']}"
+    return (f"level = {e['level']:.5g} (proven), P from {e['P_source']}; sampled Vdot >= 0: "
+            f"{e.get('sampled_violations', 0)} of {e.get('sampled_points', 0)}")
 
 
 def _pct(v: float) -> str:

@@ -14,7 +14,7 @@ from casroa.control.controllers import ClosedLoop
 from casroa.errors import CasroaError, ModelError
 from casroa.poly.extract import check_polynomials, taylor_polynomials, to_polynomials
 from casroa.poly.polynomial import Polynomial
-from casroa.roa.certificate import QuadraticCertificate, ellipse_slice, ellipse_slice_area
+from casroa.roa.certificate import QuadraticCertificate, ellipse_slice, ellipse_slice_area, sample_check
 from casroa.sos.check import check_certificate
 from casroa.sos.exact import exact_check
 from casroa.sos.program import build_program
@@ -208,22 +208,6 @@ def shifted_polynomials(closed_loop: ClosedLoop, x_star: np.ndarray, taylor_degr
     if not exact:  # the exact check drops (and reports) the constant itself, exactly
         polys = [Polynomial(p.nvars, {e: c for e, c in p.terms.items() if sum(e) > 0}) for p in polys]
     return polys, err, approx, residual
-
-
-def sample_check(closed_loop: ClosedLoop, x_star, S, rho: float, n: int, seed: int) -> int:
-    """How many of ``n`` uniform points of ``{V <= rho}`` have ``Vdot >= 0`` (nonlinear model)."""
-    if not rho > 0 or n <= 0:
-        return 0
-    rng = np.random.default_rng(seed)
-    nx = len(x_star)
-    d = rng.normal(size=(n, nx))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    r = rng.uniform(size=(n, 1)) ** (1 / nx)
-    L = np.linalg.cholesky(S)
-    Z = np.linalg.solve(L.T, (np.sqrt(rho) * r * d).T).T
-    F = np.asarray(closed_loop.function().map(n)((x_star + Z).T)).T
-    vdot = 2 * np.einsum("ni,ij,nj->n", Z, S, F)
-    return int(np.sum(vdot >= 0))
 
 
 def level_upper_bound(closed_loop: ClosedLoop, x_star, S, *, guess_level: float, n_starts: int, seed: int,
