@@ -102,9 +102,13 @@ def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTra
                                           edgecolor="0.35", linewidth=0.8, alpha=0.45, zorder=2.5))
         ax.plot([], [], "s", color="tab:green", alpha=0.3, label="grid: converged cells")
         ax.plot([], [], "s", color="0.35", alpha=0.45, label=f"grid: boundary cells ({grid.area:,.4g} {au})")
+    shown = figure_points(results)
+    vol = by_name.get("volume")
+    # The volume estimator's domain, cut by this slice (only a 2-state system's samples lie in it).
+    vol_box = (np.array([vol.settings.domain[i] for i in sl.indices])
+               if vol is not None and vol.points.shape[1] == 2 else None)
     sos = by_name.get("sos")
     if sos is not None and sos.verified and sos.slice_indices is not None:
-        shown = figure_points(results)
         e = sos.boundary()
         span = np.ptp(shown[1], axis=0).max() if shown is not None else 0.0
         approx = ", for a Taylor model" if sos.truncated else ""
@@ -120,9 +124,8 @@ def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTra
         e = interval.boundary()
         ax.plot(e[:, 0], e[:, 1], "-.", color="tab:orange", lw=1.4, zorder=5.5,
                 label=f"interval certificate: V <= {interval.level:.5g} (proven, {interval.area:,.4g} {au})")
-    vol = by_name.get("volume")
-    if vol is not None and vol.points.shape[1] == 2:
-        (x0, x1), (y0, y1) = (vol.settings.domain[i] for i in sl.indices)
+    if vol_box is not None:
+        (x0, x1), (y0, y1) = vol_box
         ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ls="--", color="0.4", lw=0.8,
                                label=f"volume: domain ({100 * vol.fraction:.2f} % of its samples converge)"))
     if variant.target is not None:
@@ -140,7 +143,6 @@ def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTra
             ax.plot(h[:, 0], h[:, 1], "-", color="red", lw=1.5,
                     label=f"sampling: hull of seed {d.seed} ({d.area:,.4g} {au}; table: mean of "
                           f"{len(samp.draws)} seeds)")
-    shown = figure_points(results)
     if shown is not None:
         src, P, O = shown
         for o, col in COLOURS.items():
@@ -162,8 +164,8 @@ def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTra
         pts = [shown[1], sl.centre2[None, :]]
         if rays is not None:
             pts.append(sl.centre2 + rays.settings.max_radius * np.array([[-1, -1], [1, 1]]))
-        if vol is not None and vol.points.shape[1] == 2:
-            pts.append(np.array([vol.settings.domain[i] for i in sl.indices]).T)
+        if vol_box is not None:
+            pts.append(vol_box.T)
         lo, hi = np.vstack(pts).min(axis=0), np.vstack(pts).max(axis=0)
         pad = 0.05 * np.maximum(hi - lo, 1e-12)
         ax.set_xlim(lo[0] - pad[0], hi[0] + pad[0])

@@ -103,6 +103,13 @@ class Polynomial:
                 out[tuple(d)] = c * e[i]
         return Polynomial(self.nvars, out)
 
+    def along(self, f: "list[Polynomial]") -> "Polynomial":
+        """The derivative along the vector field ``f``: ``sum_i d(self)/dx_i f_i`` (``Vdot``)."""
+        out = Polynomial(self.nvars, {})
+        for i, fi in enumerate(f):
+            out = out + self.derivative(i) * fi
+        return out
+
     def __call__(self, X) -> np.ndarray:
         """Evaluate at the rows of ``X`` (shape (N, nvars))."""
         X = np.atleast_2d(np.asarray(X, dtype=float))

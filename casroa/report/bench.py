@@ -30,18 +30,20 @@ def _proven(summary: Mapping) -> dict:
     return {n: c for n, c in vol.get("certificates", {}).items() if c["proven"]}
 
 
-def _best_level(summary: Mapping) -> tuple[float | None, str]:
-    """The largest proven level of the certificates' quadratic V: the interval proof's, or the SOS
-    level where it is proven exactly for the plant itself."""
+def _best_level(summary: Mapping) -> tuple[float | None, str, bool]:
+    """The largest proven level of the certificates' quadratic V (the interval proof's, or the SOS
+    level where it is proven exactly for the plant itself), how, and whether the search stopped at
+    its cap (the level is then a lower bound of what holds)."""
     e = summary["estimates"]
     found = []
     if e.get("interval", {}).get("status") == "proven":
         found.append((e["interval"]["level"], "interval; its search stopped at max_level"
-                      if e["interval"].get("reached_max_level") else "interval"))
+                      if e["interval"].get("reached_max_level") else "interval",
+                      bool(e["interval"].get("reached_max_level"))))
     sos = e.get("sos")
     if sos and sos.get("proven") and sos.get("certifies", "plant") == "plant":
-        found.append((sos["rho"], "sos, exact"))
-    return max(found) if found else (None, "")
+        found.append((sos["rho"], "sos, exact", False))
+    return max(found) if found else (None, "", False)
 
 
 def bench_rows(entries: Sequence[tuple[BenchmarkSpec | None, Mapping]]) -> list[dict]:
@@ -52,7 +54,7 @@ def bench_rows(entries: Sequence[tuple[BenchmarkSpec | None, Mapping]]) -> list[
         vol = e.get("volume")
         certs = _proven(s)
         best = max(certs.items(), key=lambda kv: kv[1]["certified_fraction"], default=(None, None))
-        level, level_by = _best_level(s)
+        level, level_by, capped = _best_level(s)
         times = {"other": None}  # building (x*, LQR, converged set), the figure, the files
         run = s["machine"].get("run_wall_time_s")
         spent = sum(v["wall_time_s"] for v in e.values())
@@ -80,7 +82,7 @@ def bench_rows(entries: Sequence[tuple[BenchmarkSpec | None, Mapping]]) -> list[
             "status": s["status"],
             "volume": vol and {k: vol[k] for k in ("fraction", "fraction_interval", "n_simulated", "counts",
                                                    "wall_time_s", "domain", "sequence")},
-            "quadratic_level": level, "quadratic_level_by": level_by,
+            "quadratic_level": level, "quadratic_level_by": level_by, "quadratic_level_capped": capped,
             "sos": e.get("sos") and {k: e["sos"].get(k) for k in ("status", "rho", "rho_upper", "verified", "proven",
                                                                    "truncated", "certifies", "approximation",
                                                                    "not_covered")},
@@ -149,7 +151,7 @@ def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machin
         t = r["times_s"]
         times = " / ".join(_num(t.get(k), ".2g") for k in ("other", "sos", "interval", "volume"))
         level = "-" if r["quadratic_level"] is None else f"{r['quadratic_level']:.5g} ({r['quadratic_level_by']})"
-        if r["quadratic_level"] is not None and "max_level" in r["quadratic_level_by"]:
+        if r["quadratic_level_capped"]:
             level = ">= " + level
         lines.append(f"| {r['system']} | {r['states']} | {frac} | {level} | {sos_cell} | "
                      f"{cf('converged_set')} / {cf('sos')} / {cf('interval')} | {checked} | {times} |")

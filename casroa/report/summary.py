@@ -290,16 +290,10 @@ def certified_fractions_note(e: Mapping) -> str:
     for name, c in e["certificates"].items():
         lo, hi = c["certified_fraction_interval"]
         bad = c["samples_inside_not_converged"]
-        rows.append(f"  | {name} | {c['level']:.6g} | {'yes' if c['proven'] else 'no: ' + _not_proven_why(c)} | "
+        rows.append(f"  | {name} | {c['level']:.6g} | {'yes' if c['proven'] else 'no: ' + c.get('caveat', '')} | "
                     f"{_pct(c['certified_fraction'])} [{_pct(lo)}, {_pct(hi)}] | {c['samples_inside']} | "
                     + (f"**{bad}: the certificate is contradicted**" if bad else "0") + " |")
     return "\n".join(rows)
-
-
-def _not_proven_why(c: Mapping) -> str:
-    m = c.get("method", "")
-    return ("a Taylor truncation" if "Taylor" in m else "f(x*) dropped" if "not covered" in m else
-            "a floating-point check only")
 
 
 def sos_levels_note(e: Mapping) -> str:

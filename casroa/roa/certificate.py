@@ -32,8 +32,8 @@ def ellipse_slice_area(P: np.ndarray, level: float, indices: tuple[int, int]) ->
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class QuadraticCertificate:
-    """``proven``: ``{V <= level}`` lies in the ROA by a proof (``method`` says which); a set that
-    rests on an approximation of the model (a Taylor truncation) has ``proven = False``."""
+    """``proven``: ``{V <= level}`` lies in the ROA by a proof (``method`` says which); otherwise
+    ``caveat`` says in a few words what it rests on instead (a Taylor truncation, ...)."""
 
     name: str
     shift: np.ndarray
@@ -42,6 +42,7 @@ class QuadraticCertificate:
     proven: bool
     method: str
     state_names: tuple[str, ...]
+    caveat: str = ""
 
     def values(self, X) -> np.ndarray:
         D = np.atleast_2d(np.asarray(X, dtype=float)) - self.shift
@@ -67,7 +68,8 @@ class QuadraticCertificate:
                 e[j] += 1
                 monomials.append(e)
                 coefficients.append(float(self.P[i, i] if i == j else 2 * self.P[i, j]))
-        return {"name": self.name, "proven": self.proven, "method": self.method, "level": self.level,
+        return {"name": self.name, "proven": self.proven, "caveat": self.caveat, "method": self.method,
+                "level": self.level,
                 "V": {"form": "sum_k coefficients[k] * prod_i (x_i - shift_i) ** monomials[k][i]",
                       "state_order": list(self.state_names), "shift": self.shift.tolist(),
                       "monomials": monomials, "coefficients": coefficients}}

@@ -30,17 +30,15 @@ def figure_points(results: Sequence):
     by_name = {r.name: r for r in results}
     src = by_name.get("sampling") or by_name.get("rays") or by_name.get("grid")
     vol = by_name.get("volume")
-    if src is None and vol is not None and vol.points.shape[1] == 2 and vol.slice_indices is not None:
-        P, O = vol.points[:, list(vol.slice_indices)], vol.outcomes  # 2 states: the samples lie in the slice
-        if P.shape[0] > 2000:
-            P, O = P[:: P.shape[0] // 2000 + 1], O[:: O.shape[0] // 2000 + 1]
-        return "volume", P, O
-    if src is None:
+    if src is not None:
+        name, P, O = src.name, src.points, src.outcomes
+    elif vol is not None and vol.points.shape[1] == 2 and vol.slice_indices is not None:
+        name, P, O = "volume", vol.points[:, list(vol.slice_indices)], vol.outcomes  # 2 states: all in the slice
+    else:
         return None
-    P, O = src.points, src.outcomes
     if P.shape[0] > 2000:
         P, O = P[:: P.shape[0] // 2000 + 1], O[:: O.shape[0] // 2000 + 1]
-    return src.name, P, O
+    return name, P, O
 
 
 def _pick_starts(points: np.ndarray, outcomes: np.ndarray, n: int) -> np.ndarray:

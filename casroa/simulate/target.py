@@ -82,7 +82,7 @@ class TargetSet:
         """The converged set is itself a certificate (it lies in the ROA)."""
         return QuadraticCertificate(name="converged_set", shift=self.centre, P=self.P, level=self.level,
                                     proven=self.proven, method=f"{self.method}: {self.how}",
-                                    state_names=tuple(state_names))
+                                    state_names=tuple(state_names), caveat="" if self.proven else "f(x*) dropped")
 
     def describe(self) -> dict:
         return {"centre": self.centre.tolist(), "P": self.P.tolist(), "P_source": self.P_source,

@@ -15,6 +15,7 @@ from casroa.errors import CasroaError, ModelError
 from casroa.poly.extract import check_polynomials, taylor_polynomials, to_polynomials
 from casroa.poly.polynomial import Polynomial
 from casroa.roa.certificate import QuadraticCertificate, ellipse_slice, ellipse_slice_area, sample_check
+from casroa.simulate.settings import count_outcomes
 from casroa.sos.check import check_certificate
 from casroa.sos.exact import exact_check
 from casroa.sos.program import build_program
@@ -126,7 +127,7 @@ class SosResult:
 
     @property
     def counts(self) -> dict[str, int]:
-        return {"undecided": 0, "converged": 0, "diverged": 0, "failed": 0}
+        return count_outcomes([])  # a certificate simulates nothing
 
     def boundary(self, n: int = 400) -> np.ndarray:
         """The slice of ``{V <= rho}`` as a closed polygon (empty if none)."""
@@ -145,14 +146,14 @@ class SosResult:
                   if ex.get("proven") else "checked by the floating-point rule and sampling")
                   + (f" (not covered: {ex['not_covered']})" if ex.get("not_covered") else "")
                   + (f"; {self.approximation}" if self.truncated else ""))
+        caveat = ("" if self.proven else "a Taylor truncation" if self.truncated else
+                  "f(x*) dropped" if ex.get("not_covered") else "a floating-point check only")
         return QuadraticCertificate(name=self.name, shift=self.centre, P=self.S, level=self.rho,
-                                    proven=self.proven, method=method, state_names=tuple(state_names))
+                                    proven=self.proven, method=method, state_names=tuple(state_names), caveat=caveat)
 
     @property
     def best_level(self) -> SosLevel:
-        """The level the result keeps: the largest verified one (else the largest)."""
-        verified = [lv for lv in self.levels if lv.verified]
-        return max(verified or self.levels, key=lambda lv: lv.rho)
+        return _kept_level(self.levels)
 
     @property
     def proven(self) -> bool:
@@ -252,13 +253,16 @@ def level_upper_bound(closed_loop: ClosedLoop, x_star, S, *, guess_level: float,
     return best, (None if best_z is None else best_z + x_star)
 
 
+def _kept_level(levels) -> SosLevel:
+    """The level a result keeps: the largest verified one (else the largest)."""
+    verified = [lv for lv in levels if lv.verified]
+    return max(verified or levels, key=lambda lv: lv.rho)
+
+
 def _lowest_degree(polys: list[Polynomial], S: np.ndarray) -> int:
     """The lowest degree of ``Vdot = 2 w^T S f`` (2 unless the linearisation is degenerate)."""
-    n = len(polys)
     V = Polynomial.quadratic_form(S)
-    Vdot = Polynomial(n, {})
-    for i in range(n):
-        Vdot = Vdot + V.derivative(i) * polys[i]
+    Vdot = V.along(polys)
     big = max((abs(c) for c in Vdot.terms.values()), default=0.0)
     degrees = [sum(e) for e, c in Vdot.terms.items() if abs(c) > 1e-12 * big]
     return max(2, min(degrees, default=2))
@@ -329,8 +333,7 @@ def certify_roa(closed_loop: ClosedLoop, x_star, S, settings: SosSettings = SosS
             solve_time_s=sol.solve_time, solver=sol.solver, status=sol.status))
         log.info("lambda degree %d: rho %.6g (optimum %.6g), verified %s, %s", deg, sol.rho, sol.rho_opt,
                  levels[-1].verified, chk.reason)
-    verified = [lv for lv in levels if lv.verified]
-    best = max(verified, key=lambda lv: lv.rho) if verified else max(levels, key=lambda lv: lv.rho)
+    best = _kept_level(levels)
     if rho_upper is None:
         rho_upper, upper_point = level_upper_bound(closed_loop, x_star, S, guess_level=max(best.rho, 1e-9),
                                                    n_starts=settings.n_starts, seed=settings.seed, order=order)

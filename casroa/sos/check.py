@@ -75,9 +75,7 @@ def _vdot_at_test_points(f: list[Polynomial], S: np.ndarray, rho: float) -> floa
     """The larger ``Vdot`` at ``+-t e_1`` with ``V(t e_1) = rho / 4`` (floating point)."""
     n = len(f)
     V = Polynomial.quadratic_form(np.asarray(S, dtype=float))
-    Vdot = Polynomial(n, {})
-    for i in range(n):
-        Vdot = Vdot + V.derivative(i) * f[i]
+    Vdot = V.along(f)
     t = np.sqrt(rho / (4 * S[0, 0])) if rho > 0 else 0.0
     X = np.zeros((2, n))
     X[:, 0] = [t, -t]
@@ -88,9 +86,7 @@ def certified_polynomial(f: list[Polynomial], S: np.ndarray, prog: SosProgram, r
     """``(V - rho) (x^T x)^d - lambda Vdot`` from the exact model data."""
     n = len(f)
     V = Polynomial.quadratic_form(np.asarray(S, dtype=float))
-    Vdot = Polynomial(n, {})
-    for i in range(n):
-        Vdot = Vdot + V.derivative(i) * f[i]
+    Vdot = V.along(f)
     lam_poly = Polynomial(n, {e: float(c) for e, c in zip(prog.lambda_basis, lam) if c != 0})
     r2 = Polynomial.quadratic_form(np.eye(n)) ** prog.d
     return (V - Polynomial.constant(n, rho)) * r2 - lam_poly * Vdot

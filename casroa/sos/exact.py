@@ -159,9 +159,7 @@ def exact_check(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho: float
                 e[i] += 1
                 e[j] += 1
                 V = V + Polynomial(n, {tuple(e): Sq[i][j]})
-    Vdot = Polynomial(n, {})
-    for i in range(n):
-        Vdot = Vdot + V.derivative(i) * fq[i]
+    Vdot = V.along(fq)
     lam_poly = Polynomial(n, {e: _fraction(c) for e, c in zip(prog.lambda_basis, lam) if c != 0})
     r2 = Polynomial(n, {tuple(2 if k == i else 0 for k in range(n)): 1 for i in range(n)}) ** prog.d
     rho_q = _fraction(rho)

@@ -93,9 +93,7 @@ def build_program(f: list[Polynomial], S: np.ndarray, *, lambda_degree: int = 1,
     gens = sign_symmetries(f, S) if use_symmetry else []
     f, S, dropped = symmetrize(f, S, gens)
     V = Polynomial.quadratic_form(S)
-    Vdot = Polynomial(n, {})
-    for i in range(n):
-        Vdot = Vdot + V.derivative(i) * f[i]
+    Vdot = V.along(f)
     deg_rhs = lambda_degree + Vdot.degree
     if d is None:
         d = max(0, -(-(deg_rhs - 2) // 2))  # smallest d with 2 + 2d >= deg(lambda Vdot)
