@@ -1,0 +1,400 @@
+"""A proven ROA for a closed loop that is not polynomial: SOS robust to a proven remainder.
+
+For ``V = (x-x*)^T S (x-x*)`` this proves ``{V <= level}`` in the ROA of the closed loop
+itself (trig, ``|v|`` drag, saturation, tanh networks), in three parts:
+
+1. **Near x*: interval contraction** (:func:`casroa.interval.level.prove_level`, contraction
+   only): ``{V <= c_0}`` is forward invariant and attracted to x*.
+2. **Shells ``c_k <= V <= c_k+1``: robust SOS.**  On the bounding box of ``{V <= c_k+1}`` the
+   closed loop is a Taylor model (:mod:`casroa.poly.taylor_model`): ``f(x) = p(x) + e`` with
+   ``p`` polynomial of degree ``order`` and each ``e_i`` in a proven interval, one model per
+   region where a kink (``|v|``, ``fmin``, ``fmax``) has a sign.  For every region,
+   :func:`casroa.sos.positivity.prove_nonnegative` proves, in exact arithmetic,
+   ``-dV/dx (p + e) - delta >= 0`` on ``{c_k <= V <= c_k+1}`` intersected with the region's
+   constraints and ``e`` in its intervals (S-procedure multipliers; the remainder enters as
+   new variables).  So ``Vdot <= -delta < 0`` on the shell for the true closed loop.
+3. **Chain.**  Shells grow by ``growth`` from ``c_0``; a shell that fails is retried thinner
+   (down to ``1 + tolerance``); the search stops there, at ``max_level`` or at the time budget.
+
+Every trajectory from ``{V <= level}`` stays in it (``Vdot < 0`` on each shell's outer
+boundary), loses at least ``delta`` of ``V`` per second in the shells, so it enters
+``{V <= c_0}`` and converges.  What is exact and what is interval-bounded is said in
+``method``: the shells' identities are exact rational arithmetic; the remainders and the
+contraction level are outward-rounded interval arithmetic (the contraction's dense linear
+algebra is floating point with a margin, see :mod:`casroa.interval.level`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from fractions import Fraction
+
+import casadi as ca
+import numpy as np
+
+from casroa.errors import CasroaError, ModelError
+from casroa.interval.level import LevelProofSettings, prove_level
+from casroa.poly.polynomial import Polynomial
+from casroa.poly.taylor_model import TaylorModelError, taylor_models
+from casroa.roa.certificate import QuadraticCertificate, ellipse_slice, ellipse_slice_area, sample_check
+from casroa.simulate.settings import count_outcomes
+from casroa.sos.certify import level_upper_bound
+from casroa.sos.exact import _dyadic_sqrt_above
+from casroa.sos.positivity import prove_nonnegative
+
+__all__ = ["RobustCertificate", "RobustShell", "RobustSosResult", "RobustSosSettings", "certify_robust",
+           "prove_robust_level"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobustSosSettings:
+    """``order``: degree of the Taylor models (the SOS identity has degree ``order + 1``
+    rounded up to even); 0 (the default): 5 for closed loops of up to 4 states, 3 beyond (a
+    degree-6 identity in 6 states plus the remainder variables did not finish in 5 minutes on
+    2 cores; degree 4 takes about a second per region); ``growth``: ratio of a shell's outer to inner level; ``tolerance``:
+    thinnest shell tried (ratio ``1 + tolerance``); ``decrease``: ``delta`` as a fraction of the
+    shell's outer level (the proven rate of decrease of ``V``); ``max_level``, ``time_budget_s``:
+    where the search stops."""
+
+    order: int = 0
+    growth: float = 4.0
+    tolerance: float = 0.02
+    decrease: float = 1e-6
+    max_level: float = 1e6
+    time_budget_s: float = 600.0
+    solver: str = "CLARABEL"
+    bits: int = 40
+    n_check_points: int = 100_000  # a sampled cross-check of Vdot < 0 in the set (not part of the proof)
+    n_starts: int = 40  # IPOPT starts for the upper bound rho* of what any certificate of this V can reach
+    seed: int = 0
+
+    def __post_init__(self):
+        if not (isinstance(self.order, int) and 0 <= self.order <= 7):
+            raise ModelError(f"order must be an integer in 0..7 (0: automatic), got {self.order!r}")
+        if not self.growth > 1:
+            raise ModelError(f"growth must be > 1, got {self.growth!r}")
+        if not 0 < self.tolerance < self.growth - 1:
+            raise ModelError(f"tolerance must be in (0, growth - 1), got {self.tolerance!r}")
+        if not 0 < self.decrease < 1:
+            raise ModelError(f"decrease must be in (0, 1), got {self.decrease!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobustShell:
+    """One proven shell ``inner <= V <= outer``: its regions, the largest remainder radius (in
+    the state's own units per second, over all regions and rows), the SDP sizes and times."""
+
+    inner: float
+    outer: float
+    regions: int
+    remainder: dict
+    basis_size: int
+    multiplier_sizes: list
+    time_s: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobustCertificate:
+    level: float
+    local_level: float
+    shells: tuple[RobustShell, ...]
+    stopped: str
+    order: int
+    time_s: float
+    failures: tuple[str, ...] = field(default=())
+
+    @property
+    def method(self) -> str:
+        text = f"interval contraction on V <= {self.local_level:.6g}"
+        if self.shells:
+            rem = {}
+            for sh in self.shells:
+                for k, v in sh.remainder.items():
+                    rem[k] = max(rem.get(k, 0.0), v)
+            worst = ", ".join(f"|e_{k}| <= {v:.3g}" for k, v in rem.items() if v > 0) or "none"
+            text += (f"; SOS robust to the proven Taylor-model remainder (degree {self.order}; largest remainders "
+                     f"{worst}) on {len(self.shells)} shells up to V <= {self.level:.6g}, each identity exact")
+        return text + f"; search stopped: {self.stopped}"
+
+    def summary(self) -> dict:
+        return {"level": self.level, "local_level": self.local_level, "order": self.order, "stopped": self.stopped,
+                "time_s": self.time_s, "method": self.method, "shells": [asdict(s) for s in self.shells],
+                "failures": list(self.failures)}
+
+
+def _quadratic(S: list[list[Fraction]], nv: int) -> Polynomial:
+    n = len(S)
+    terms: dict = {}
+    for i in range(n):
+        for j in range(n):
+            if S[i][j]:
+                e = [0] * nv
+                e[i] += 1
+                e[j] += 1
+                terms[tuple(e)] = terms.get(tuple(e), 0) + S[i][j]
+    return Polynomial(nv, {e: c for e, c in terms.items() if c != 0})
+
+
+def _inverse(A: list[list[Fraction]]) -> list[list[Fraction]]:
+    n = len(A)
+    M = [row[:] + [Fraction(int(i == j)) for j in range(n)] for i, row in enumerate(A)]
+    for k in range(n):
+        p = next(i for i in range(k, n) if M[i][k] != 0)
+        M[k], M[p] = M[p], M[k]
+        piv = M[k][k]
+        M[k] = [v / piv for v in M[k]]
+        for i in range(n):
+            if i != k and M[i][k] != 0:
+                f = M[i][k]
+                M[i] = [a - f * b for a, b in zip(M[i], M[k])]
+    return [row[n:] for row in M]
+
+
+def _embed(p: Polynomial, nv: int) -> Polynomial:
+    """``p`` in the first ``p.nvars`` of ``nv`` variables."""
+    pad = (0,) * (nv - p.nvars)
+    return Polynomial(nv, {e + pad: c for e, c in p.terms.items()})
+
+
+def _substitute_scale(p: Polynomial, s: Fraction) -> Polynomial:
+    """``p(s v)``."""
+    return Polynomial(p.nvars, {e: c * s ** sum(e) for e, c in p.terms.items()})
+
+
+def _linear_rows(M: list[list[Fraction]], nv: int) -> list[Polynomial]:
+    """The rows of ``M w`` as linear polynomials in the first ``len(M[0])`` of ``nv`` variables."""
+    out = []
+    for row in M:
+        terms = {}
+        for j, c in enumerate(row):
+            if c:
+                e = [0] * nv
+                e[j] = 1
+                terms[tuple(e)] = c
+        out.append(Polynomial(nv, terms))
+    return out
+
+
+class _Shells:
+    """The shell proofs of one closed loop and ``V``, in ``w`` with ``x = x* + T w``, ``T =
+    diag(1 / sqrt(S_ii))`` (floats, each entry then exact): every state at the scale ``V`` gives it.
+    ``V`` and ``Vdot`` are formed exactly from ``S`` and ``T``, with ``f`` in the states' own units.
+    (Whitening instead, ``T = L^-T`` with ``S = L L^T``, was measured worse: the pendulum's level
+    6.81 against 8.10, the learned quadrotor loop's 1.00 against 1.62: a function of one state
+    then depends on all of ``w``, and its model's remainder grows with that.)"""
+
+    def __init__(self, closed_loop, x_star: np.ndarray, S: np.ndarray, settings: RobustSosSettings):
+        n = closed_loop.nx
+        self.n = n
+        self.settings = settings
+        self.order = settings.order or (5 if n <= 4 else 3)
+        T = np.diag(1 / np.sqrt(np.diag(S)))
+        w = ca.SX.sym("w", n)
+        self.w = w
+        self.rhs = ca.substitute(closed_loop.rhs, closed_loop.x, ca.DM(x_star) + ca.mtimes(ca.DM(T), w))
+        Tq = [[Fraction(float(v)) for v in row] for row in T]
+        Sq = [[(Fraction(float(S[i, j])) + Fraction(float(S[j, i]))) / 2 for j in range(n)] for i in range(n)]
+        # grad_x V = 2 S (x - x*) = 2 (S T) w; V = w^T (T^T S T) w: both exact.
+        self.ST = [[sum(Sq[i][k] * Tq[k][j] for k in range(n)) for j in range(n)] for i in range(n)]
+        self.M = [[sum(Tq[k][i] * self.ST[k][j] for k in range(n)) for j in range(n)] for i in range(n)]
+        self.Minv = _inverse(self.M)
+
+    def box(self, level: Fraction) -> list[Fraction]:
+        """Half-widths of a box containing ``{w^T M w <= level}``: ``sqrt(level (M^-1)_ii)``, above."""
+        return [_dyadic_sqrt_above(level * self.Minv[i][i]) for i in range(self.n)]
+
+    def prove(self, inner: float, outer: float) -> tuple[bool, str, RobustShell | None]:
+        t0 = time.perf_counter()
+        n, st = self.n, self.settings
+        a, b = Fraction(inner), Fraction(outer)
+        box = self.box(b)
+        try:
+            regions = taylor_models(self.rhs, self.w, box, order=self.order)
+        except TaylorModelError as exc:
+            return False, f"Taylor model: {exc}", None
+        s = _dyadic_sqrt_above(b)  # v = w / s: the shell is O(1) in v
+        remainders: dict = {}
+        sizes = (0, [])
+        # |dV/dx_i| <= 2 sum_j |(S T)_ij| box_j on the box: what a row's small remainder can add to Vdot.
+        grad_bound = [2 * sum(abs(self.ST[i][j]) * box[j] for j in range(n)) for i in range(n)]
+        delta = Fraction(st.decrease) * b
+        for reg in regions:
+            # Rows whose remainder matters get a variable eta_i in [-1, 1] (e_i = m_i + r_i eta_i); the others are
+            # bounded into delta.
+            eta_rows, lumped = [], Fraction(0)
+            for i, tm in enumerate(reg.outputs):
+                r = (tm.hi - tm.lo) / 2
+                if r == 0:
+                    continue
+                if r * grad_bound[i] <= Fraction(1, 10 ** 6) * delta:
+                    lumped += r * grad_bound[i]
+                else:
+                    eta_rows.append(i)
+                remainders[str(i)] = max(remainders.get(str(i), 0.0), float(r))
+            nv = n + len(eta_rows)
+            V = _quadratic([[c * s * s for c in row] for row in self.M], nv)  # V at w = s v
+            grad = [g.scale(2 * s) for g in _linear_rows(self.ST, nv)]  # grad_x V at w = s v
+            Vdot = Polynomial(nv, {})
+            for i, tm in enumerate(reg.outputs):
+                mid = (tm.hi + tm.lo) / 2
+                f_i = _embed(_substitute_scale(tm.poly, s), nv) + Polynomial(nv, {(0,) * nv: mid} if mid else {})
+                if i in eta_rows:
+                    e = [0] * nv
+                    e[n + eta_rows.index(i)] = 1
+                    f_i = f_i + Polynomial(nv, {tuple(e): (tm.hi - tm.lo) / 2})
+                Vdot = Vdot + grad[i] * f_i
+            one = Polynomial(nv, {(0,) * nv: 1})
+            h = -Vdot - one.scale(delta + lumped)
+            cons = [(one.scale(b) - V).scale(1 / b), (V - one.scale(a)).scale(1 / b)]
+            for k in range(len(eta_rows)):
+                e = [0] * nv
+                e[n + k] = 2
+                cons.append(one - Polynomial(nv, {tuple(e): 1}))
+            for c in reg.constraints:
+                c = _embed(_substitute_scale(c, s), nv)
+                big = max((abs(v) for v in c.terms.values()), default=Fraction(1))
+                cons.append(c.scale(1 / Fraction(big)))
+            cert = prove_nonnegative(h, cons, degree=self.order + 1 + (self.order + 1) % 2, solver=st.solver,
+                                     bits=st.bits)
+            sizes = (max(sizes[0], cert.basis_size), list(cert.multiplier_sizes))
+            if not cert.proven:
+                return False, f"shell [{inner:.6g}, {outer:.6g}], region {reg.choices}: {cert.reason}", None
+        return True, "", RobustShell(inner=inner, outer=outer, regions=len(regions), remainder=remainders,
+                                     basis_size=sizes[0], multiplier_sizes=sizes[1], time_s=time.perf_counter() - t0)
+
+
+def prove_robust_level(closed_loop, x_star, S, settings: RobustSosSettings = RobustSosSettings(), *,
+                       local_settings: LevelProofSettings | None = None, progress=None) -> RobustCertificate:
+    """The largest level of ``V = (x-x*)^T S (x-x*)`` proven by the chain of the module docstring."""
+    t0 = time.perf_counter()
+    x_star = np.asarray(x_star, dtype=float)
+    S = 0.5 * (np.asarray(S, dtype=float) + np.asarray(S, dtype=float).T)
+    local = prove_level(closed_loop.rhs, closed_loop.x, x_star, S,
+                        local_settings or LevelProofSettings(max_annuli=0, max_level=settings.max_level))
+    # The contraction level as a float ``c`` is what was proven; the shells start exactly there.
+    level = local.local_level
+    shells_proof = _Shells(closed_loop, x_star, S, settings)
+    shells, failures = [], []
+    growth = settings.growth
+    stopped = ""
+    while True:
+        if level >= settings.max_level:
+            stopped = "max_level reached"
+            break
+        if time.perf_counter() - t0 > settings.time_budget_s:
+            stopped = f"time budget ({settings.time_budget_s:.0f} s) spent"
+            break
+        outer = min(level * growth, settings.max_level)
+        ok, why, shell = shells_proof.prove(level, outer)
+        if ok:
+            shells.append(shell)
+            log.info("shell [%.6g, %.6g] proven (%d regions, %.2f s)", level, outer, shell.regions, shell.time_s)
+            if progress is not None:
+                progress(len(shells), outer)
+            level = outer
+        else:
+            failures.append(why)
+            log.info("%s", why)
+            if growth <= 1 + settings.tolerance * 1.0001:
+                stopped = f"a shell of ratio {growth:.4g} beyond V = {level:.6g} was not proven ({why})"
+                break
+            growth = max(math.sqrt(growth), 1 + settings.tolerance)
+    return RobustCertificate(level=level, local_level=local.local_level, shells=tuple(shells), stopped=stopped,
+                             order=shells_proof.order, time_s=time.perf_counter() - t0, failures=tuple(failures[-5:]))
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class RobustSosResult:
+    """The ``robust`` estimator's result: ``{(x - centre)^T P (x - centre) <= level}`` in the ROA of
+    the closed loop ``certifies`` names (``proof``), or ``status`` says why there is no level.
+    Only a certificate of the plant simulated is one of the simulated ROA (``certificate``)."""
+
+    proof: RobustCertificate | None
+    P: np.ndarray
+    P_source: str
+    centre: np.ndarray
+    slice_indices: tuple[int, int] | None
+    wall_time: float
+    settings: RobustSosSettings
+    model: str = "plant"  # or "learned", "nominal": the controller closed around that model instead
+    rho_upper: float = float("nan")  # no certificate of this V can pass it (a point with Vdot >= 0 found)
+    status: str = "proven"
+    message: str = ""
+    sampled_violations: int = 0
+
+    @property
+    def name(self) -> str:
+        return "robust" if self.model == "plant" else f"robust_{self.model}"
+
+    @property
+    def certifies(self) -> str:
+        return "plant" if self.model == "plant" else f"{self.model} model"
+
+    @property
+    def level(self) -> float:
+        # The simulator's and the volume estimator's own rounding of V must not carry a point past it.
+        return 0.0 if self.proof is None else self.proof.level * (1 - 1e-9)
+
+    @property
+    def area(self) -> float:
+        return float("nan") if self.slice_indices is None else ellipse_slice_area(self.P, self.level,
+                                                                                  self.slice_indices)
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return count_outcomes([])  # a certificate simulates nothing
+
+    def boundary(self, n: int = 400) -> np.ndarray:
+        if self.slice_indices is None:
+            return np.zeros((0, 2))
+        return ellipse_slice(self.P, self.centre, self.level, self.slice_indices, n)
+
+    def certificate(self, state_names):
+        if self.proof is None or self.certifies != "plant":
+            return None
+        return QuadraticCertificate(name=self.name, shift=self.centre, P=self.P, level=self.level, proven=True,
+                                    method=self.proof.method, state_names=tuple(state_names))
+
+    def summary(self) -> dict:
+        p = self.proof
+        return {
+            "area": self.area, "status": self.status, "message": self.message, "level": self.level,
+            "P": self.P, "P_source": self.P_source, "centre": self.centre, "certifies": self.certifies,
+            "how": None if p is None else p.method, "proof": None if p is None else p.summary(),
+            "rho_upper": self.rho_upper,
+            "reached_max_level": p is not None and p.level >= self.settings.max_level,
+            "sampled_points": self.settings.n_check_points if p is not None else 0,
+            "sampled_violations": self.sampled_violations,
+            "counts": self.counts, "n_simulated": 0, "wall_time_s": self.wall_time,
+            "settings": asdict(self.settings),
+        }
+
+
+def certify_robust(closed_loop, x_star, P, *, P_source: str, settings: RobustSosSettings, model: str = "plant",
+                   slice_indices: tuple[int, int] | None = None) -> RobustSosResult:
+    """:func:`prove_robust_level`, cross-checked by sampling (a contradicted proof certifies nothing)."""
+    t0 = time.perf_counter()
+    x_star = np.asarray(x_star, dtype=float)
+    P = 0.5 * (np.asarray(P, dtype=float) + np.asarray(P, dtype=float).T)
+    base = dict(P=P, P_source=P_source, centre=x_star, slice_indices=slice_indices, settings=settings,
+                model=model)
+    try:
+        proof = prove_robust_level(closed_loop, x_star, P, settings)
+    except CasroaError as exc:  # not locally decreasing, or an operation with no interval rule
+        return RobustSosResult(proof=None, wall_time=time.perf_counter() - t0, status="no_level", message=str(exc),
+                               **base)
+    bad = sample_check(closed_loop, x_star, P, proof.level, settings.n_check_points, settings.seed)
+    if bad:
+        log.error("robust SOS certificate contradicted: %d of %d sampled points of V <= %.6g have Vdot >= 0", bad,
+                  settings.n_check_points, proof.level)
+        return RobustSosResult(proof=None, wall_time=time.perf_counter() - t0, status="contradicted",
+                               message=f"{bad} sampled points of the proven set have Vdot >= 0",
+                               sampled_violations=bad, **base)
+    upper, _ = level_upper_bound(closed_loop, x_star, P, guess_level=max(proof.level, 1e-9), n_starts=settings.n_starts,
+                                 seed=settings.seed)
+    return RobustSosResult(proof=proof, wall_time=time.perf_counter() - t0, rho_upper=upper, **base)

@@ -1,0 +1,132 @@
+"""Certificates for closed loops that are not polynomial: Taylor models, exact positivity
+certificates, and the robust SOS chain that combines them."""
+
+from fractions import Fraction
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from casroa.control import close_loop
+from casroa.control.controllers import NoInput
+from casroa.poly.polynomial import Polynomial
+from casroa.poly.taylor_model import TaylorModelError, taylor_models
+from casroa.roa.certificate import sample_check
+from casroa.sos.certify import level_upper_bound
+from casroa.sos.positivity import prove_nonnegative
+from casroa.sos.robust import RobustSosSettings, certify_robust, prove_robust_level
+from casroa.systems.equations import system_from_equations
+
+
+def _value(p: Polynomial, X: np.ndarray) -> np.ndarray:
+    return Polynomial(p.nvars, {e: float(c) for e, c in p.terms.items()})(X) if p.terms else np.zeros(len(X))
+
+
+@pytest.mark.parametrize("order", [1, 3, 5])
+def test_taylor_models_enclose_the_function_on_every_region(order):
+    w = ca.SX.sym("w", 3)
+    expr = ca.vertcat(ca.sin(w[0]) * (1 + w[1]) + ca.cos(w[2]),
+                      ca.tanh(2 * w[0] - w[1] + 0.3) * w[2] + w[0] * ca.fabs(w[1] - 0.1),
+                      ca.fmin(ca.fmax(3 * w[0], -1), 1) + 1 / (2 + w[1]) + ca.sqrt(1 + w[2] ** 2) + ca.exp(w[0]) * w[2])
+    box = [0.6, 0.4, 0.5]
+    regions = taylor_models(expr, w, box, order=order)
+    # |w1 - 0.1| takes both signs (2), and the saturation three pieces: where fmax gives -1, fmin has no choice.
+    assert len(regions) == 2 * 3
+    F = ca.Function("f", [w], [expr])
+    X = np.random.default_rng(1).uniform(-np.array(box), box, size=(4000, 3))
+    vals = np.asarray(F.map(len(X))(X.T)).T
+    covered = np.zeros(len(X), bool)
+    for reg in regions:
+        inside = np.ones(len(X), bool)
+        for c in reg.constraints:
+            inside &= _value(c, X) >= 0
+        covered |= inside
+        for k, tm in enumerate(reg.outputs):
+            assert max(sum(e) for e in tm.poly.terms) <= order
+            d = vals[inside, k] - _value(tm.poly, X[inside])
+            assert np.all(d >= float(tm.lo) - 1e-12) and np.all(d <= float(tm.hi) + 1e-12)
+    assert covered.all()  # the regions cover the box
+
+
+def test_a_polynomial_within_the_order_is_its_own_taylor_model_and_the_remainder_shrinks_with_the_box():
+    w = ca.SX.sym("w", 2)
+    (reg,) = taylor_models(ca.vertcat(w[0] ** 3 - 0.5 * w[0] * w[1]), w, [1.0, 2.0], order=3)
+    tm = reg.outputs[0]
+    assert tm.lo == tm.hi == 0 and tm.poly.terms == {(3, 0): 1, (1, 1): Fraction(-1, 2)}
+    wide = taylor_models(ca.sin(w[0]), w, [1.0, 1.0], order=3)[0].outputs[0]
+    narrow = taylor_models(ca.sin(w[0]), w, [0.1, 1.0], order=3)[0].outputs[0]
+    assert 0 < narrow.width < wide.width / 1000  # a degree-3 model's remainder goes as the box to the 5th
+
+
+def test_discontinuous_operations_are_refused():
+    w = ca.SX.sym("w", 1)
+    with pytest.raises(TaylorModelError, match="sign"):
+        taylor_models(ca.sign(w[0]), w, [1.0])
+
+
+def test_positivity_certificates_prove_what_holds_and_refuse_what_does_not():
+    x, y, one = Polynomial.variable(2, 0), Polynomial.variable(2, 1), Polynomial(2, {(0, 0): 1})
+    disk = [one - x * x - y * y]
+    assert prove_nonnegative(one.scale(Fraction(11, 10)) - x * x, disk).proven
+    assert not prove_nonnegative(-x, disk).proven
+    # Zero on the boundary: true, but not strictly, so no certificate with a margin exists.
+    assert not prove_nonnegative(one - x * x * x * x - y * y * x * x, disk, degree=4).proven
+
+
+def _pendulum():
+    sys = system_from_equations(name="pendulum", states=["th", "om"], inputs=[],
+                                equations=["om", "-sin(th) - 0.5*om"])
+    return close_loop(sys, NoInput())
+
+
+def _lyapunov(loop, x_star):
+    from scipy.linalg import solve_continuous_lyapunov
+
+    J = np.asarray(ca.Function("J", [loop.x], [ca.jacobian(loop.rhs, loop.x)])(x_star))
+    return solve_continuous_lyapunov(J.T, -np.eye(len(x_star)))
+
+
+def test_robust_sos_certifies_the_pendulum_with_exact_sine_below_the_true_limit():
+    loop = _pendulum()
+    P = _lyapunov(loop, np.zeros(2))
+    cert = prove_robust_level(loop, np.zeros(2), P, RobustSosSettings())
+    upper, _ = level_upper_bound(loop, np.zeros(2), P, guess_level=1.0, n_starts=20, seed=0)
+    assert cert.order == 5 and cert.shells and cert.level > 4 * cert.local_level  # the shells add to contraction
+    assert cert.level <= upper  # never past a point with Vdot >= 0
+    assert cert.level >= 0.8 * upper  # and not far below it (8.10 of 9.29 when written)
+    low = prove_robust_level(loop, np.zeros(2), P, RobustSosSettings(order=3))
+    assert low.order == 3 and low.level < cert.level  # a lower degree leaves a larger remainder
+    assert sample_check(loop, np.zeros(2), P, cert.level, 20000, 0) == 0
+    assert "exact" in cert.method and "remainder" in cert.method
+
+
+def test_robust_sos_covers_kinks_and_networks_and_the_result_is_a_plant_certificate():
+    # A saturated feedback (fmin/fmax) and a tanh term: one region per side of each kink.
+    sys = system_from_equations(name="kinked", states=["x1", "x2"], inputs=[],
+                                equations=["x2", "-fmin(fmax(2*x1 + x2, -1), 1) - 0.2*tanh(3*x2) - 0.3*x2*abs(x2)"])
+    loop = close_loop(sys, NoInput())
+    P = _lyapunov(loop, np.zeros(2))
+    res = certify_robust(loop, np.zeros(2), P, P_source="test", settings=RobustSosSettings(n_check_points=20000),
+                         slice_indices=(0, 1))
+    assert res.status == "proven" and res.level > res.proof.local_level
+    assert max(sh.regions for sh in res.proof.shells) > 1
+    upper, _ = level_upper_bound(loop, np.zeros(2), P, guess_level=res.level, n_starts=20, seed=0)
+    assert res.level <= upper
+    cert = res.certificate(["x1", "x2"])
+    assert cert.proven and cert.level == res.level and res.name == "robust"
+    learned = certify_robust(loop, np.zeros(2), P, P_source="test", model="learned",
+                             settings=RobustSosSettings(n_check_points=1000, time_budget_s=1.0))
+    assert learned.name == "robust_learned" and learned.certificate(["x1", "x2"]) is None  # not the plant
+
+
+def test_a_function_of_an_argument_whose_remainder_is_away_from_zero_is_still_enclosed():
+    # exp(1 + r), r anywhere in [0.5, 0.6]: the Lagrange point lies between 1 and 1 + r, so the enclosure of
+    # exp's second derivative must reach down to exp(1), not start at exp(1.5).
+    from casroa.poly.taylor_model import TaylorModel, _Arithmetic
+
+    ar = _Arithmetic([Fraction(1)], order=1, bits=60)
+    arg = TaylorModel(Polynomial(1, {(0,): Fraction(1)}), Fraction(1, 2), Fraction(3, 5))
+    tm = ar.smooth(ca.OP_EXP, arg)
+    r = np.linspace(0.5, 0.6, 1001)
+    d = np.exp(1 + r) - _value(tm.poly, np.zeros((len(r), 1)))
+    assert np.all(d >= float(tm.lo)) and np.all(d <= float(tm.hi))
