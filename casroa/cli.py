@@ -219,7 +219,7 @@ def _run_estimates(args, spec, problem, names, out, bar, progress, backend) -> i
 
     results: dict[str, list] = {v.name: [] for v in problem.variants}
     estimates: dict[str, dict] = {v.name: {} for v in problem.variants}
-    total = len(names) * len(problem.variants)
+    total = len(names) * len(problem.variants)  # a robust certificate per model counts as one more when it comes
     done = 0
 
     def save(status: str) -> dict:
@@ -255,6 +255,7 @@ def _run_estimates(args, spec, problem, names, out, bar, progress, backend) -> i
             results[variant_name].append(result)
             estimates[variant_name][result.name] = result.summary()
             done += 1
+            total = max(total, done)
             save(f"running: {done} of {total} estimates done")
             plot(trajectories=False)
         plot(trajectories=True)

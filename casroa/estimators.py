@@ -21,9 +21,11 @@ from casroa.roa.grid import estimate_grid
 from casroa.roa.rays import estimate_rays
 from casroa.roa.sampling import estimate_sampling
 from casroa.roa.volume import estimate_volume
+from casroa.simulate.target import certificate_candidate
 from casroa.sos.certify import SosResult, certify_roa
+from casroa.sos.robust import RobustSosResult, certify_robust
 
-__all__ = ["ESTIMATORS", "Estimator", "certificate_matrix", "estimate_interval", "estimate_sos"]
+__all__ = ["ESTIMATORS", "Estimator", "certificate_matrix", "estimate_interval", "estimate_robust", "estimate_sos"]
 
 log = logging.getLogger(__name__)
 
@@ -60,11 +62,8 @@ def estimate_sos(problem, variant) -> SosResult:
     A model that is not polynomial is a result (status ``not_polynomial``), not an error.
     """
     spec = problem.spec.sos
-    loop = variant.closed_loop
-    x_star = variant.equilibrium.x_star
-    if spec.model == "nominal":
-        loop = close_loop(problem.model, variant.closed_loop.controller)
-        x_star = find_equilibrium(loop, variant.equilibrium.x_des).x_star
+    loop, eq = _model_loop(problem, variant, spec.model)
+    x_star = eq.x_star
     S, _ = certificate_matrix(problem, variant)
     certifies = "plant" if spec.model == "plant" else "nominal model"
     try:
@@ -82,6 +81,40 @@ def estimate_sos(problem, variant) -> SosResult:
                          message=str(exc), certifies=certifies)
 
 
+def _model_loop(problem, variant, model: str):
+    """The variant's controller around ``model`` ("plant": its own closed loop; "nominal": the model
+    without the disturbance; "learned": the learned model), with that loop's equilibrium."""
+    if model == "plant":
+        return variant.closed_loop, variant.equilibrium
+    system = problem.model if model == "nominal" else problem.learned_model
+    loop = close_loop(system, variant.closed_loop.controller)
+    return loop, find_equilibrium(loop, variant.equilibrium.x_des)
+
+
+def estimate_robust(problem, variant) -> list[RobustSosResult]:
+    """The largest level of the same ``V`` proven by SOS robust to a proven Taylor-model remainder
+    (any closed loop the interval evaluator replays: trig, kinks, networks), one per model listed
+    (the learned model only under a design that uses it: the compensated and re-designed ones).
+    On another model than the plant, ``V`` is the file's ``[certificate] P``, else the LQR's ``S``
+    where it is a Lyapunov matrix of that loop (else the shifted one, as for the converged set)."""
+    spec = problem.spec.robust
+    out = []
+    for model in spec.models:
+        rests_on_it = variant.recipe is not None and "learned" in (variant.recipe.gains, variant.recipe.trim)
+        if model == "learned" and not rests_on_it:
+            log.info("%s / robust: the learned model is certified only under the designs that use it", variant.name)
+            continue
+        loop, eq = _model_loop(problem, variant, model)
+        if model == "plant" or problem.spec.certificate_P is not None:
+            P, source = certificate_matrix(problem, variant)
+        else:
+            P, source = certificate_candidate(eq, None if variant.lqr is None else variant.lqr.S,
+                                              "the LQR's S" if variant.lqr is not None else "")
+        out.append(certify_robust(loop, eq.x_star, P, P_source=source, settings=spec.settings, model=model,
+                                  slice_indices=variant.slice.indices))
+    return out
+
+
 def estimate_interval(problem, variant) -> IntervalCertificate:
     """The largest level of the same ``V`` proven by interval arithmetic, for the model itself
     (trig, saturation and networks included; no Taylor truncation)."""
@@ -97,5 +130,6 @@ ESTIMATORS: dict[str, Estimator] = {e.name: e for e in (
     Estimator(name="grid", settings="grid", run=estimate_grid, checkpoints=True),
     Estimator(name="sos", settings="sos", run=estimate_sos, simulates=False),
     Estimator(name="interval", settings="interval", run=estimate_interval, simulates=False),
+    Estimator(name="robust", settings="robust", run=estimate_robust, simulates=False),
     Estimator(name="volume", settings="volume", run=estimate_volume, measures_certificates=True),
 )}

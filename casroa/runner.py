@@ -62,15 +62,17 @@ def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, bac
         for name in sorted(names, key=list(ESTIMATORS).index):
             est = ESTIMATORS[name]
             if not est.simulates:  # a certificate: built from the variant's model, not simulated
-                wanted = problem.spec.sos.controllers  # [estimators.sos] controllers: the SOS program only
-                if name == "sos" and wanted and variant.name not in wanted:
+                # [estimators.sos|robust] controllers: the variants that program certifies
+                wanted = getattr(problem.spec, name).controllers if name in ("sos", "robust") else ()
+                if wanted and variant.name not in wanted:
                     continue
-                result = est.run(problem, variant)
-                log.info("%s / %s: %s in %.1f s", variant.name, name, result.status, result.wall_time)
-                cert = result.certificate(state_names)
-                if cert is not None:
-                    certificates.append(cert)
-                yield variant.name, result
+                results = est.run(problem, variant)
+                for result in results if isinstance(results, list) else [results]:  # robust: one per model
+                    log.info("%s / %s: %s in %.1f s", variant.name, result.name, result.status, result.wall_time)
+                    cert = result.certificate(state_names)
+                    if cert is not None:
+                        certificates.append(cert)
+                    yield variant.name, result
                 continue
             settings = getattr(problem.spec, est.settings)
             log.info("%s / %s with %s", variant.name, name, settings)

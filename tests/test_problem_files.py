@@ -106,6 +106,14 @@ BAD = [
      "model.factory", "a function defined in 'os.path'"),
     ("user_model.toml", 'factory = "build"', 'factory = "ControlSystem"', "model.factory",
      "a function defined in 'linear_model.py'"),
+    ("small_strip.toml", "[estimators.rays]", '[estimators.robust]\nmodels = ["learned"]\n[estimators.rays]',
+     "estimators.robust.models", "no [learning] table"),
+    ("small_strip.toml", "[estimators.rays]", '[estimators.robust]\nmodels = ["plantt"]\n[estimators.rays]',
+     "estimators.robust.models", "a non-empty list drawn from"),
+    ("small_strip.toml", "[estimators.rays]", '[estimators.robust]\norder = 9\n[estimators.rays]',
+     "estimators.robust.order", "order must be an integer in 0..7"),
+    ("small_strip.toml", "[estimators.rays]", '[estimators.robust]\ncontrollers = ["nope"]\n[estimators.rays]',
+     "estimators.robust.controllers", "names from"),
 ]
 
 

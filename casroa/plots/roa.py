@@ -124,6 +124,12 @@ def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTra
         e = interval.boundary()
         ax.plot(e[:, 0], e[:, 1], "-.", color="tab:orange", lw=1.4, zorder=5.5,
                 label=f"interval certificate: V <= {interval.level:.5g} (proven, {interval.area:,.4g} {au})")
+    robust = by_name.get("robust")
+    if robust is not None and robust.level > 0:
+        e = robust.boundary()
+        whose = "" if robust.certifies == "plant" else f" for the {robust.certifies}"
+        ax.plot(e[:, 0], e[:, 1], ":", color="tab:brown", lw=1.8, zorder=5.6,
+                label=f"robust SOS certificate{whose}: V <= {robust.level:.5g} (proven, {robust.area:,.4g} {au})")
     if vol_box is not None:
         (x0, x1), (y0, y1) = vol_box
         ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ls="--", color="0.4", lw=0.8,

@@ -23,7 +23,8 @@ from casroa.interval.level import LevelProofSettings
 from casroa.learning.dataset import DatasetSettings
 from casroa.nn.train import TrainingSettings
 from casroa.problems.spec import (
-    ESTIMATORS, BenchmarkSpec, ComponentSpec, ControllerSpec, LearningSpec, PeerNumber, ProblemSpec, SosSpec,
+    ESTIMATORS, BenchmarkSpec, ComponentSpec, ControllerSpec, LearningSpec, PeerNumber, ProblemSpec, ROBUST_MODELS,
+    RobustSpec, SosSpec,
 )
 from casroa.problems.toml_fields import TableReader, settings_from_table
 from casroa.roa.grid import GridSettings
@@ -33,6 +34,7 @@ from casroa.roa.volume import VolumeSettings
 from casroa.simulate.settings import SimulationSettings
 from casroa.simulate.target import TARGET_METHODS, TargetSettings
 from casroa.sos.certify import SosSettings
+from casroa.sos.robust import RobustSosSettings
 
 __all__ = ["load_problem"]
 
@@ -197,10 +199,17 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     interval = settings_from_table(IntervalCertificateSettings,
                                    est.subtable("interval") or TableReader(path, "estimators.interval", {}),
                                    fixed={"seed": base_seed})
+    robust_reader = est.subtable("robust") or TableReader(path, "estimators.robust", {})
+    robust_models = tuple(robust_reader.strings("models", ["plant"]))
+    if not robust_models or any(m not in ROBUST_MODELS for m in robust_models):
+        raise robust_reader.fail("models", f"a non-empty list drawn from {list(ROBUST_MODELS)}", list(robust_models))
+    robust_controllers = tuple(robust_reader.strings("controllers", []))
+    robust = RobustSpec(settings=settings_from_table(RobustSosSettings, robust_reader, fixed={"seed": base_seed}),
+                        models=robust_models, controllers=robust_controllers)
     volume = settings_from_table(VolumeSettings, est.subtable("volume") or TableReader(path, "estimators.volume", {}),
                                  fixed={"seed": base_seed})
-    if run is None:  # every estimator; the volume one where a domain says what to sample
-        run = [e for e in ESTIMATORS if e != "volume" or volume.domain is not None]
+    if run is None:  # every estimator but robust (minutes in 6 states: asked for by name); volume given a domain
+        run = [e for e in ESTIMATORS if e != "robust" and (e != "volume" or volume.domain is not None)]
     if "volume" in run and volume.domain is None:
         raise ProblemFileError(path, "estimators.volume.domain", "one [low, high] per state (the box sampled)",
                                detail="the key is missing")
@@ -212,9 +221,13 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     # --seed re-draws only the random parts of the estimators (sampling, the SOS checks).
     learning = _learning(top.subtable("learning"), file_seed)
     controllers, custom = _compare(top.subtable("compare"), learning is not None)
-    unknown = [c for c in sos.controllers if c not in controllers]
-    if unknown:
-        raise ProblemFileError(path, "estimators.sos.controllers", f"names from {list(controllers)}", unknown)
+    for key, wanted in (("sos", sos.controllers), ("robust", robust.controllers)):
+        unknown = [c for c in wanted if c not in controllers]
+        if unknown:
+            raise ProblemFileError(path, f"estimators.{key}.controllers", f"names from {list(controllers)}", unknown)
+    if "learned" in robust.models and learning is None:
+        raise ProblemFileError(path, "estimators.robust.models", "'plant' or 'nominal' (no [learning] table: there "
+                               "is no learned model)", list(robust.models))
 
     plot = top.subtable("plot") or TableReader(path, "plot", {})
     n_traj = plot.number("trajectories", 6, integer=True)
@@ -225,7 +238,7 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
         controller=controller, simulation=simulation, target=target, slice_states=tuple(states),
         estimators=tuple(run), rays=rays, sampling=sampling, n_sampling_seeds=n_seeds, grid=grid,
         plot_trajectories=n_traj, sos=sos, paper_table=paper, learning=learning, controllers=controllers, custom_recipes=custom,
-        interval=interval, volume=volume, certificate_P=certificate_P, benchmark=benchmark,
+        interval=interval, robust=robust, volume=volume, certificate_P=certificate_P, benchmark=benchmark,
     )
 
 

@@ -10,6 +10,7 @@ from casroa.errors import ModelError
 from casroa.estimators import ESTIMATORS as _REGISTRY
 from casroa.learning.dataset import DatasetSettings
 from casroa.interval.certificate import IntervalCertificateSettings
+from casroa.sos.robust import RobustSosSettings
 from casroa.nn.train import TrainingSettings
 from casroa.roa.grid import GridSettings
 from casroa.roa.rays import RaySettings
@@ -98,6 +99,27 @@ class SosSpec:
         _literal(self, "model", ("plant", "nominal"))
 
 
+ROBUST_MODELS = ("plant", "learned", "nominal")
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobustSpec:
+    """The robust SOS estimator, one certificate per model in ``models``: ``"plant"`` certifies the
+    variant's own closed loop (result ``robust``); ``"learned"`` closes its controller around the
+    learned model (nominal model + network, the model the learned designs rest on; result
+    ``robust_learned``); ``"nominal"`` around the model without the disturbance
+    (``robust_nominal``).  ``controllers``: the variants to certify (empty: all)."""
+
+    settings: RobustSosSettings = field(default_factory=RobustSosSettings)
+    models: tuple[str, ...] = ("plant",)
+    controllers: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        bad = [m for m in self.models if m not in ROBUST_MODELS]
+        if bad or not self.models:
+            raise ValueError(f"models must be a non-empty list drawn from {list(ROBUST_MODELS)}, got {list(self.models)}")
+
+
 @dataclass(frozen=True, kw_only=True)
 class PeerNumber:
     """A published number of another tool on this benchmark, with where it comes from.
@@ -155,6 +177,7 @@ class ProblemSpec:
     controllers: tuple[str, ...] = ("main",)
     custom_recipes: Mapping[str, ComponentSpec] = field(default_factory=dict)
     interval: IntervalCertificateSettings = field(default_factory=IntervalCertificateSettings)
+    robust: RobustSpec = field(default_factory=RobustSpec)
     volume: VolumeSettings = field(default_factory=VolumeSettings)
     # [certificate] P: the V of the sos and interval certificates (None: the LQR's S, else -I's P).
     certificate_P: tuple[tuple[float, ...], ...] | None = None

@@ -40,6 +40,10 @@ def _best_level(summary: Mapping) -> tuple[float | None, str, bool]:
         found.append((e["interval"]["level"], "interval; its search stopped at max_level"
                       if e["interval"].get("reached_max_level") else "interval",
                       bool(e["interval"].get("reached_max_level"))))
+    rob = e.get("robust", {})
+    if rob.get("status") == "proven" and rob.get("certifies", "plant") == "plant":
+        found.append((rob["level"], "robust SOS; its search stopped at max_level" if rob.get("reached_max_level")
+                      else "robust SOS", bool(rob.get("reached_max_level"))))
     sos = e.get("sos")
     if sos and sos.get("proven") and sos.get("certifies", "plant") == "plant":
         found.append((sos["rho"], "sos, exact", False))
@@ -118,8 +122,9 @@ def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machin
     if machine:
         lines += [f"Machine: {machine}." + (f" Whole suite: {total_s:.0f} s." if total_s is not None else ""), ""]
     lines += ["| system | states | simulated ROA: converged fraction of the domain | quadratic V level (proven) | "
-              "SOS rho (rho*) | certified fraction: converged set / SOS / interval | samples inside a certificate "
-              "that did not converge | times (s): other (build, figure) / SOS / interval / volume |",
+              "SOS rho (rho*) | certified fraction: converged set / SOS / interval / robust SOS | samples inside a "
+              "certificate that did not converge | times (s): other (build, figure) / SOS / interval / robust SOS / "
+              "volume |",
               "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         v = r["volume"]
@@ -137,7 +142,7 @@ def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machin
         # The converged set's count is 0 by construction (a sample starting in it is converged at once).
         inside = max((c["samples_inside"] for n, c in certs.items() if n != "converged_set"), default=0)
         checked = (f"**{bad}: a certificate is contradicted**" if bad else
-                   f"0 (of {inside:,} inside)" if inside else "0 (no sample inside sos or interval: not checked)")
+                   f"0 (of {inside:,} inside)" if inside else "0 (no sample inside a certificate: not checked)")
         sos = r["sos"]
         if sos is None:
             sos_cell = "-"
@@ -149,12 +154,12 @@ def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machin
         else:
             sos_cell = sos["status"]
         t = r["times_s"]
-        times = " / ".join(_num(t.get(k), ".2g") for k in ("other", "sos", "interval", "volume"))
+        times = " / ".join(_num(t.get(k), ".2g") for k in ("other", "sos", "interval", "robust", "volume"))
         level = "-" if r["quadratic_level"] is None else f"{r['quadratic_level']:.5g} ({r['quadratic_level_by']})"
         if r["quadratic_level_capped"]:
             level = ">= " + level
         lines.append(f"| {r['system']} | {r['states']} | {frac} | {level} | {sos_cell} | "
-                     f"{cf('converged_set')} / {cf('sos')} / {cf('interval')} | {checked} | {times} |")
+                     f"{cf('converged_set')} / {cf('sos')} / {cf('interval')} / {cf('robust')} | {checked} | {times} |")
     if any(r["peers"] for r in rows):
         lines += ["", "## Beside the peers' published numbers", "",
                   "Ours: the quadratic level is the largest proven level of the same V; the certified fraction is our "

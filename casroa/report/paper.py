@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Mapping
 
 __all__ = ["PAPER_AREAS", "ordering_verdict", "paper_table"]
@@ -91,6 +92,26 @@ def paper_table(summary: Mapping) -> str:
         cell = (f"certified area {iv['area']:.4g} m^2 (level {iv['level']:.4g} of V with P from {iv['P_source']}, "
                 f"proven in {iv['wall_time_s']:.1f} s)" if iv["status"] == "proven" else f"no level: {iv['message']}")
         lines.append(f"| Lyapunov analysis (interval arithmetic, the plant itself) | - | {name} | {cell} | - | - |")
+    for label, key in (("the plant itself", "robust"), ("the learned model", "robust_learned")):
+        for name, b in blocks.items():
+            rb = _est(b, key)
+            if rb is None:
+                continue
+            if rb["status"] == "proven":
+                p = rb["proof"]
+                rem = {}
+                for sh in p["shells"]:
+                    for k, v in sh["remainder"].items():
+                        rem[k] = max(rem.get(k, 0.0), v)
+                worst = max(rem.values(), default=0.0)
+                up = rb.get("rho_upper")
+                bound = f", rho* <= {up:.4g}" if isinstance(up, float) and math.isfinite(up) else ""
+                cell = (f"certified area {rb['area']:.4g} m^2 (level {rb['level']:.4g}{bound}; proven: contraction to "
+                        f"{p['local_level']:.3g}, then {len(p['shells'])} SOS shells, Taylor degree {p['order']}, "
+                        f"largest remainder {worst:.2g} per s; {rb['wall_time_s']:.0f} s)")
+            else:
+                cell = f"no level: {rb['message']}"
+            lines.append(f"| Lyapunov analysis (robust SOS, {label}) | - | {name} | {cell} | - | - |")
     lines += ["", "The paper's 12.715 m^2 is exactly the slice of {V <= 100} for the nominal S "
               "(pi 100 / sqrt(det S_xy) = 12.715)."]
     if any(_est(b, "interval") for b in blocks.values()):
@@ -98,6 +119,11 @@ def paper_table(summary: Mapping) -> str:
                      "(drag included) and for the learned closed loops (the tanh network inside), with no polynomial "
                      "approximation; in 6 states they are proven by contraction only (branch and bound is off beyond "
                      "4 states), so they are small.")
+    if any(_est(b, "robust") or _est(b, "robust_learned") for b in blocks.values()):
+        lines.append("The robust SOS rows are proven for the closed loop named, in exact arithmetic for the SOS "
+                     "identities and interval arithmetic for the Taylor-model remainder (which covers the |v| drag, "
+                     "the trigonometry and the tanh network) and for the contraction near x*; the remainder is the "
+                     "largest radius of the bound on any row of the loop, in that state's units per second.")
     if sos is not None:
         e = sos[1]
         if e["rho"] >= 100:

@@ -174,6 +174,8 @@ def markdown_table(summary: Mapping) -> str:
             spread = _sos_cell(e)
         elif name == "interval":
             spread = _interval_cell(e)
+        elif name == "robust":
+            spread = _robust_cell(e)
         elif name == "volume":
             spread = _volume_cell(e)
         elif "area_lower" in e:
@@ -266,6 +268,17 @@ def _interval_cell(e: Mapping) -> str:
         return f"no level: {e['message']}"
     return (f"level = {e['level']:.5g} (proven), P from {e['P_source']}; sampled Vdot >= 0: "
             f"{e.get('sampled_violations', 0)} of {e.get('sampled_points', 0)}")
+
+
+def _robust_cell(e: Mapping) -> str:
+    if e["status"] != "proven":
+        return f"no level: {e['message']}"
+    p = e["proof"]
+    whose = "" if e.get("certifies", "plant") == "plant" else f" for the {e['certifies']} (not the plant simulated)"
+    up = e.get("rho_upper", float("nan"))
+    bound = f"; rho* <= {up:.5g} (level/rho* >= {e['level'] / up:.3f})" if up and np.isfinite(up) else ""
+    return (f"level = {e['level']:.5g} (proven{whose}){bound}: {p['method']}; P from {e['P_source']}; sampled "
+            f"Vdot >= 0: {e.get('sampled_violations', 0)} of {e.get('sampled_points', 0)}")
 
 
 def _pct(v: float) -> str:

@@ -129,18 +129,10 @@ def _sos_level(closed_loop: ClosedLoop, x_star: np.ndarray, P: np.ndarray) -> tu
     return sol.rho, how, not exact.not_covered
 
 
-def local_target(closed_loop: ClosedLoop, equilibrium: Equilibrium, *, P: np.ndarray | None = None,
-                 P_source: str = "", settings: TargetSettings = TargetSettings()) -> TargetSet:
-    """The converged neighbourhood of ``equilibrium`` (see the module docstring).
-
-    ``P``: a candidate matrix (the LQR's ``S``); it is used only if it is a strict Lyapunov
-    matrix of the linearisation at ``x*``.  Raises :class:`ModelError` if ``x*`` is not
-    locally stable and :class:`NoProvenLevel` if no level can be proven.
-    """
-    if not equilibrium.stable:
-        raise ModelError(f"the equilibrium {equilibrium.x_star.tolist()} is not locally stable "
-                         f"(poles {equilibrium.poles.tolist()}): it has no region of attraction")
-    t0 = time.perf_counter()
+def certificate_candidate(equilibrium: Equilibrium, P: np.ndarray | None, P_source: str = "") -> tuple[np.ndarray, str]:
+    """The ``P`` of a quadratic ``V`` for ``equilibrium``: ``P`` itself (the LQR's ``S``) if it is a
+    strict Lyapunov matrix of the linearisation there, else the shifted Lyapunov equation's
+    solution for it; ``J^T P + P J = -I`` without one."""
     J = equilibrium.jacobian
     if P is None:
         P, P_source = lyapunov_matrix(J), "J^T P + P J = -I at x*"
@@ -157,6 +149,22 @@ def local_target(closed_loop: ClosedLoop, equilibrium: Equilibrium, *, P: np.nda
                      P_source)
             P = lyapunov_matrix(J + a * np.eye(J.shape[0]), S)
             P_source = f"(J + aI)^T P + P (J + aI) = -S at x*, a = {a:.4g} (S: {P_source}, not a Lyapunov matrix there)"
+    return P, P_source
+
+
+def local_target(closed_loop: ClosedLoop, equilibrium: Equilibrium, *, P: np.ndarray | None = None,
+                 P_source: str = "", settings: TargetSettings = TargetSettings()) -> TargetSet:
+    """The converged neighbourhood of ``equilibrium`` (see the module docstring).
+
+    ``P``: a candidate matrix (the LQR's ``S``); it is used only if it is a strict Lyapunov
+    matrix of the linearisation at ``x*``.  Raises :class:`ModelError` if ``x*`` is not
+    locally stable and :class:`NoProvenLevel` if no level can be proven.
+    """
+    if not equilibrium.stable:
+        raise ModelError(f"the equilibrium {equilibrium.x_star.tolist()} is not locally stable "
+                         f"(poles {equilibrium.poles.tolist()}): it has no region of attraction")
+    t0 = time.perf_counter()
+    P, P_source = certificate_candidate(equilibrium, P, P_source)
     xs = equilibrium.x_star.copy()
     if settings.method == "sos":
         try:
