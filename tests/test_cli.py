@@ -371,3 +371,26 @@ def test_one_number_format_per_table():
     assert "| sampling | 166,499 | ± 4,820 (sd over 5 seeds; min 158,844, max 172,068) |" in table
     small = json.loads((ROOT / "results" / "van_der_pol_reversed" / "summary.json").read_text())
     assert "± 0.7867 (sd over 5 seeds; min 10.6006, max 12.3385)" in markdown_table(small)
+
+
+def test_the_robust_certificate_in_a_run_is_drawn_tabled_and_measured(tmp_path):
+    """The saturated pendulum (fmin/fmax around the LQR torque): the robust SOS level is proven for the
+    loop itself, shown in the table and on the figure, and counted by the volume estimator."""
+    src = (ROOT / "problems" / "benchmarks" / "pendulum_saturated_lqr.toml").read_text()
+    src = src.replace('run = ["grid", "sos", "interval", "robust", "volume"]', 'run = ["robust", "volume"]')
+    src = src.replace("n_samples = 90000", "n_samples = 3000")
+    assert 'run = ["robust", "volume"]' in src and "n_samples = 3000" in src
+    path = tmp_path / "pendulum.toml"
+    path.write_text(src)
+    out = tmp_path / "res"
+    assert cli.main(["run", str(path), "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    rob = summary["estimates"]["robust"]
+    assert rob["status"] == "proven" and rob["certifies"] == "plant" and rob["sampled_violations"] == 0
+    assert rob["proof"]["shells"] and max(s["regions"] for s in rob["proof"]["shells"]) == 3  # u saturates both ways
+    assert rob["level"] <= rob["rho_upper"]
+    cert = summary["estimates"]["volume"]["certificates"]["robust"]
+    assert cert["proven"] and cert["samples_inside"] > 0 and cert["samples_inside_not_converged"] == 0
+    table = (out / "table.md").read_text()
+    assert "| robust |" in table and "SOS robust to the proven Taylor-model remainder" in table
+    assert (out / "roa.png").stat().st_size > 0

@@ -155,7 +155,8 @@ def test_chained_problems_load(name):
         assert {"nominal", "compensated", "redesigned"} <= set(spec.controllers)
     if name == "paper":
         assert spec.paper_table and spec.sos.model == "nominal" and spec.sos.controllers == ("nominal",)
-        assert set(spec.estimators) == {"rays", "sampling", "grid", "sos", "interval"}
+        assert set(spec.estimators) == {"rays", "sampling", "grid", "sos", "interval", "robust"}
+        assert spec.robust.models == ("plant", "learned") and "nominal" in spec.robust.controllers
     if name == "planar_quadrotor_sos":
         assert spec.estimators == ("sos",) and spec.sos.settings.lambda_degrees == (1, 3)
 

@@ -51,7 +51,7 @@ def test_readme_result_tables_are_the_results_files():
     section = text.split("## The paper's Table I, reproduced", 1)[1].split("\n## ", 1)[0]
     rows = [r for r in _rows(section) if not r.startswith("| technique")]
     claims = [line for line in section.splitlines() if line.startswith("- learned") or line.startswith("- Lyapunov")]
-    assert len(rows) == 9 and len(claims) == 7
+    assert len(rows) == 14 and len(claims) == 7
     for line in rows + claims:
         assert line in paper, line
 

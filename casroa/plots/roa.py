@@ -216,14 +216,21 @@ def plot_comparison(problem, results: Mapping[str, Sequence], path, *,
             continue
         draw_roa(ax, v, results.get(v.name, ()), trajectories=(trajectories or {}).get(v.name, ()), legend=False)
         for h, label in zip(*ax.get_legend_handles_labels()):
-            key = label.split(" (")[0] if label.startswith(("rays:", "grid:", "sampling: hull")) else label
-            handles.setdefault(key, (h, label.split(" (")[0] if key != label else label))
+            # Per-panel numbers (areas, levels) stay in table.md: one legend entry per kind of line.
+            if label.startswith(("rays:", "grid:", "sampling: hull")):
+                key = shown = label.split(" (")[0]
+            elif label.startswith(("interval certificate", "robust SOS certificate")):
+                key = label.split(":")[0]
+                shown = f"{key} (proven; level per panel in table.md)"
+            else:
+                key = shown = label
+            handles.setdefault(key, (h, shown))
         ax.set_title(f"{v.name}: {offset_text(v.closed_loop.system, v)}", fontsize=10)
     for ax in axes.ravel()[n:]:
         ax.axis("off")
     # One legend for all panels (areas per panel are in table.md).
     fig.legend([h for h, _ in handles.values()], [lab for _, lab in handles.values()], loc="lower center",
-               ncol=4, fontsize=8, framealpha=0.9)
+               ncol=3, fontsize=8, framealpha=0.9)
     fig.suptitle(f"{problem.spec.name}: ROA of each controller on the same plant (areas in table.md)", fontsize=12)
     fig.tight_layout(rect=(0, 1.4 / (5.4 * rows + 1.6), 1, 1))
     return _save(fig, path)

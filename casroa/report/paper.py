@@ -115,10 +115,10 @@ def paper_table(summary: Mapping) -> str:
     lines += ["", "The paper's 12.715 m^2 is exactly the slice of {V <= 100} for the nominal S "
               "(pi 100 / sqrt(det S_xy) = 12.715)."]
     if any(_est(b, "interval") for b in blocks.values()):
-        lines.append("The interval rows are the certificates the paper lacks: proven for the payload plant itself "
-                     "(drag included) and for the learned closed loops (the tanh network inside), with no polynomial "
-                     "approximation; in 6 states they are proven by contraction only (branch and bound is off beyond "
-                     "4 states), so they are small.")
+        lines.append("The interval rows are certificates the paper lacks: proven for the payload plant itself (drag "
+                     "included) under each controller, the learned designs included (their gain and trim come from the "
+                     "network; the network is not in the plant's loop), with no polynomial approximation; in 6 states "
+                     "they are proven by contraction only (branch and bound is off beyond 4 states), so they are small.")
     if any(_est(b, "robust") or _est(b, "robust_learned") for b in blocks.values()):
         lines.append("The robust SOS rows are proven for the closed loop named, in exact arithmetic for the SOS "
                      "identities and interval arithmetic for the Taylor-model remainder (which covers the |v| drag, "

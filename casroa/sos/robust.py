@@ -86,8 +86,8 @@ class RobustSosSettings:
 
 @dataclass(frozen=True, kw_only=True)
 class RobustShell:
-    """One proven shell ``inner <= V <= outer``: its regions, the largest remainder radius (in
-    the state's own units per second, over all regions and rows), the SDP sizes and times."""
+    """One proven shell ``inner <= V <= outer``: its regions, the largest remainder radius per state
+    row (in that state's units per second, over all regions), the SDP sizes and times."""
 
     inner: float
     outer: float
@@ -116,8 +116,8 @@ class RobustCertificate:
             for sh in self.shells:
                 for k, v in sh.remainder.items():
                     rem[k] = max(rem.get(k, 0.0), v)
-            worst = ", ".join(f"|e_{k}| <= {v:.3g}" for k, v in rem.items() if v > 0) or "none"
-            text += (f"; SOS robust to the proven Taylor-model remainder (degree {self.order}; largest remainders "
+            worst = ", ".join(f"|e_{k}| <= {v:.3g}" for k, v in rem.items() if v > 1e-12) or "none above 1e-12"
+            text += (f"; SOS robust to the proven Taylor-model remainder (degree {self.order}; largest remainders above 1e-12 "
                      f"{worst}) on {len(self.shells)} shells up to V <= {self.level:.6g}, each identity exact")
         return text + f"; search stopped: {self.stopped}"
 
@@ -193,6 +193,7 @@ class _Shells:
         self.n = n
         self.settings = settings
         self.order = settings.order or (5 if n <= 4 else 3)
+        self.names = tuple(closed_loop.state_names)  # the remainder is reported per state row (its units per second)
         T = np.diag(1 / np.sqrt(np.diag(S)))
         w = ca.SX.sym("w", n)
         self.w = w
@@ -235,7 +236,7 @@ class _Shells:
                     lumped += r * grad_bound[i]
                 else:
                     eta_rows.append(i)
-                remainders[str(i)] = max(remainders.get(str(i), 0.0), float(r))
+                remainders[self.names[i]] = max(remainders.get(self.names[i], 0.0), float(r))
             nv = n + len(eta_rows)
             V = _quadratic([[c * s * s for c in row] for row in self.M], nv)  # V at w = s v
             grad = [g.scale(2 * s) for g in _linear_rows(self.ST, nv)]  # grad_x V at w = s v
