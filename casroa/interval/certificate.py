@@ -12,8 +12,7 @@ import numpy as np
 
 from casroa.errors import CasroaError
 from casroa.interval.level import LevelProof, LevelProofSettings, prove_level
-from casroa.roa.certificate import QuadraticCertificate, ellipse_slice, ellipse_slice_area, sample_check
-from casroa.simulate.settings import count_outcomes
+from casroa.roa.certificate import ProvenLevelResult, QuadraticCertificate, sample_check
 
 __all__ = ["IntervalCertificate", "IntervalCertificateSettings", "prove_certificate"]
 
@@ -33,7 +32,7 @@ class IntervalCertificateSettings(LevelProofSettings):
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
-class IntervalCertificate:
+class IntervalCertificate(ProvenLevelResult):
     """``{(x - centre)^T P (x - centre) <= level}`` lies in the ROA (``proof``), or ``status`` says why
     there is no level."""
 
@@ -49,25 +48,6 @@ class IntervalCertificate:
     sampled_violations: int = 0  # points of the set with Vdot >= 0 found by sampling: must be 0
 
     name = "interval"
-
-    @property
-    def level(self) -> float:
-        # The simulator's and the volume estimator's own rounding of V must not carry a point past it.
-        return 0.0 if self.proof is None else self.proof.level * (1 - 1e-9)
-
-    @property
-    def area(self) -> float:
-        return float("nan") if self.slice_indices is None else ellipse_slice_area(self.P, self.level,
-                                                                                  self.slice_indices)
-
-    @property
-    def counts(self) -> dict[str, int]:
-        return count_outcomes([])  # a certificate simulates nothing
-
-    def boundary(self, n: int = 400) -> np.ndarray:
-        if self.slice_indices is None:
-            return np.zeros((0, 2))
-        return ellipse_slice(self.P, self.centre, self.level, self.slice_indices, n)
 
     def certificate(self, state_names) -> QuadraticCertificate | None:
         if self.proof is None:

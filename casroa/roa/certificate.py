@@ -9,7 +9,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["QuadraticCertificate", "ellipse_slice", "ellipse_slice_area", "sample_check"]
+from casroa.simulate.settings import count_outcomes
+
+__all__ = ["ProvenLevelResult", "QuadraticCertificate", "ellipse_slice", "ellipse_slice_area", "sample_check"]
 
 
 def ellipse_slice(P: np.ndarray, centre: np.ndarray, level: float, indices: tuple[int, int],
@@ -28,6 +30,31 @@ def ellipse_slice_area(P: np.ndarray, level: float, indices: tuple[int, int]) ->
     """``pi level / sqrt(det P_ij)``: the area of that cut."""
     i, j = indices
     return float(np.pi * max(level, 0.0) / np.sqrt(np.linalg.det(P[np.ix_([i, j], [i, j])])))
+
+
+class ProvenLevelResult:
+    """What the estimator results that prove a level of a quadratic ``V`` share (the interval and
+    the robust SOS certificates): they hold ``proof`` (with ``.level``, or None), ``P``, ``centre``
+    and ``slice_indices``."""
+
+    @property
+    def level(self) -> float:
+        # The simulator's and the volume estimator's own rounding of V must not carry a point past it.
+        return 0.0 if self.proof is None else self.proof.level * (1 - 1e-9)
+
+    @property
+    def area(self) -> float:
+        return float("nan") if self.slice_indices is None else ellipse_slice_area(self.P, self.level,
+                                                                                  self.slice_indices)
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return count_outcomes([])  # a certificate simulates nothing
+
+    def boundary(self, n: int = 400) -> np.ndarray:
+        if self.slice_indices is None:
+            return np.zeros((0, 2))
+        return ellipse_slice(self.P, self.centre, self.level, self.slice_indices, n)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

@@ -32,7 +32,7 @@ import numpy as np
 from casroa.poly.polynomial import Polynomial
 from casroa.sos.program import SosProgram
 
-__all__ = ["ExactCheck", "exact_check", "is_positive_semidefinite"]
+__all__ = ["ExactCheck", "dyadic_sqrt_above", "exact_check", "is_positive_definite_integer", "is_positive_semidefinite"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -53,7 +53,7 @@ def _fraction(v) -> Fraction:
     return Fraction(float(v))  # a float is a dyadic rational: this is exact
 
 
-def _dyadic_sqrt_above(v: Fraction) -> Fraction:
+def dyadic_sqrt_above(v: Fraction) -> Fraction:
     """A dyadic rational ``t`` with ``t^2 >= v`` (within a factor 1 + 2^-30 of ``sqrt(v)``)."""
     import math
 
@@ -230,7 +230,7 @@ def exact_check(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho: float
         start += len(blk)
     block_of = [k for k, r in enumerate(ranges) for _ in r]
     off = sum(Q[i][j] ** 2 for i in range(N) for j in range(N) if block_of[i] != block_of[j])
-    t = Fraction(0) if off == 0 else _dyadic_sqrt_above(off)
+    t = Fraction(0) if off == 0 else dyadic_sqrt_above(off)
     smallest = None
     for k, r in enumerate(ranges):
         B = [[Q[i][j] - (t if i == j else 0) for j in r] for i in r]

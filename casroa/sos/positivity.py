@@ -21,7 +21,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from casroa.poly.polynomial import Polynomial
-from casroa.sos.exact import _dyadic_sqrt_above, is_positive_definite_integer
+from casroa.sos.exact import dyadic_sqrt_above, is_positive_definite_integer
 from casroa.sos.program import monomials
 
 __all__ = ["PositivityCertificate", "prove_nonnegative"]
@@ -172,7 +172,7 @@ def prove_nonnegative(h: Polynomial, constraints: list[Polynomial], *, degree: i
     for e, r in diff.items():
         if r:
             c2 += len(where[e]) * (r / len(where[e])) ** 2
-    t_bound = _dyadic_sqrt_above(c2) if c2 else Fraction(0)
+    t_bound = dyadic_sqrt_above(c2) if c2 else Fraction(0)
     ok, piv = is_positive_definite_integer([[Q[i][j] - (t_bound if i == j else 0) for j in range(N)]
                                             for i in range(N)])
     if not ok:

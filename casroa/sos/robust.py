@@ -39,10 +39,9 @@ from casroa.errors import CasroaError, ModelError
 from casroa.interval.level import LevelProofSettings, prove_level
 from casroa.poly.polynomial import Polynomial
 from casroa.poly.taylor_model import TaylorModelError, taylor_models
-from casroa.roa.certificate import QuadraticCertificate, ellipse_slice, ellipse_slice_area, sample_check
-from casroa.simulate.settings import count_outcomes
+from casroa.roa.certificate import ProvenLevelResult, QuadraticCertificate, sample_check
 from casroa.sos.certify import level_upper_bound
-from casroa.sos.exact import _dyadic_sqrt_above
+from casroa.sos.exact import dyadic_sqrt_above
 from casroa.sos.positivity import prove_nonnegative
 
 __all__ = ["RobustCertificate", "RobustShell", "RobustSosResult", "RobustSosSettings", "certify_robust",
@@ -207,7 +206,7 @@ class _Shells:
 
     def box(self, level: Fraction) -> list[Fraction]:
         """Half-widths of a box containing ``{w^T M w <= level}``: ``sqrt(level (M^-1)_ii)``, above."""
-        return [_dyadic_sqrt_above(level * self.Minv[i][i]) for i in range(self.n)]
+        return [dyadic_sqrt_above(level * self.Minv[i][i]) for i in range(self.n)]
 
     def prove(self, inner: float, outer: float) -> tuple[bool, str, RobustShell | None]:
         t0 = time.perf_counter()
@@ -218,7 +217,7 @@ class _Shells:
             regions = taylor_models(self.rhs, self.w, box, order=self.order)
         except TaylorModelError as exc:
             return False, f"Taylor model: {exc}", None
-        s = _dyadic_sqrt_above(b)  # v = w / s: the shell is O(1) in v
+        s = dyadic_sqrt_above(b)  # v = w / s: the shell is O(1) in v
         remainders: dict = {}
         sizes = (0, [])
         # |dV/dx_i| <= 2 sum_j |(S T)_ij| box_j on the box: what a row's small remainder can add to Vdot.
@@ -310,7 +309,7 @@ def prove_robust_level(closed_loop, x_star, S, settings: RobustSosSettings = Rob
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
-class RobustSosResult:
+class RobustSosResult(ProvenLevelResult):
     """The ``robust`` estimator's result: ``{(x - centre)^T P (x - centre) <= level}`` in the ROA of
     the closed loop ``certifies`` names (``proof``), or ``status`` says why there is no level.
     Only a certificate of the plant simulated is one of the simulated ROA (``certificate``)."""
@@ -335,25 +334,6 @@ class RobustSosResult:
     @property
     def certifies(self) -> str:
         return "plant" if self.model == "plant" else f"{self.model} model"
-
-    @property
-    def level(self) -> float:
-        # The simulator's and the volume estimator's own rounding of V must not carry a point past it.
-        return 0.0 if self.proof is None else self.proof.level * (1 - 1e-9)
-
-    @property
-    def area(self) -> float:
-        return float("nan") if self.slice_indices is None else ellipse_slice_area(self.P, self.level,
-                                                                                  self.slice_indices)
-
-    @property
-    def counts(self) -> dict[str, int]:
-        return count_outcomes([])  # a certificate simulates nothing
-
-    def boundary(self, n: int = 400) -> np.ndarray:
-        if self.slice_indices is None:
-            return np.zeros((0, 2))
-        return ellipse_slice(self.P, self.centre, self.level, self.slice_indices, n)
 
     def certificate(self, state_names):
         if self.proof is None or self.certifies != "plant":
