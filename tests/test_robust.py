@@ -130,3 +130,18 @@ def test_a_function_of_an_argument_whose_remainder_is_away_from_zero_is_still_en
     r = np.linspace(0.5, 0.6, 1001)
     d = np.exp(1 + r) - _value(tm.poly, np.zeros((len(r), 1)))
     assert np.all(d >= float(tm.lo)) and np.all(d <= float(tm.hi))
+
+
+def test_a_kink_the_box_never_reaches_adds_no_region():
+    # |1 + w| on |w| <= 0.5 is 1 + w throughout; a saturation whose limits are never reached is the identity.
+    w = ca.SX.sym("w", 1)
+    assert len(taylor_models(ca.fabs(1 + w[0]), w, [0.5])) == 1
+    sat = ca.vertcat(*[ca.fmin(ca.fmax(k * w[0], -5), 5) for k in (1, 2, 3)])
+    (reg,) = taylor_models(sat, w, [1.0])
+    assert reg.constraints == () and all(tm.lo == tm.hi == 0 for tm in reg.outputs)
+
+
+def test_a_matrix_that_is_not_positive_definite_is_a_result_not_an_error():
+    loop = _pendulum()
+    res = certify_robust(loop, np.zeros(2), np.diag([1.0, -1.0]), P_source="test", settings=RobustSosSettings())
+    assert res.status == "no_level" and "not positive definite" in res.message and res.level == 0.0

@@ -48,8 +48,8 @@ _SMOOTH = {
     ca.OP_SIN: ca.sin, ca.OP_COS: ca.cos, ca.OP_TAN: ca.tan, ca.OP_TANH: ca.tanh, ca.OP_EXP: ca.exp,
     ca.OP_LOG: ca.log, ca.OP_SQRT: ca.sqrt, ca.OP_INV: lambda z: 1 / z, ca.OP_ATAN: ca.atan, ca.OP_ERF: ca.erf,
 }
+_PIECES = 256  # pieces of an argument's range on which the derivatives are enclosed
 # Ranges the functions cannot leave (a constant polynomial with this remainder is always valid).
-_PIECES = 256
 _RANGE = {ca.OP_SIN: (-1, 1), ca.OP_COS: (-1, 1), ca.OP_TANH: (-1, 1), ca.OP_ERF: (-1, 1)}
 
 
@@ -126,7 +126,8 @@ class _Arithmetic:
             for b, k in zip(self.box, e):
                 if k:
                     m *= b ** k
-            r = (Fraction(0), m) if all(k % 2 == 0 for k in e) else (-m, m)
+            # The constant monomial is 1 exactly; other even monomials lie in [0, m], the rest in [-m, m].
+            r = (m, m) if not any(e) else (Fraction(0), m) if all(k % 2 == 0 for k in e) else (-m, m)
             self._mono[e] = r
         return r
 
@@ -199,7 +200,7 @@ class _Arithmetic:
             out = self.mul(out, a)
         return out
 
-    def _derivatives(self, op: int, g) -> tuple[IntervalFunction, int]:
+    def _derivatives(self, op: int, g) -> IntervalFunction:
         key = (op, g if op == ca.OP_CONSTPOW else None)
         if key not in self._derivs:
             z = ca.SX.sym("z")

@@ -117,7 +117,7 @@ class RobustSpec:
     def __post_init__(self):
         bad = [m for m in self.models if m not in ROBUST_MODELS]
         if bad or not self.models:
-            raise ValueError(f"models must be a non-empty list drawn from {list(ROBUST_MODELS)}, got {list(self.models)}")
+            raise ModelError(f"models must be a non-empty list drawn from {list(ROBUST_MODELS)}, got {list(self.models)}")
 
 
 @dataclass(frozen=True, kw_only=True)

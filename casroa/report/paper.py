@@ -92,7 +92,8 @@ def paper_table(summary: Mapping) -> str:
         cell = (f"certified area {iv['area']:.4g} m^2 (level {iv['level']:.4g} of V with P from {iv['P_source']}, "
                 f"proven in {iv['wall_time_s']:.1f} s)" if iv["status"] == "proven" else f"no level: {iv['message']}")
         lines.append(f"| Lyapunov analysis (interval arithmetic, the plant itself) | - | {name} | {cell} | - | - |")
-    for label, key in (("the plant itself", "robust"), ("the learned model", "robust_learned")):
+    for label, key in (("the plant itself", "robust"), ("the learned model", "robust_learned"),
+                       ("the nominal model", "robust_nominal")):
         for name, b in blocks.items():
             rb = _est(b, key)
             if rb is None:
@@ -119,7 +120,7 @@ def paper_table(summary: Mapping) -> str:
                      "included) under each controller, the learned designs included (their gain and trim come from the "
                      "network; the network is not in the plant's loop), with no polynomial approximation; in 6 states "
                      "they are proven by contraction only (branch and bound is off beyond 4 states), so they are small.")
-    if any(_est(b, "robust") or _est(b, "robust_learned") for b in blocks.values()):
+    if any(_est(b, k) for b in blocks.values() for k in ("robust", "robust_learned", "robust_nominal")):
         lines.append("The robust SOS rows are proven for the closed loop named, in exact arithmetic for the SOS "
                      "identities and interval arithmetic for the Taylor-model remainder (which covers the |v| drag, "
                      "the trigonometry and the tanh network) and for the contraction near x*; the remainder is the "

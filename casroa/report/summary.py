@@ -174,7 +174,7 @@ def markdown_table(summary: Mapping) -> str:
             spread = _sos_cell(e)
         elif name == "interval":
             spread = _interval_cell(e)
-        elif name == "robust":
+        elif name.startswith("robust"):
             spread = _robust_cell(e)
         elif name == "volume":
             spread = _volume_cell(e)

@@ -32,7 +32,8 @@ import numpy as np
 from casroa.poly.polynomial import Polynomial
 from casroa.sos.program import SosProgram
 
-__all__ = ["ExactCheck", "dyadic_sqrt_above", "exact_check", "is_positive_definite_integer", "is_positive_semidefinite"]
+__all__ = ["ExactCheck", "dyadic_sqrt_above", "exact_check", "is_positive_definite_integer", "is_positive_semidefinite",
+           "rounded_to_grid"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -71,7 +72,8 @@ def _monomial(x: list[Fraction], e) -> Fraction:
     return out
 
 
-def _rounded(v: float, bits: int) -> Fraction:
+def rounded_to_grid(v: float, bits: int) -> Fraction:
+    """``v`` rounded to the nearest multiple of ``2^-bits``, as an exact rational."""
     return Fraction(round(float(v) * (1 << bits)), 1 << bits)
 
 
@@ -200,7 +202,7 @@ def exact_check(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho: float
         G = 0.5 * (np.asarray(G, dtype=float) + np.asarray(G, dtype=float).T)
         for i in range(len(blk)):
             for j in range(len(blk)):
-                Q[start + i][start + j] = _rounded(G[i, j], bits)
+                Q[start + i][start + j] = rounded_to_grid(G[i, j], bits)
         start += len(blk)
     where: dict = {}
     for i, a in enumerate(basis):

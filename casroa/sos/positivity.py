@@ -21,7 +21,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from casroa.poly.polynomial import Polynomial
-from casroa.sos.exact import dyadic_sqrt_above, is_positive_definite_integer
+from casroa.sos.exact import dyadic_sqrt_above, is_positive_definite_integer, rounded_to_grid
 from casroa.sos.program import monomials
 
 __all__ = ["PositivityCertificate", "prove_nonnegative"]
@@ -65,10 +65,6 @@ def _gram_polynomial(n, basis, Q) -> Polynomial:
                 e = _add(a, b)
                 terms[e] = terms.get(e, 0) + Q[i][j]
     return Polynomial(n, {e: c for e, c in terms.items() if c != 0})
-
-
-def _rounded(v: float, bits: int) -> Fraction:
-    return Fraction(round(float(v) * (1 << bits)), 1 << bits)
 
 
 def prove_nonnegative(h: Polynomial, constraints: list[Polynomial], *, degree: int | None = None, solver: str = "CLARABEL",
@@ -140,6 +136,8 @@ def prove_nonnegative(h: Polynomial, constraints: list[Polynomial], *, degree: i
     if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or t.value is None:
         return _fail(f"solver status '{problem.status}'", t0, t1, main_basis, gq, m)
     margin = float(t.value)
+    if not all(np.all(np.isfinite(Q.value)) for Q in [Q0, *Qs]):
+        return _fail("the solver returned non-finite Gram matrices", t0, t1, main_basis, gq, m, margin)
     if not margin > 0:
         return _fail(f"no strictly positive Gram matrices (smallest eigenvalue {margin:.3g})", t0, t1, main_basis, gq, m,
                      margin)
@@ -147,7 +145,7 @@ def prove_nonnegative(h: Polynomial, constraints: list[Polynomial], *, degree: i
     residual = h
     for (g, basis), Q in zip(gq, Qs):
         G = 0.5 * (Q.value + Q.value.T)
-        Qr = [[_rounded(G[i, j], bits) for j in range(len(basis))] for i in range(len(basis))]
+        Qr = [[rounded_to_grid(G[i, j], bits) for j in range(len(basis))] for i in range(len(basis))]
         ok, piv = is_positive_definite_integer(Qr)
         if not ok:
             return _fail(f"a multiplier's rounded Gram matrix is not positive definite (pivot {float(piv):.3g})", t0, t1,
@@ -155,7 +153,7 @@ def prove_nonnegative(h: Polynomial, constraints: list[Polynomial], *, degree: i
         residual = residual - _gram_polynomial(n, basis, Qr) * g
     G = 0.5 * (Q0.value + Q0.value.T)
     N = len(main_basis)
-    Q = [[_rounded(G[i, j], bits) for j in range(N)] for i in range(N)]
+    Q = [[rounded_to_grid(G[i, j], bits) for j in range(N)] for i in range(N)]
     where: dict = {}
     for i, a in enumerate(main_basis):
         for j, b in enumerate(main_basis):

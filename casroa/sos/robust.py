@@ -365,6 +365,11 @@ def certify_robust(closed_loop, x_star, P, *, P_source: str, settings: RobustSos
     base = dict(P=P, P_source=P_source, centre=x_star, slice_indices=slice_indices, settings=settings,
                 model=model)
     try:
+        np.linalg.cholesky(P)
+    except np.linalg.LinAlgError:  # e.g. the shifted matrix of an unstable loop
+        return RobustSosResult(proof=None, wall_time=time.perf_counter() - t0, status="no_level",
+                               message="P is not positive definite: V is no Lyapunov function candidate", **base)
+    try:
         proof = prove_robust_level(closed_loop, x_star, P, settings)
     except CasroaError as exc:  # not locally decreasing, or an operation with no interval rule
         return RobustSosResult(proof=None, wall_time=time.perf_counter() - t0, status="no_level", message=str(exc),
