@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import itertools
 import time
+import warnings
 from dataclasses import dataclass
 from fractions import Fraction
 
@@ -129,7 +130,9 @@ def prove_nonnegative(h: Polynomial, constraints: list[Polynomial], *, degree: i
     problem = cp.Problem(cp.Maximize(t), cons)
     opts = {"direct_solve_method": "faer"} if solver == "CLARABEL" else {}
     try:
-        problem.solve(solver=solver, **opts)
+        with warnings.catch_warnings():  # "may be inaccurate": the exact check below is what decides
+            warnings.simplefilter("ignore", UserWarning)
+            problem.solve(solver=solver, **opts)
     except cp.error.SolverError as exc:
         return _fail(f"solver error: {exc}", t0, t0, main_basis, gq, m)
     t1 = time.perf_counter()
