@@ -12,7 +12,7 @@ import numpy as np
 
 from casroa.errors import CasroaError
 from casroa.interval.level import LevelProof, LevelProofSettings, prove_level
-from casroa.roa.certificate import ProvenLevelResult, QuadraticCertificate, sample_check
+from casroa.roa.certificate import ProvenLevelResult, sample_check
 
 __all__ = ["IntervalCertificate", "IntervalCertificateSettings", "prove_certificate"]
 
@@ -48,12 +48,6 @@ class IntervalCertificate(ProvenLevelResult):
     sampled_violations: int = 0  # points of the set with Vdot >= 0 found by sampling: must be 0
 
     name = "interval"
-
-    def certificate(self, state_names) -> QuadraticCertificate | None:
-        if self.proof is None:
-            return None
-        return QuadraticCertificate(name=self.name, shift=self.centre, P=self.P, level=self.level, proven=True,
-                                    method=self.proof.method, state_names=tuple(state_names))
 
     def summary(self) -> dict:
         p = self.proof

@@ -34,8 +34,8 @@ def ellipse_slice_area(P: np.ndarray, level: float, indices: tuple[int, int]) ->
 
 class ProvenLevelResult:
     """What the estimator results that prove a level of a quadratic ``V`` share (the interval and
-    the robust SOS certificates): they hold ``proof`` (with ``.level``, or None), ``P``, ``centre``
-    and ``slice_indices``."""
+    the robust SOS certificates): they hold ``name``, ``proof`` (with ``.level`` and ``.method``, or
+    None), ``P``, ``centre`` and ``slice_indices``."""
 
     @property
     def level(self) -> float:
@@ -55,6 +55,14 @@ class ProvenLevelResult:
         if self.slice_indices is None:
             return np.zeros((0, 2))
         return ellipse_slice(self.P, self.centre, self.level, self.slice_indices, n)
+
+    certifies = "plant"  # which closed loop the proof is of; only a plant's is a certificate of the simulated ROA
+
+    def certificate(self, state_names) -> "QuadraticCertificate | None":
+        if self.proof is None or self.certifies != "plant":
+            return None
+        return QuadraticCertificate(name=self.name, shift=self.centre, P=self.P, level=self.level, proven=True,
+                                    method=self.proof.method, state_names=tuple(state_names))
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

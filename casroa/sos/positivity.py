@@ -23,7 +23,7 @@ import scipy.sparse as sp
 
 from casroa.poly.polynomial import Polynomial
 from casroa.sos.exact import dyadic_sqrt_above, is_positive_definite_integer, rounded_to_grid
-from casroa.sos.program import monomials
+from casroa.sos.program import gram_map, monomials
 
 __all__ = ["PositivityCertificate", "prove_nonnegative"]
 
@@ -46,16 +46,6 @@ class PositivityCertificate:
 
 def _add(a, b):
     return tuple(x + y for x, y in zip(a, b))
-
-
-def _gram_map(basis, index, m):
-    k = len(basis)
-    rows, cols = [], []
-    for j, b in enumerate(basis):
-        for i, a in enumerate(basis):
-            rows.append(index[_add(a, b)])
-            cols.append(i + j * k)
-    return sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(m, k * k))
 
 
 def _gram_polynomial(n, basis, Q) -> Polynomial:
@@ -108,7 +98,7 @@ def prove_nonnegative(h: Polynomial, constraints: list[Polynomial], *, degree: i
             v[index[e]] = float(c)
         return v
 
-    A0 = _gram_map(main_basis, index, m)
+    A0 = gram_map(main_basis, index, m)
     maps = []
     for g, basis in gq:
         k = len(basis)

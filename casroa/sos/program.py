@@ -25,7 +25,7 @@ from casroa.errors import ModelError
 from casroa.poly.polynomial import Polynomial
 from casroa.sos.symmetry import character, sign_symmetries, symmetrize
 
-__all__ = ["SosProgram", "build_program", "monomials"]
+__all__ = ["SosProgram", "build_program", "gram_map", "monomials"]
 
 
 def monomials(n: int, max_degree: int, min_degree: int = 0) -> list[tuple[int, ...]]:
@@ -41,6 +41,18 @@ def monomials(n: int, max_degree: int, min_degree: int = 0) -> list[tuple[int, .
 
 def _add(a, b):
     return tuple(x + y for x, y in zip(a, b))
+
+
+def gram_map(basis, index: dict, m: int) -> sp.csr_matrix:
+    """The matrix taking ``vec(Q)`` (column-major) of a Gram matrix on ``basis`` to the coefficients of
+    ``z^T Q z`` on the ``m`` monomials numbered by ``index``."""
+    k = len(basis)
+    rows, cols = [], []
+    for j, b in enumerate(basis):
+        for i, a in enumerate(basis):
+            rows.append(index[_add(a, b)])
+            cols.append(i + j * k)
+    return sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(m, k * k))
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -142,15 +154,7 @@ def build_program(f: list[Polynomial], S: np.ndarray, *, lambda_degree: int = 1,
 
     coef0, coef_rho = vec(parts[0]), vec(parts[1])
     coef_lam = sp.csr_matrix(np.column_stack([vec(p) for p in parts[2:]]) if lam_basis else np.zeros((m, 0)))
-    maps = []
-    for blk in blocks:
-        k = len(blk)
-        rows, cols = [], []
-        for j, b in enumerate(blk):
-            for i, a in enumerate(blk):
-                rows.append(index[_add(a, b)])
-                cols.append(i + j * k)
-        maps.append(sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(m, k * k)))
+    maps = [gram_map(blk, index, m) for blk in blocks]
     return SosProgram(n=n, d=d, lambda_degree=lambda_degree, V=V, Vdot=Vdot, lambda_basis=lam_basis,
                       support=support, coef0=coef0, coef_rho=coef_rho, coef_lam=coef_lam, blocks=blocks,
                       gram_maps=maps, generators=gens, symmetry_dropped=dropped, n_basis_full=n_full, build_time=time.perf_counter() - t0)

@@ -39,7 +39,7 @@ from casroa.errors import CasroaError, ModelError
 from casroa.interval.level import LevelProofSettings, prove_level
 from casroa.poly.polynomial import Polynomial
 from casroa.poly.taylor_model import TaylorModelError, taylor_models
-from casroa.roa.certificate import ProvenLevelResult, QuadraticCertificate, sample_check
+from casroa.roa.certificate import ProvenLevelResult, sample_check
 from casroa.sos.certify import level_upper_bound
 from casroa.sos.exact import dyadic_sqrt_above
 from casroa.sos.positivity import prove_nonnegative
@@ -334,12 +334,6 @@ class RobustSosResult(ProvenLevelResult):
     @property
     def certifies(self) -> str:
         return "plant" if self.model == "plant" else f"{self.model} model"
-
-    def certificate(self, state_names):
-        if self.proof is None or self.certifies != "plant":
-            return None
-        return QuadraticCertificate(name=self.name, shift=self.centre, P=self.P, level=self.level, proven=True,
-                                    method=self.proof.method, state_names=tuple(state_names))
 
     def summary(self) -> dict:
         p = self.proof
