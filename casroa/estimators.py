@@ -23,9 +23,10 @@ from casroa.roa.sampling import estimate_sampling
 from casroa.roa.volume import estimate_volume
 from casroa.simulate.target import certificate_candidate
 from casroa.sos.certify import SosResult, certify_roa
+from casroa.sos.lyapunov import LyapunovResult, certify_lyapunov
 from casroa.sos.robust import RobustSosResult, certify_robust
 
-__all__ = ["ESTIMATORS", "Estimator", "certificate_matrix", "estimate_interval", "estimate_robust", "estimate_sos"]
+__all__ = ["ESTIMATORS", "Estimator", "certificate_matrix", "estimate_interval", "estimate_lyapunov", "estimate_robust", "estimate_sos"]
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +43,7 @@ class Estimator:
     simulates: bool = True
     checkpoints: bool = False
     measures_certificates: bool = False
+    uses_simulator: bool = False  # a certificate that simulates to search (``run(problem, variant, simulator)``)
 
 
 def certificate_matrix(problem, variant) -> tuple[np.ndarray, str]:
@@ -123,6 +125,18 @@ def estimate_interval(problem, variant) -> IntervalCertificate:
                              settings=problem.spec.interval, slice_indices=variant.slice.indices)
 
 
+def estimate_lyapunov(problem, variant, simulator) -> LyapunovResult:
+    """A polynomial ``V`` searched with the variant's simulations and proven for its closed loop,
+    starting from the quadratic the other certificates use; trained on the volume estimator's
+    domain unless ``[estimators.lyapunov] domain`` names one."""
+    settings = problem.spec.lyapunov
+    if settings.domain is None and problem.spec.volume.domain is not None:
+        settings = dataclasses.replace(settings, domain=problem.spec.volume.domain)
+    P, _ = certificate_matrix(problem, variant)
+    return certify_lyapunov(variant.closed_loop, variant.equilibrium.x_star, P, simulator, settings,
+                            slice_indices=variant.slice.indices)
+
+
 # In the order a run does them: the volume estimator measures the certificates found before it.
 ESTIMATORS: dict[str, Estimator] = {e.name: e for e in (
     Estimator(name="rays", settings="rays", run=estimate_rays),
@@ -131,5 +145,6 @@ ESTIMATORS: dict[str, Estimator] = {e.name: e for e in (
     Estimator(name="sos", settings="sos", run=estimate_sos, simulates=False),
     Estimator(name="interval", settings="interval", run=estimate_interval, simulates=False),
     Estimator(name="robust", settings="robust", run=estimate_robust, simulates=False),
+    Estimator(name="lyapunov", settings="lyapunov", run=estimate_lyapunov, simulates=False, uses_simulator=True),
     Estimator(name="volume", settings="volume", run=estimate_volume, measures_certificates=True),
 )}

@@ -66,7 +66,7 @@ def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, bac
                 wanted = getattr(problem.spec, name).controllers if name in ("sos", "robust") else ()
                 if wanted and variant.name not in wanted:
                     continue
-                results = est.run(problem, variant)
+                results = est.run(problem, variant, sim) if est.uses_simulator else est.run(problem, variant)
                 for result in results if isinstance(results, list) else [results]:  # robust: one per model
                     log.info("%s / %s: %s in %.1f s", variant.name, result.name, result.status, result.wall_time)
                     cert = result.certificate(state_names)

@@ -130,6 +130,12 @@ def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTra
         whose = "" if robust.certifies == "plant" else f" for the {robust.certifies}"
         ax.plot(e[:, 0], e[:, 1], ":", color="tab:brown", lw=1.8, zorder=5.6,
                 label=f"robust SOS certificate{whose}: V <= {robust.level:.5g} (proven, {robust.area:,.4g} {au})")
+    lyap = by_name.get("lyapunov")
+    if lyap is not None and lyap.level > 0:
+        e = lyap.boundary()
+        ax.plot(e[:, 0], e[:, 1], "-", color="tab:red", lw=1.8, zorder=5.7,
+                label=f"polynomial V certificate (degree {lyap.search.degree}): V <= {lyap.level:.4g} "
+                      f"(proven, {lyap.area:,.4g} {au})")
     if vol_box is not None:
         (x0, x1), (y0, y1) = vol_box
         ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ls="--", color="0.4", lw=0.8,
@@ -219,7 +225,7 @@ def plot_comparison(problem, results: Mapping[str, Sequence], path, *,
             # Per-panel numbers (areas, levels) stay in table.md: one legend entry per kind of line.
             if label.startswith(("rays:", "grid:", "sampling: hull")):
                 key = shown = label.split(" (")[0]
-            elif label.startswith(("interval certificate", "robust SOS certificate")):
+            elif label.startswith(("interval certificate", "robust SOS certificate", "polynomial V certificate")):
                 key = label.split(":")[0]
                 shown = f"{key} (proven; level per panel in table.md)"
             else:

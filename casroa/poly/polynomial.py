@@ -111,12 +111,13 @@ class Polynomial:
         return out
 
     def __call__(self, X) -> np.ndarray:
-        """Evaluate at the rows of ``X`` (shape (N, nvars))."""
+        """Evaluate at the rows of ``X`` (shape (N, nvars)), in floating point (exact coefficients are
+        rounded to floats first: an object array of Fractions is 100x slower)."""
         X = np.atleast_2d(np.asarray(X, dtype=float))
         if not self.terms:
             return np.zeros(X.shape[0])
         E = np.array(list(self.terms), dtype=float)
-        c = np.array(list(self.terms.values()))
+        c = np.array([float(v) for v in self.terms.values()])
         return np.prod(X[:, None, :] ** E[None, :, :], axis=2) @ c
 
     def exponents(self) -> list[Exponent]:

@@ -34,6 +34,7 @@ from casroa.roa.volume import VolumeSettings
 from casroa.simulate.settings import SimulationSettings
 from casroa.simulate.target import TARGET_METHODS, TargetSettings
 from casroa.sos.certify import SosSettings
+from casroa.sos.lyapunov import LyapunovSettings
 from casroa.sos.robust import RobustSosSettings
 
 __all__ = ["load_problem"]
@@ -206,10 +207,17 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     robust_controllers = tuple(robust_reader.strings("controllers", []))
     robust = RobustSpec(settings=settings_from_table(RobustSosSettings, robust_reader, fixed={"seed": base_seed}),
                         models=robust_models, controllers=robust_controllers)
+    lyapunov = settings_from_table(LyapunovSettings,
+                                   est.subtable("lyapunov") or TableReader(path, "estimators.lyapunov", {}),
+                                   fixed={"seed": base_seed})
     volume = settings_from_table(VolumeSettings, est.subtable("volume") or TableReader(path, "estimators.volume", {}),
                                  fixed={"seed": base_seed})
-    if run is None:  # every estimator but robust (minutes in 6 states: asked for by name); volume given a domain
-        run = [e for e in ESTIMATORS if e != "robust" and (e != "volume" or volume.domain is not None)]
+    if run is None:  # every estimator but robust and lyapunov (minutes in 6 states: asked for by name); volume
+        # given a domain
+        run = [e for e in ESTIMATORS if e not in ("robust", "lyapunov") and (e != "volume" or volume.domain is not None)]
+    if "lyapunov" in run and lyapunov.domain is None and volume.domain is None:
+        raise ProblemFileError(path, "estimators.lyapunov.domain", "one [low, high] per state (where the search "
+                               "simulates), or an [estimators.volume] domain", detail="the key is missing")
     if "volume" in run and volume.domain is None:
         raise ProblemFileError(path, "estimators.volume.domain", "one [low, high] per state (the box sampled)",
                                detail="the key is missing")
@@ -238,7 +246,7 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
         controller=controller, simulation=simulation, target=target, slice_states=tuple(states),
         estimators=tuple(run), rays=rays, sampling=sampling, n_sampling_seeds=n_seeds, grid=grid,
         plot_trajectories=n_traj, sos=sos, paper_table=paper, learning=learning, controllers=controllers, custom_recipes=custom,
-        interval=interval, robust=robust, volume=volume, certificate_P=certificate_P, benchmark=benchmark,
+        interval=interval, robust=robust, lyapunov=lyapunov, volume=volume, certificate_P=certificate_P, benchmark=benchmark,
     )
 
 

@@ -10,6 +10,7 @@ from casroa.errors import ModelError
 from casroa.estimators import ESTIMATORS as _REGISTRY
 from casroa.learning.dataset import DatasetSettings
 from casroa.interval.certificate import IntervalCertificateSettings
+from casroa.sos.lyapunov import LyapunovSettings
 from casroa.sos.robust import RobustSosSettings
 from casroa.nn.train import TrainingSettings
 from casroa.roa.grid import GridSettings
@@ -178,6 +179,7 @@ class ProblemSpec:
     custom_recipes: Mapping[str, ComponentSpec] = field(default_factory=dict)
     interval: IntervalCertificateSettings = field(default_factory=IntervalCertificateSettings)
     robust: RobustSpec = field(default_factory=RobustSpec)
+    lyapunov: LyapunovSettings = field(default_factory=LyapunovSettings)
     volume: VolumeSettings = field(default_factory=VolumeSettings)
     # [certificate] P: the V of the sos and interval certificates (None: the LQR's S, else -I's P).
     certificate_P: tuple[tuple[float, ...], ...] | None = None

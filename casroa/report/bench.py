@@ -69,14 +69,18 @@ def bench_rows(entries: Sequence[tuple[BenchmarkSpec | None, Mapping]]) -> list[
             "quadratic_level": level,
             "certified_fraction": None if best[1] is None else best[1]["certified_fraction"],
             "ground_truth": None if vol is None else vol["wall_time_s"],
-            # Our proof is of the quadratic V (the interval certificate): the row says so beside their V.
-            "verification": e.get("interval", {}).get("wall_time_s"),
+            # The verification beside theirs is that of our best certificate's V: the polynomial V's search and
+            # proof where it is the best, else the interval proof of the quadratic V (the row says which).
+            "verification": (e["lyapunov"]["wall_time_s"] if best[0] == "lyapunov" else
+                             e.get("interval", {}).get("wall_time_s")),
+            "verification_V": "polynomial V, search and proof" if best[0] == "lyapunov" else "quadratic V",
             "training": None,  # casroa trains no V
         }
         peers = []
         for p in (bench.peers if bench else ()):
             mine = ours.get(p.step if p.quantity == "time_s" else p.quantity)
             peers.append({"tool": p.tool, "quantity": p.quantity, "V": p.V, "step": p.step, "what": p.what,
+                          "ours_V": ours["verification_V"],
                           "value": p.value, "source": p.source, "ours": mine,
                           "ahead": compare(mine, p.value, larger_is_better=p.quantity != "time_s")})
         rows.append({
@@ -122,9 +126,9 @@ def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machin
     if machine:
         lines += [f"Machine: {machine}." + (f" Whole suite: {total_s:.0f} s." if total_s is not None else ""), ""]
     lines += ["| system | states | simulated ROA: converged fraction of the domain | quadratic V level (proven) | "
-              "SOS rho (rho*) | certified fraction: converged set / SOS / interval / robust SOS | samples inside a "
-              "certificate that did not converge | times (s): other (build, figure) / SOS / interval / robust SOS / "
-              "volume |",
+              "SOS rho (rho*) | certified fraction: converged set / SOS / interval / robust SOS / polynomial V | "
+              "samples inside a certificate that did not converge | times (s): other (build, figure) / SOS / interval / "
+              "robust SOS / polynomial V / volume |",
               "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         v = r["volume"]
@@ -154,25 +158,28 @@ def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machin
         else:
             sos_cell = sos["status"]
         t = r["times_s"]
-        times = " / ".join(_num(t.get(k), ".2g") for k in ("other", "sos", "interval", "robust", "volume"))
+        times = " / ".join(_num(t.get(k), ".2g") for k in ("other", "sos", "interval", "robust", "lyapunov",
+                                                                 "volume"))
         level = "-" if r["quadratic_level"] is None else f"{r['quadratic_level']:.5g} ({r['quadratic_level_by']})"
         if r["quadratic_level_capped"]:
             level = ">= " + level
         lines.append(f"| {r['system']} | {r['states']} | {frac} | {level} | {sos_cell} | "
-                     f"{cf('converged_set')} / {cf('sos')} / {cf('interval')} / {cf('robust')} | {checked} | {times} |")
+                     f"{cf('converged_set')} / {cf('sos')} / {cf('interval')} / {cf('robust')} / {cf('lyapunov')} | "
+                     f"{checked} | {times} |")
     if any(r["peers"] for r in rows):
         lines += ["", "## Beside the peers' published numbers", "",
                   "Ours: the quadratic level is the largest proven level of the same V; the certified fraction is our "
-                  "best proven certificate's (a quadratic V, against the peers' V named in the row); times are this "
-                  "machine's wall times (ground truth: the volume estimator; verification: our interval proof of "
-                  "the quadratic V, beside theirs of the V named), the peers' are their publications', on their "
-                  "machines.", "",
+                  "best proven certificate's (against the peers' V named in the row); times are this "
+                  "machine's wall times (ground truth: the volume estimator; verification: finding and proving our best "
+                  "certificate's V, named in the cell, beside their verification of the V named), the peers' are "
+                  "their publications', on their machines.", "",
                   "| system | quantity | peer | peer's number | casroa | ahead |", "|---|---|---|---|---|---|"]
     for r in rows:
         for p in r["peers"]:
             if p["quantity"] == "time_s":
                 what, theirs, ours = f"time: {p['what']}", f"{p['value']:g} s", _num(p["ours"], ".3g")
-                ours = ours if ours == "-" else f"{ours} s" + (" (quadratic V)" if p["step"] == "verification" else "")
+                ours = ours if ours == "-" else f"{ours} s" + (f" ({p.get('ours_V', 'quadratic V')})" if p["step"] == "verification"
+                                                      else "")
             elif p["quantity"] == "quadratic_level":
                 what, theirs, ours = "quadratic V level", f"{p['value']:g}", _num(p["ours"], ".5g")
             else:

@@ -176,6 +176,8 @@ def markdown_table(summary: Mapping) -> str:
             spread = _interval_cell(e)
         elif name.startswith("robust"):
             spread = _robust_cell(e)
+        elif name == "lyapunov":
+            spread = _lyapunov_cell(e)
         elif name == "volume":
             spread = _volume_cell(e)
         elif "area_lower" in e:
@@ -279,6 +281,16 @@ def _robust_cell(e: Mapping) -> str:
     bound = f"; rho* <= {up:.5g} (level/rho* >= {e['level'] / up:.3f})" if up and np.isfinite(up) else ""
     return (f"level = {e['level']:.5g} (proven{whose}){bound}: {p['method']}; P from {e['P_source']}; sampled "
             f"Vdot >= 0: {e.get('sampled_violations', 0)} of {e.get('sampled_points', 0)}")
+
+
+def _lyapunov_cell(e: Mapping) -> str:
+    sr = e.get("search") or {}
+    found = (f"V of degree {sr['degree']} ({sr['path']}; {_pct(sr['covered'])} of the training samples that converge "
+             f"inside its set, found in {sr['time_s']:.1f} s)") if sr else "no V"
+    if e["status"] != "proven":
+        return f"no level ({e['status']}): {e['message']}; {found}"
+    return (f"level = {e['level']:.4g} of the candidate's 1 (proven): {found}; {e['how']}; sampled Vdot >= 0 in "
+            f"the shell: {e.get('sampled_violations', 0)} of {e.get('sampled_points', 0)} drawn")
 
 
 def _pct(v: float) -> str:

@@ -11,7 +11,7 @@ import numpy as np
 
 from casroa.simulate.settings import count_outcomes
 
-__all__ = ["ProvenLevelResult", "QuadraticCertificate", "ellipse_slice", "ellipse_slice_area", "sample_check"]
+__all__ = ["PolynomialCertificate", "ProvenLevelResult", "QuadraticCertificate", "ellipse_slice", "ellipse_slice_area", "sample_check"]
 
 
 def ellipse_slice(P: np.ndarray, centre: np.ndarray, level: float, indices: tuple[int, int],
@@ -125,3 +125,40 @@ def sample_check(closed_loop, x_star, S, rho: float, n: int, seed: int) -> int:
     F = np.asarray(closed_loop.function().map(n)((x_star + Z).T)).T
     vdot = 2 * np.einsum("ni,ij,nj->n", Z, S, F)
     return int(np.sum(vdot >= 0))
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class PolynomialCertificate:
+    """``{V((x - shift) / scale) <= level}`` for a polynomial ``V`` (the ``lyapunov`` estimator's),
+    in the same interface as :class:`QuadraticCertificate` for the volume estimator."""
+
+    name: str
+    shift: np.ndarray
+    scale: np.ndarray
+    V: "object"  # casroa.poly.polynomial.Polynomial in w = (x - shift) / scale
+    level: float
+    proven: bool
+    method: str
+    state_names: tuple[str, ...]
+    caveat: str = ""
+
+    def values(self, X) -> np.ndarray:
+        W = (np.atleast_2d(np.asarray(X, dtype=float)) - self.shift) / self.scale
+        return self.V(W)
+
+    def contains(self, X) -> np.ndarray:
+        return self.values(X) <= self.level
+
+    def volume(self) -> float:
+        """Not in closed form for a polynomial ``V``: the volume estimator measures the set instead."""
+        return float("nan")
+
+    def describe(self) -> dict:
+        exps = sorted(self.V.terms)
+        return {"name": self.name, "proven": self.proven, "caveat": self.caveat, "method": self.method,
+                "level": self.level,
+                "V": {"form": "sum_k coefficients[k] * prod_i ((x_i - shift_i) / scale_i) ** monomials[k][i]",
+                      "state_order": list(self.state_names), "shift": self.shift.tolist(),
+                      "scale": self.scale.tolist(), "monomials": [list(e) for e in exps],
+                      "coefficients": [float(self.V.terms[e]) for e in exps],
+                      "coefficients_exact": [str(self.V.terms[e]) for e in exps]}}

@@ -42,7 +42,7 @@ from casroa.poly.taylor_model import TaylorModelError, taylor_models
 from casroa.roa.certificate import ProvenLevelResult, sample_check
 from casroa.sos.certify import level_upper_bound
 from casroa.sos.exact import dyadic_sqrt_above
-from casroa.sos.positivity import prove_nonnegative
+from casroa.sos.shell import prove_shell
 
 __all__ = ["RobustCertificate", "RobustShell", "RobustSosResult", "RobustSosSettings", "certify_robust",
            "prove_robust_level"]
@@ -154,17 +154,6 @@ def _inverse(A: list[list[Fraction]]) -> list[list[Fraction]]:
     return [row[n:] for row in M]
 
 
-def _embed(p: Polynomial, nv: int) -> Polynomial:
-    """``p`` in the first ``p.nvars`` of ``nv`` variables."""
-    pad = (0,) * (nv - p.nvars)
-    return Polynomial(nv, {e + pad: c for e, c in p.terms.items()})
-
-
-def _substitute_scale(p: Polynomial, s: Fraction) -> Polynomial:
-    """``p(s v)``."""
-    return Polynomial(p.nvars, {e: c * s ** sum(e) for e, c in p.terms.items()})
-
-
 def _linear_rows(M: list[list[Fraction]], nv: int) -> list[Polynomial]:
     """The rows of ``M w`` as linear polynomials in the first ``len(M[0])`` of ``nv`` variables."""
     out = []
@@ -218,54 +207,18 @@ class _Shells:
         except TaylorModelError as exc:
             return False, f"Taylor model: {exc}", None
         s = dyadic_sqrt_above(b)  # v = w / s: the shell is O(1) in v
-        remainders: dict = {}
-        sizes = (0, [])
         # |dV/dx_i| <= 2 sum_j |(S T)_ij| box_j on the box: what a row's small remainder can add to Vdot.
         grad_bound = [2 * sum(abs(self.ST[i][j]) * box[j] for j in range(n)) for i in range(n)]
-        delta = Fraction(st.decrease) * b
-        for reg in regions:
-            # Rows whose remainder matters get a variable eta_i in [-1, 1] (e_i = m_i + r_i eta_i); the others are
-            # bounded into delta.
-            eta_rows, lumped = [], Fraction(0)
-            for i, tm in enumerate(reg.outputs):
-                r = (tm.hi - tm.lo) / 2
-                if r == 0:
-                    continue
-                if r * grad_bound[i] <= Fraction(1, 10 ** 6) * delta:
-                    lumped += r * grad_bound[i]
-                else:
-                    eta_rows.append(i)
-                remainders[self.names[i]] = max(remainders.get(self.names[i], 0.0), float(r))
-            nv = n + len(eta_rows)
-            V = _quadratic([[c * s * s for c in row] for row in self.M], nv)  # V at w = s v
-            grad = [g.scale(2 * s) for g in _linear_rows(self.ST, nv)]  # grad_x V at w = s v
-            Vdot = Polynomial(nv, {})
-            for i, tm in enumerate(reg.outputs):
-                mid = (tm.hi + tm.lo) / 2
-                f_i = _embed(_substitute_scale(tm.poly, s), nv) + Polynomial(nv, {(0,) * nv: mid} if mid else {})
-                if i in eta_rows:
-                    e = [0] * nv
-                    e[n + eta_rows.index(i)] = 1
-                    f_i = f_i + Polynomial(nv, {tuple(e): (tm.hi - tm.lo) / 2})
-                Vdot = Vdot + grad[i] * f_i
-            one = Polynomial(nv, {(0,) * nv: 1})
-            h = -Vdot - one.scale(delta + lumped)
-            cons = [(one.scale(b) - V).scale(1 / b), (V - one.scale(a)).scale(1 / b)]
-            for k in range(len(eta_rows)):
-                e = [0] * nv
-                e[n + k] = 2
-                cons.append(one - Polynomial(nv, {tuple(e): 1}))
-            for c in reg.constraints:
-                c = _embed(_substitute_scale(c, s), nv)
-                big = max((abs(v) for v in c.terms.values()), default=Fraction(1))
-                cons.append(c.scale(1 / Fraction(big)))
-            cert = prove_nonnegative(h, cons, degree=self.order + 1 + (self.order + 1) % 2, solver=st.solver,
-                                     bits=st.bits)
-            sizes = (max(sizes[0], cert.basis_size), list(cert.multiplier_sizes))
-            if not cert.proven:
-                return False, f"shell [{inner:.6g}, {outer:.6g}], region {reg.choices}: {cert.reason}", None
-        return True, "", RobustShell(inner=inner, outer=outer, regions=len(regions), remainder=remainders,
-                                     basis_size=sizes[0], multiplier_sizes=sizes[1], time_s=time.perf_counter() - t0)
+        V = _quadratic([[c * s * s for c in row] for row in self.M], n)  # V at w = s v
+        grad = [g.scale(2 * s) for g in _linear_rows(self.ST, n)]  # grad_x V at w = s v
+        proof = prove_shell(regions, V, grad, a, b, s=s, delta=Fraction(st.decrease) * b, grad_bound=grad_bound,
+                            degree=self.order + 1 + (self.order + 1) % 2, names=self.names, solver=st.solver,
+                            bits=st.bits)
+        if not proof.proven:
+            return False, proof.reason, None
+        return True, "", RobustShell(inner=inner, outer=outer, regions=proof.regions, remainder=proof.remainder,
+                                     basis_size=proof.basis_size, multiplier_sizes=proof.multiplier_sizes,
+                                     time_s=time.perf_counter() - t0)
 
 
 def prove_robust_level(closed_loop, x_star, S, settings: RobustSosSettings = RobustSosSettings(), *,

@@ -1,0 +1,258 @@
+"""A proven ROA ``{V <= level}`` for a polynomial ``V`` and the closed loop itself.
+
+``V`` is a polynomial in ``w = D^-1 (x - x*)`` (``D`` a diagonal scaling), rounded to exact
+rationals first; what is proven is about that rounded ``V``.  The proof has four parts, each
+exact rational arithmetic (SOS identities, :func:`casroa.sos.positivity.prove_nonnegative`) but
+for the contraction step and the Taylor-model remainders, which are outward-rounded interval
+arithmetic:
+
+1. **Near x*: interval contraction** of the quadratic ``q(w) = w^T H w`` (``H`` from ``V``'s
+   quadratic part): ``{q <= c_q}`` is forward invariant and attracted to x*
+   (:func:`casroa.interval.level.prove_level`, contraction only).
+2. **Inner set**: ``{V <= c_0} ⊂ {q <= c_q}``: ``c_q - q >= 0`` on ``{c_0 - V >= 0}``.
+3. **Box**: ``{V <= level} ⊂ {|w_i| <= b_i}``: ``b_i^2 - w_i^2 >= 0`` on ``{level - V >= 0}``.
+4. **Shell** ``c_0 <= V <= level``: on that box the loop is a set of Taylor models, and
+   ``Vdot <= -delta`` is proven for each (:func:`casroa.sos.shell.prove_shell`).
+
+A trajectory from ``{V <= level}`` cannot leave it (``Vdot < 0`` on its boundary), loses at least
+``delta`` of ``V`` per second while in the shell, so it enters ``{V <= c_0}``, which lies in the
+contraction set, and converges.  A level that fails is retried lower, down to ``min_fraction``
+of the candidate's.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from fractions import Fraction
+
+import casadi as ca
+import numpy as np
+
+from casroa.errors import CasroaError
+from casroa.interval.level import LevelProofSettings, prove_level
+from casroa.poly.polynomial import Polynomial
+from casroa.poly.taylor_model import TaylorModelError, taylor_models
+from casroa.sos.exact import rounded_to_grid
+from casroa.sos.positivity import prove_nonnegative
+from casroa.sos.shell import prove_shell
+
+__all__ = ["PolynomialLevelProof", "PolynomialProofSettings", "exact_polynomial", "prove_polynomial_level"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PolynomialProofSettings:
+    """``order``: degree of the Taylor models; ``multiplier_degree``: the degree of the shell's
+    multipliers on ``V`` (the identity's degree is ``deg V + multiplier_degree`` at least);
+    ``decrease``: ``delta`` as a fraction of the level; levels ``1, 1 - step, 1 - 2 step, ...``
+    (fractions of the candidate's) are tried down to ``min_fraction``."""
+
+    order: int = 5
+    multiplier_degree: int = 4
+    decrease: float = 1e-6
+    step: float = 0.02
+    min_fraction: float = 0.5
+    solver: str = "CLARABEL"
+    bits: int = 40
+    n_box_samples: int = 200_000
+    time_budget_s: float = 120.0  # no further level is tried past it
+    seed: int = 0
+
+
+@dataclass(frozen=True, kw_only=True)
+class PolynomialLevelProof:
+    """What was proven (``level``, or 0 with ``failures`` saying why) and how."""
+
+    level: float
+    candidate_level: float
+    inner_level: float
+    local_level: float
+    box: tuple[float, ...]
+    regions: int
+    remainder: dict
+    basis_size: int
+    order: int
+    identity_degree: int
+    time_s: float
+    failures: tuple[str, ...] = field(default=())
+
+    @property
+    def method(self) -> str:
+        if not self.level > 0:
+            return "not proven: " + (self.failures[-1] if self.failures else "no level tried")
+        worst = ", ".join(f"|e_{k}| <= {v:.3g}" for k, v in self.remainder.items() if v > 1e-12) or "none above 1e-12"
+        return (f"polynomial V: interval contraction on q <= {self.local_level:.6g}, V <= {self.inner_level:.6g} "
+                f"inside it, V <= {self.level:.6g} inside the box |w| <= ({', '.join(f'{b:.4g}' for b in self.box)}), "
+                f"Vdot < 0 on the shell by SOS robust to the proven Taylor-model remainder (degree {self.order}, "
+                f"{self.regions} region(s); {worst}), every identity exact (degree {self.identity_degree}, "
+                f"Gram basis {self.basis_size})")
+
+    def summary(self) -> dict:
+        return {**asdict(self), "method": self.method}
+
+
+def exact_polynomial(V: Polynomial, bits: int) -> Polynomial:
+    """``V`` with every coefficient rounded to a multiple of ``2^-bits`` relative to the largest."""
+    big = max(abs(float(c)) for c in V.terms.values())
+    e = int(np.floor(np.log2(big)))
+    grid = bits - e  # coefficients keep about ``bits`` significant bits below the largest
+    out = {k: rounded_to_grid(float(c), grid) for k, c in V.terms.items()}
+    return Polynomial(V.nvars, {k: c for k, c in out.items() if c != 0})
+
+
+def _quadratic_part(V: Polynomial) -> Polynomial:
+    return Polynomial(V.nvars, {e: c for e, c in V.terms.items() if sum(e) == 2})
+
+
+def _matrix(q: Polynomial) -> np.ndarray:
+    n = q.nvars
+    H = np.zeros((n, n))
+    for e, c in q.terms.items():
+        idx = [i for i in range(n) for _ in range(e[i])]
+        a, b = idx
+        if a == b:
+            H[a, a] = float(c)
+        else:
+            H[a, b] = H[b, a] = float(c) / 2
+    return H
+
+
+def _bound_on_box(p: Polynomial, box: list[Fraction]) -> Fraction:
+    """``sum |c_a| b^a``: an upper bound of ``|p|`` on the box."""
+    out = Fraction(0)
+    for e, c in p.terms.items():
+        m = Fraction(abs(c))
+        for bi, k in zip(box, e):
+            m *= bi ** k
+        out += m
+    return out
+
+
+def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: PolynomialProofSettings, *,
+                           search_box, local_settings: LevelProofSettings | None = None) -> tuple[Polynomial,
+                                                                                                   PolynomialLevelProof]:
+    """Prove the largest level of ``V`` (float coefficients, in ``w``; candidate level 1) that the
+    chain of the module docstring reaches.  ``search_box``: half-widths in ``w`` where ``V``'s set is
+    looked for by sampling (to choose the box the proof then checks).  Returns the exact ``V``
+    the proof is about, and the proof."""
+    t0 = time.perf_counter()
+    st = settings
+    n = closed_loop.nx
+    x_star = np.asarray(x_star, dtype=float)
+    D = np.asarray(D, dtype=float)
+    Vq = exact_polynomial(V, st.bits)
+    Dq = [Fraction(float(d)) for d in D]
+    failures: list[str] = []
+
+    def result(level, inner=0.0, local=0.0, box=(), regions=0, rem=None, basis=0, deg=0):
+        return Vq, PolynomialLevelProof(level=level, candidate_level=1.0, inner_level=inner, local_level=local,
+                                        box=tuple(float(b) for b in box), regions=regions, remainder=rem or {},
+                                        basis_size=basis, order=st.order, identity_degree=deg,
+                                        time_s=time.perf_counter() - t0, failures=tuple(failures[-5:]))
+
+    # 1. Contraction of q = w^T H w, i.e. (x - x*)^T P (x - x*) with P = D^-1 H D^-1.
+    q = _quadratic_part(Vq)
+    H = _matrix(q)
+    P = H / np.outer(D, D)
+    try:
+        np.linalg.cholesky(P)
+        local = prove_level(closed_loop.rhs, closed_loop.x, x_star, P,
+                            local_settings or LevelProofSettings(max_annuli=0, max_level=1e6))
+    except (np.linalg.LinAlgError, CasroaError) as exc:
+        failures.append(f"the quadratic part of V admits no contraction level: {exc}")
+        return result(0.0)
+    # q in w, exactly as the interval proof's V: (x - x*)^T P (x - x*) with x - x* = D w.
+    qw = Polynomial(n, {})
+    for i in range(n):
+        for j in range(n):
+            if P[i, j]:
+                e = [0] * n
+                e[i] += 1
+                e[j] += 1
+                qw = qw + Polynomial(n, {tuple(e): Fraction(float(P[i, j])) * Dq[i] * Dq[j]})
+    c_q = Fraction(local.local_level) * (1 - Fraction(1, 10 ** 9))
+    one = Polynomial(n, {(0,) * n: 1})
+    # 2. The inner level: below V's smallest value on the ellipsoid's boundary, then proven.
+    rng = np.random.default_rng(st.seed)
+    U = rng.normal(size=(20_000, n))
+    U /= np.linalg.norm(U, axis=1, keepdims=True)
+    L = np.linalg.cholesky(_matrix(qw))
+    Wb = np.linalg.solve(L.T, np.sqrt(float(c_q)) * U.T).T
+    c0 = 0.5 * float(np.min(Vq(Wb)))
+    inner_ok = False
+    for _ in range(6):
+        c0q = Fraction(c0)
+        # Degree deg V + 2: a quadratic multiplier (a constant one needs V's top form positive definite).
+        cert = prove_nonnegative((one.scale(c_q) - qw).scale(1 / c_q), [(one.scale(c0q) - Vq).scale(1 / c0q)],
+                                 degree=Vq.degree + 2, solver=st.solver, bits=st.bits)
+        if cert.proven:
+            inner_ok = True
+            break
+        failures.append(f"inner level {c0:.3g}: {cert.reason}")
+        c0 /= 4
+    if not inner_ok:
+        return result(0.0, local=float(c_q))
+    # 3-4. Box and shell, for levels 1, 1 - step, ...
+    search_box = np.asarray(search_box, dtype=float)
+    Wsamp = rng.uniform(-1, 1, size=(st.n_box_samples, n)) * search_box
+    Vs = Vq(Wsamp)
+    w = ca.SX.sym("w", n)
+    rhs = ca.substitute(closed_loop.rhs, closed_loop.x, ca.DM(x_star) + ca.DM(D) * w)
+    grad = [Vq.derivative(i).scale(1 / Dq[i]) for i in range(n)]  # dV/dx_i = dV/dw_i / D_i
+    names = tuple(closed_loop.state_names)
+    k = 0
+    while True:
+        frac = 1 - k * st.step
+        k += 1
+        if frac < st.min_fraction - 1e-12:
+            break
+        if time.perf_counter() - t0 > st.time_budget_s:
+            failures.append(f"time budget ({st.time_budget_s:g} s) spent")
+            break
+        level = Fraction(frac).limit_denominator(1000)
+        if level <= Fraction(c0):
+            break
+        inside = Wsamp[Vs <= float(level)]
+        if inside.shape[0] == 0:
+            failures.append(f"level {float(level):.4g}: no sample of the search box inside")
+            continue
+        box = [Fraction(float(b)).limit_denominator(1 << 20) + Fraction(1, 1 << 20)
+               for b in 1.05 * np.abs(inside).max(axis=0)]
+        box_ok = True
+        for i in range(n):
+            for _ in range(4):
+                e = [0] * n
+                e[i] = 2
+                cert = prove_nonnegative(one - Polynomial(n, {tuple(e): 1 / box[i] ** 2}),
+                                         [(one.scale(level) - Vq).scale(1 / level)], degree=Vq.degree + 2,
+                                         solver=st.solver, bits=st.bits)
+                if cert.proven:
+                    break
+                box[i] *= Fraction(5, 4)
+            else:
+                failures.append(f"level {float(level):.4g}: the box in w_{i} is not proven: {cert.reason}")
+                box_ok = False
+                break
+        if not box_ok:
+            continue
+        try:
+            regions = taylor_models(rhs, w, box, order=st.order)
+        except TaylorModelError as exc:
+            failures.append(f"Taylor model: {exc}")
+            return result(0.0, inner=c0, local=float(c_q))
+        grad_bound = [_bound_on_box(g, box) for g in grad]
+        degree = max(Vq.degree + st.multiplier_degree, Vq.degree - 1 + st.order)
+        degree += degree % 2
+        proof = prove_shell(regions, Vq, grad, Fraction(c0), level, s=Fraction(1),
+                            delta=Fraction(st.decrease) * level, grad_bound=grad_bound, degree=degree, names=names,
+                            solver=st.solver, bits=st.bits)
+        if proof.proven:
+            log.info("polynomial V: level %.4g proven (%.1f s)", float(level), time.perf_counter() - t0)
+            return result(float(level), inner=c0, local=float(c_q), box=box, regions=proof.regions,
+                          rem=proof.remainder, basis=proof.basis_size, deg=degree)
+        failures.append(proof.reason)
+        log.info("polynomial V: %s", proof.reason)
+    return result(0.0, inner=c0, local=float(c_q))
