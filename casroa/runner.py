@@ -18,6 +18,8 @@ from casroa.estimators import ESTIMATORS
 from casroa.problems.build import Problem, Variant
 from casroa.roa.checkpoint import PointCheckpoint
 from casroa.roa.progress import ProgressHook
+from casroa.engines import make_simulator
+from casroa.simulate.target import CertifiedTarget
 
 __all__ = ["run_estimators"]
 
@@ -78,6 +80,12 @@ def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, bac
             log.info("%s / %s with %s", variant.name, name, settings)
             label = name if len(problem.variants) == 1 else f"{variant.name}/{name}"
             extra = {"certificates": tuple(certificates)} if est.measures_certificates else {}
+            proven = [c for c in certificates[1:] if c.proven]
+            if est.measures_certificates and proven:
+                # Certified sets as the converged test, in a second pass beside the ground truth.
+                extra["stopping"] = make_simulator(variant.closed_loop, CertifiedTarget(base=variant.target,
+                                                                                        certificates=tuple(proven)),
+                                                   problem.spec.simulation, jobs=jobs, backend=backend)
             if est.checkpoints and checkpoint_dir is not None:
                 extra["checkpoint"] = PointCheckpoint(Path(checkpoint_dir) / f"{variant.name}-{name}.npz",
                                                       grid_fingerprint(problem, variant))

@@ -214,6 +214,14 @@ def markdown_table(summary: Mapping) -> str:
             notes.append(sos_levels_note(e))
         if name == "volume":
             notes.append(certified_fractions_note(e))
+            st = e.get("certified_stopping")
+            if st:
+                notes.append(f"- volume, simulated again with the proven certificates ({', '.join(st['certificates'])}) "
+                             f"joining the converged set as the converged test: mean integrator steps per trajectory "
+                             f"{st['steps_before']['mean']:.1f} -> {st['steps_after']['mean']:.1f} "
+                             f"({st['mean_steps_ratio']:.2f}x fewer), wall time {st['wall_time_before_s']:.2f} s -> "
+                             f"{st['wall_time_after_s']:.2f} s; outcomes that differ: {st['outcomes_that_differ']} "
+                             "(must be 0: the ground truth and the certificates' check use the converged set alone).")
         if name == "sampling":
             notes.append(f"- sampling: area is the mean over seeds of the convex hull of converged points "
                          f"({e['settings']['n_initial']} + {e['settings']['n_boundary']} per seed, box "

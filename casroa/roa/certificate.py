@@ -86,6 +86,13 @@ class QuadraticCertificate:
     def contains(self, X) -> np.ndarray:
         return self.values(X) <= self.level
 
+    def expression(self, x):
+        """``V`` as a CasADi expression of the states ``x`` (for a simulator's stopping test)."""
+        import casadi as ca
+
+        d = x - ca.DM(self.shift)
+        return ca.bilin(ca.DM(self.P), d, d)
+
     def volume(self) -> float:
         """The ellipsoid's volume (the whole set, not only the part inside a domain)."""
         n = len(self.shift)
@@ -148,6 +155,20 @@ class PolynomialCertificate:
 
     def contains(self, X) -> np.ndarray:
         return self.values(X) <= self.level
+
+    def expression(self, x):
+        """``V`` as a CasADi expression of the states ``x`` (floating-point coefficients)."""
+        import casadi as ca
+
+        w = (x - ca.DM(self.shift)) / ca.DM(self.scale)
+        out = 0
+        for e, c in self.V.terms.items():
+            m = float(c)
+            for i, k in enumerate(e):
+                if k:
+                    m = m * w[i] ** k
+            out = out + m
+        return out
 
     def volume(self) -> float:
         """Not in closed form for a polynomial ``V``: the volume estimator measures the set instead."""

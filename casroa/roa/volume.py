@@ -96,6 +96,9 @@ class VolumeResult:
     certificates: tuple[QuadraticCertificate, ...]
     slice_indices: tuple[int, int] | None
     wall_time: float
+    # The same samples simulated again with the proven certificates joining the converged set
+    # (a trajectory stops once it enters one): steps, outcomes and time of that pass, if made.
+    stopping: dict | None = None
 
     name = "volume"
 
@@ -157,6 +160,7 @@ class VolumeResult:
             "counts": self.counts,
             "n_simulated": n,
             "steps_per_trajectory": step_summary(self.steps),
+            "certified_stopping": self.stopping,
             "wall_time_s": self.wall_time,
             "settings": asdict(self.settings),
         }
@@ -164,8 +168,16 @@ class VolumeResult:
 
 def estimate_volume(simulator: BatchSimulator, slice_, settings: VolumeSettings, *,
                     progress: ProgressHook | None = None,
-                    certificates: Sequence[QuadraticCertificate] = ()) -> VolumeResult:
-    """Simulate every sample of ``settings.domain``; ``certificates`` are measured against them."""
+                    certificates: Sequence[QuadraticCertificate] = (),
+                    stopping: BatchSimulator | None = None) -> VolumeResult:
+    """Simulate every sample of ``settings.domain``; ``certificates`` are measured against them.
+
+    The ground truth stops a trajectory only in the converged set, so a certificate's count of
+    samples inside it that do not converge is a check independent of it.  ``stopping``: a
+    simulator whose converged test is the converged set joined by the proven certificates
+    (:class:`casroa.simulate.target.CertifiedTarget`); the samples are simulated again with it,
+    and the steps per trajectory before and after, the times and any outcome that differs
+    (there must be none) are reported."""
     t0 = time.perf_counter()
     if settings.domain is None:
         raise ModelError("the volume estimator needs a domain: one [low, high] per state")
@@ -175,6 +187,16 @@ def estimate_volume(simulator: BatchSimulator, slice_, settings: VolumeSettings,
     if progress is not None:
         progress.plan(X.shape[0], "volume")
     res = simulator.run(X, progress=advance_fn(progress))
+    t1 = time.perf_counter()
+    stop = None
+    if stopping is not None:
+        fast = stopping.run(X)
+        t2 = time.perf_counter()
+        stop = {"certificates": [c.name for c in getattr(stopping.target, "certificates", ())],
+                "steps_before": step_summary(res.steps), "steps_after": step_summary(fast.steps),
+                "mean_steps_ratio": float(np.mean(res.steps) / max(np.mean(fast.steps), 1e-300)),
+                "outcomes_that_differ": int(np.sum(fast.outcome != res.outcome)),
+                "wall_time_before_s": t1 - t0, "wall_time_after_s": t2 - t1}
     return VolumeResult(settings=settings, points=X, outcomes=res.outcome, steps=res.steps,
                         certificates=tuple(certificates), slice_indices=None if slice_ is None else slice_.indices,
-                        wall_time=time.perf_counter() - t0)
+                        wall_time=time.perf_counter() - t0, stopping=stop)

@@ -34,7 +34,7 @@ from casroa.errors import CasroaError, ModelError
 from casroa.interval.level import LevelProofSettings, NoProvenLevel, prove_level
 from casroa.roa.certificate import QuadraticCertificate, ellipse_slice
 
-__all__ = ["TARGET_METHODS", "TargetSet", "TargetSettings", "local_target"]
+__all__ = ["TARGET_METHODS", "CertifiedTarget", "TargetSet", "TargetSettings", "local_target"]
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +88,37 @@ class TargetSet:
         return {"centre": self.centre.tolist(), "P": self.P.tolist(), "P_source": self.P_source,
                 "level": self.level, "proof_method": self.method, "how": self.how,
                 "proof_time_s": self.proof_time_s, "proven": self.proven}
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class CertifiedTarget:
+    """The converged set joined by proven certificates of the same closed loop: a trajectory that
+    enters any of them is proven to converge, so it can stop there.  ``expression(x) <= level``
+    is ``min_k V_k(x) / level_k <= 1`` (the converged set among the ``k``)."""
+
+    base: TargetSet
+    certificates: tuple = ()
+    level: float = 1.0
+
+    @property
+    def centre(self) -> np.ndarray:
+        return self.base.centre
+
+    @property
+    def P(self) -> np.ndarray:
+        return self.base.P
+
+    def contains(self, X) -> np.ndarray:
+        out = self.base.contains(X)
+        for c in self.certificates:
+            out = out | c.contains(X)
+        return out
+
+    def expression(self, x: ca.SX) -> ca.SX:
+        out = self.base.expression(x) / self.base.level
+        for c in self.certificates:
+            out = ca.fmin(out, c.expression(x) / c.level)
+        return out
 
 
 def lyapunov_matrix(J: np.ndarray, Q: np.ndarray | None = None) -> np.ndarray:

@@ -37,17 +37,22 @@ class LyapunovSettings:
     """``degree``: of ``V`` (even, 2 to 8); ``multiplier_degree``: of the SOS multiplier on ``V``
     (0: the smallest even degree at least the search model's); ``model_degree``: Taylor degree of the
     search model of a loop that is not polynomial; ``order``: Taylor-model degree of the proof
-    (0: the loop's degree if it is polynomial, else ``model_degree``); ``domain``: where the
+    (0: the loop's degree if it is polynomial, else ``model_degree``); ``pieces``: the proof's box
+    is cut into this many pieces per state, each with its own Taylor models (0: 1 for a polynomial
+    loop, whose models are exact, else 4); ``domain``: where the
     training samples are drawn (absolute coordinates; None: the volume estimator's);
-    ``time_budget_s``: for the search, and again for the proof."""
+    ``time_budget_s``: for the search, and again for the proof (checked between levels);
+    ``level_step``: the proof tries levels ``1, 1 - level_step, ...`` of the candidate's."""
 
     degree: int = 6
     multiplier_degree: int = 0
-    model_degree: int = 7
+    model_degree: int = 5
     order: int = 0
+    pieces: int = 0
     n_samples: int = 20_000
     domain: tuple[tuple[float, float], ...] | None = None
     time_budget_s: float = 60.0
+    level_step: float = 0.02
     fit_rounds: int = 4
     max_iterations: int = 40
     eps: float = 1e-3
@@ -63,12 +68,16 @@ class LyapunovSettings:
                              f"{self.multiplier_degree!r}")
         if not (isinstance(self.order, int) and 0 <= self.order <= 9):
             raise ModelError(f"order must be an integer in 0..9 (0: automatic), got {self.order!r}")
+        if self.pieces not in (0, 1, 2, 4, 8):
+            raise ModelError(f"pieces must be one of 0 (automatic), 1, 2, 4, 8, got {self.pieces!r}")
         if not (isinstance(self.model_degree, int) and 1 <= self.model_degree <= 9):
             raise ModelError(f"model_degree must be an integer in 1..9, got {self.model_degree!r}")
         if not (isinstance(self.n_samples, int) and self.n_samples >= 100):
             raise ModelError(f"n_samples must be an integer >= 100, got {self.n_samples!r}")
         if not self.time_budget_s > 0:
             raise ModelError(f"time_budget_s must be > 0, got {self.time_budget_s!r}")
+        if not 0 < self.level_step < 0.5:
+            raise ModelError(f"level_step must be in (0, 0.5), got {self.level_step!r}")
         if not 0 < self.eps < 1:
             raise ModelError(f"eps must be in (0, 1), got {self.eps!r}")
         if self.domain is not None:
@@ -165,15 +174,44 @@ class LyapunovResult:
         }
 
 
-def _search_model(closed_loop, x_star, D, model_degree: int) -> tuple[list[Polynomial], str, int]:
+def _fitted_model(closed_loop, x_star, D, W: np.ndarray, degree: int) -> tuple[list[Polynomial], float]:
+    """``dw/dt`` fitted by least squares on the points ``W`` with monomials of degree 2..``degree``,
+    the linear part the exact Jacobian at x* (so the search's local conditions are the loop's),
+    and its largest error on ``W`` relative to the largest ``|dw/dt|`` there."""
+    from casroa.sos.program import monomials
+
+    import casadi as ca
+
+    n = len(x_star)
+    F = np.asarray(closed_loop.function().map(W.shape[0])((x_star + W * D).T)).T / D
+    J = np.asarray(ca.Function("jacobian", [closed_loop.x], [ca.jacobian(closed_loop.rhs, closed_loop.x)])(x_star))
+    Jw = J * D[None, :] / D[:, None]
+    high = monomials(n, degree, 2)
+    Phi = np.column_stack([Polynomial(n, {e: 1.0})(W) for e in high])
+    R = F - W @ Jw.T
+    C, *_ = np.linalg.lstsq(Phi, R, rcond=None)
+    polys = []
+    for i in range(n):
+        terms = {tuple(int(j == k) for k in range(n)): float(Jw[i, j]) for j in range(n) if Jw[i, j] != 0}
+        terms.update({e: float(c) for e, c in zip(high, C[:, i]) if c != 0})
+        polys.append(Polynomial(n, terms))
+    err = float(np.max(np.abs(Phi @ C - R)) / max(np.max(np.abs(F)), 1e-300))
+    return polys, err
+
+
+def _search_model(closed_loop, x_star, D, model_degree: int, W: np.ndarray) -> tuple[list[Polynomial], str, int]:
     from casroa.sos.certify import shifted_polynomials
 
     try:
         polys, _, _, _ = shifted_polynomials(closed_loop, x_star, None, D)
         return polys, "the closed loop itself (polynomial)", max(p.degree for p in polys)
     except CasroaError:
-        polys, _, approx, _ = shifted_polynomials(closed_loop, x_star, model_degree, D)
-        return polys, approx + " (the search only; the proof is for the closed loop itself)", 0
+        # A least-squares fit over the converged samples: a Taylor truncation at x* is far off at the
+        # ROA's edge (the power system's sine: degree 7 is 0.05 off at x1 = 3).
+        polys, err = _fitted_model(closed_loop, x_star, D, W, model_degree)
+        return polys, (f"a least-squares polynomial of degree {model_degree} fitted to the loop on the converged "
+                       f"training samples (largest error {100 * err:.2g} % of the largest |f| there; the search "
+                       "only: the proof is for the closed loop itself)"), 0
 
 
 def _sampled_violations(closed_loop, x_star, D, V: Polynomial, inner: float, level: float, box, n: int,
@@ -224,7 +262,7 @@ def certify_lyapunov(closed_loop, x_star, P, simulator, settings: LyapunovSettin
     W = (X - x_star) / D
     box = np.maximum(np.abs(lo - x_star), np.abs(hi - x_star)) / D
     try:
-        f, model, poly_degree = _search_model(closed_loop, x_star, D, settings.model_degree)
+        f, model, poly_degree = _search_model(closed_loop, x_star, D, settings.model_degree, W[conv])
     except CasroaError as exc:
         return failed("failed", f"no polynomial model for the search: {exc}", scale=D, training=training)
     V0 = Polynomial.quadratic_form(np.asarray(P, dtype=float) * np.outer(D, D))
@@ -239,8 +277,10 @@ def certify_lyapunov(closed_loop, x_star, P, simulator, settings: LyapunovSettin
     log.info("lyapunov: search %s, %.2f %% of the training set covered (%.1f s)", search.path, 100 * search.covered,
              search.time_s)
     order = settings.order or poly_degree or settings.model_degree
-    proof_settings = PolynomialProofSettings(order=order, multiplier_degree=search.multiplier_degree,
-                                             time_budget_s=settings.time_budget_s, seed=settings.seed)
+    pieces = settings.pieces or (1 if poly_degree else 4)
+    proof_settings = PolynomialProofSettings(order=order, multiplier_degree=search.multiplier_degree, pieces=pieces,
+                                             step=settings.level_step, time_budget_s=settings.time_budget_s,
+                                             seed=settings.seed)
     Vq, proof = prove_polynomial_level(closed_loop, x_star, D, search.V, proof_settings, search_box=box)
     kw = dict(V=Vq, scale=D, search=search, proof=proof, search_model=model, training=training)
     if not proof.level > 0:

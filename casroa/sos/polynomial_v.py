@@ -47,7 +47,9 @@ log = logging.getLogger(__name__)
 class PolynomialProofSettings:
     """``order``: degree of the Taylor models; ``multiplier_degree``: the degree of the shell's
     multipliers on ``V`` (the identity's degree is ``deg V + multiplier_degree`` at least);
-    ``decrease``: ``delta`` as a fraction of the level; levels ``1, 1 - step, 1 - 2 step, ...``
+    ``decrease``: ``delta`` as a fraction of the level; ``pieces``: the box is cut into this many
+    pieces per state, each with Taylor models of its own about its centre (smaller remainders for a
+    loop that is not polynomial; the piece enters the S-procedure as ``r_i^2 - u_i^2 >= 0``); levels ``1, 1 - step, 1 - 2 step, ...``
     (fractions of the candidate's) are tried down to ``min_fraction``."""
 
     order: int = 5
@@ -57,6 +59,7 @@ class PolynomialProofSettings:
     min_fraction: float = 0.5
     solver: str = "CLARABEL"
     bits: int = 40
+    pieces: int = 1
     n_box_samples: int = 200_000
     time_budget_s: float = 120.0  # no further level is tried past it
     seed: int = 0
@@ -129,6 +132,44 @@ def _bound_on_box(p: Polynomial, box: list[Fraction]) -> Fraction:
             m *= bi ** k
         out += m
     return out
+
+
+def _translate(p: Polynomial, c: list[Fraction]) -> Polynomial:
+    """``p(c + u)``, exactly."""
+    n = p.nvars
+    lin = [Polynomial(n, {(0,) * n: c[i], tuple(int(j == i) for j in range(n)): 1} if c[i] else
+                      {tuple(int(j == i) for j in range(n)): 1}) for i in range(n)]
+    out = Polynomial(n, {})
+    for e, coef in p.terms.items():
+        term = Polynomial(n, {(0,) * n: coef})
+        for i, k in enumerate(e):
+            if k:
+                term = term * lin[i] ** k
+        out = out + term
+    return out
+
+
+def _pieces(box: list[Fraction], k: int, cut: list[bool]):
+    """Centres and half-widths of the pieces of the box ``|w_i| <= b_i``: ``k`` along each state
+    with ``cut``, one along the others."""
+    import itertools
+
+    for idx in itertools.product(*[range(k if c else 1) for c in cut]):
+        yield ([-b + (2 * j + 1) * b / (k if c else 1) for b, j, c in zip(box, idx, cut)],
+               [b / (k if c else 1) for b, c in zip(box, cut)])
+
+
+def _worth_cutting(rhs, w, box: list[Fraction], order: int) -> list[bool]:
+    """The states along which halving the box shrinks the Taylor models' remainders by more than 2x
+    (the power system's sine depends on one angle: cutting the speed axis too would give 16 pieces
+    instead of 4, for nothing)."""
+    def width(b):
+        return sum(float(tm.hi - tm.lo) for reg in taylor_models(rhs, w, b, order=order) for tm in reg.outputs)
+
+    full = width(box)
+    if full == 0:
+        return [False] * len(box)
+    return [width([b / 2 if j == i else b for j, b in enumerate(box)]) < full / 2 for i in range(len(box))]
 
 
 def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: PolynomialProofSettings, *,
@@ -219,8 +260,8 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
         if inside.shape[0] == 0:
             failures.append(f"level {float(level):.4g}: no sample of the search box inside")
             continue
-        box = [Fraction(float(b)).limit_denominator(1 << 20) + Fraction(1, 1 << 20)
-               for b in 1.05 * np.abs(inside).max(axis=0)]
+        # Dyadic half-widths: the pieces' centres are then exact floats, as the Taylor models need.
+        box = [Fraction(int(np.ceil(b * 2 ** 20)), 2 ** 20) for b in 1.05 * np.abs(inside).max(axis=0)]
         box_ok = True
         for i in range(n):
             for _ in range(4):
@@ -231,28 +272,47 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
                                          solver=st.solver, bits=st.bits)
                 if cert.proven:
                     break
-                box[i] *= Fraction(5, 4)
+                box[i] *= Fraction(5, 4)  # stays dyadic
             else:
                 failures.append(f"level {float(level):.4g}: the box in w_{i} is not proven: {cert.reason}")
                 box_ok = False
                 break
         if not box_ok:
             continue
+        degree = max(Vq.degree + st.multiplier_degree, Vq.degree - 1 + st.order)
+        degree += degree % 2
+        proof, regions, remainder = None, 0, {}
         try:
-            regions = taylor_models(rhs, w, box, order=st.order)
+            cut = _worth_cutting(rhs, w, box, st.order) if st.pieces > 1 else [False] * n
         except TaylorModelError as exc:
             failures.append(f"Taylor model: {exc}")
             return result(0.0, inner=c0, local=float(c_q))
-        grad_bound = [_bound_on_box(g, box) for g in grad]
-        degree = max(Vq.degree + st.multiplier_degree, Vq.degree - 1 + st.order)
-        degree += degree % 2
-        proof = prove_shell(regions, Vq, grad, Fraction(c0), level, s=Fraction(1),
-                            delta=Fraction(st.decrease) * level, grad_bound=grad_bound, degree=degree, names=names,
-                            solver=st.solver, bits=st.bits)
+        for centre, half in _pieces(box, st.pieces, cut):
+            if any(Fraction(float(c)) != c for c in centre):  # the models' expansion point must be V's, exactly
+                raise CasroaError(f"pieces = {st.pieces}: the pieces' centres are not exact floats")
+            u = ca.SX.sym("u", n)
+            try:
+                models = taylor_models(ca.substitute(rhs, w, ca.DM([float(c) for c in centre]) + u), u, half,
+                                       order=st.order)
+            except TaylorModelError as exc:
+                failures.append(f"Taylor model: {exc}")
+                return result(0.0, inner=c0, local=float(c_q))
+            Vc = _translate(Vq, centre) if any(cut) else Vq
+            gc = [_translate(g, centre) for g in grad] if any(cut) else grad
+            piece = [one - Polynomial(n, {tuple(2 * int(j == i) for j in range(n)): 1 / half[i] ** 2})
+                     for i in range(n) if cut[i]]
+            proof = prove_shell(models, Vc, gc, Fraction(c0), level, s=Fraction(1),
+                                delta=Fraction(st.decrease) * level, grad_bound=[_bound_on_box(g, half) for g in gc],
+                                degree=degree, names=names, solver=st.solver, bits=st.bits, constraints=piece)
+            regions += proof.regions
+            for key, v in proof.remainder.items():
+                remainder[key] = max(remainder.get(key, 0.0), v)
+            if not proof.proven:
+                break
         if proof.proven:
             log.info("polynomial V: level %.4g proven (%.1f s)", float(level), time.perf_counter() - t0)
-            return result(float(level), inner=c0, local=float(c_q), box=box, regions=proof.regions,
-                          rem=proof.remainder, basis=proof.basis_size, deg=degree)
+            return result(float(level), inner=c0, local=float(c_q), box=box, regions=regions, rem=remainder,
+                          basis=proof.basis_size, deg=degree)
         failures.append(proof.reason)
         log.info("polynomial V: %s", proof.reason)
     return result(0.0, inner=c0, local=float(c_q))

@@ -50,12 +50,14 @@ class ShellProof:
 
 def prove_shell(regions: list[TaylorRegion], V: Polynomial, grad: list[Polynomial], inner: Fraction, outer: Fraction,
                 *, s: Fraction, delta: Fraction, grad_bound: list[Fraction], degree: int, names, solver: str,
-                bits: int) -> ShellProof:
+                bits: int, constraints: list[Polynomial] = ()) -> ShellProof:
     """The proof of the module docstring.  The regions' models are in ``w``; ``V`` and ``grad`` (the
     gradient of ``V`` with respect to the states, so that ``Vdot = sum_i grad_i f_i``) are in
     ``v = w / s`` (the shell is then O(1)), in ``n`` variables.  ``grad_bound[i]`` bounds
     ``|grad_i|`` on the box: a row whose remainder times it is below a millionth of ``delta`` is
-    bounded into ``delta``.  ``degree``: the identity's (even) degree."""
+    bounded into ``delta``.  ``degree``: the identity's (even) degree; ``constraints``: more
+    ``g >= 0`` (in ``v``) that hold on the part of the shell the regions' box covers (a piece of a
+    larger box)."""
     t0 = time.perf_counter()
     n = V.nvars
     remainders: dict = {}
@@ -89,7 +91,7 @@ def prove_shell(regions: list[TaylorRegion], V: Polynomial, grad: list[Polynomia
             e = [0] * nv
             e[n + k] = 2
             cons.append(one - Polynomial(nv, {tuple(e): 1}))
-        for c in reg.constraints:
+        for c in [*reg.constraints, *constraints]:
             c = embed(substitute_scale(c, s), nv)
             big = max((abs(v) for v in c.terms.values()), default=Fraction(1))
             cons.append(c.scale(1 / Fraction(big)))
