@@ -8,7 +8,9 @@ from casroa.control import (
 )
 from casroa.nn import MLP, mlp_expression, mlp_from_torch, train_mlp
 from casroa.problems import build_problem, load_problem
-from casroa.sos import RobustSosSettings, SosSettings, certify_roa, certify_robust, prove_robust_level
+from casroa.sos import (
+    LyapunovSettings, RobustSosSettings, SosSettings, certify_lyapunov, certify_roa, certify_robust, prove_robust_level,
+)
 from casroa.systems.learned import LearnedDisturbance
 from casroa.errors import CasroaError, ModelError, ProblemFileError, SolverError
 from casroa.roa import (
@@ -24,7 +26,7 @@ from casroa.systems import (
 
 __all__ = [
     "BUILTIN_RECIPES", "DesignModels", "LearnedDisturbance", "MLP", "RobustSosSettings", "SosSettings", "build_problem",
-    "certify_roa", "certify_robust", "prove_robust_level",
+    "LyapunovSettings", "certify_lyapunov", "certify_roa", "certify_robust", "prove_robust_level",
     "design_controller", "load_problem", "mlp_expression", "mlp_from_torch", "train_mlp",
     "CompiledBatchSimulator", "DaskBackend", "InProcess", "ThreadPool", "export_problem", "make_backend",
     "make_simulator",

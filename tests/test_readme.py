@@ -104,3 +104,14 @@ def test_readme_benchmark_tables_are_the_results_files():
     table = (ROOT / "results" / "benchmarks" / "table.md").read_text()
     assert "| reversed Van der Pol, mu = 1 | quadratic V level | Drake 1.51 | 2.3045 | 2.3033 | level |" in table
     assert "| two-machine power system | quadratic V level | LyZNet | 1.04 | 1.0405 | level |" in table
+
+
+def test_readme_lyapunov_rows_are_the_results_file():
+    text = README.read_text()
+    section = text.split("**planar_quadrotor_lyapunov**", 1)[1].split("\n## ", 1)[0]
+    table = (ROOT / "results" / "planar_quadrotor_lyapunov" / "table.md").read_text()
+    rows = [r for r in _rows(section) if r.split("|")[1].strip() in ("rays", "sos", "lyapunov")]
+    assert len(rows) == 3
+    for row in rows:
+        assert row in table, row
+    assert "10,085.7" in rows[2] and "(proven)" in rows[2]

@@ -219,7 +219,9 @@ def markdown_table(summary: Mapping) -> str:
                 notes.append(f"- volume, simulated again with the proven certificates ({', '.join(st['certificates'])}) "
                              f"joining the converged set as the converged test: mean integrator steps per trajectory "
                              f"{st['steps_before']['mean']:.1f} -> {st['steps_after']['mean']:.1f} "
-                             f"({st['mean_steps_ratio']:.2f}x fewer), wall time {st['wall_time_before_s']:.2f} s -> "
+                             + (f"({st['mean_steps_ratio']:.2f}x fewer)" if st["mean_steps_ratio"] else
+                                "(every sample starts inside a certified set)")
+                             + f", wall time {st['wall_time_before_s']:.2f} s -> "
                              f"{st['wall_time_after_s']:.2f} s; outcomes that differ: {st['outcomes_that_differ']} "
                              "(must be 0: the ground truth and the certificates' check use the converged set alone).")
         if name == "sampling":

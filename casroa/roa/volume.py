@@ -194,7 +194,8 @@ def estimate_volume(simulator: BatchSimulator, slice_, settings: VolumeSettings,
         t2 = time.perf_counter()
         stop = {"certificates": [c.name for c in getattr(stopping.target, "certificates", ())],
                 "steps_before": step_summary(res.steps), "steps_after": step_summary(fast.steps),
-                "mean_steps_ratio": float(np.mean(res.steps) / max(np.mean(fast.steps), 1e-300)),
+                # None: every sample starts inside a certified set (no step is taken at all).
+                "mean_steps_ratio": float(np.mean(res.steps) / np.mean(fast.steps)) if np.mean(fast.steps) else None,
                 "outcomes_that_differ": int(np.sum(fast.outcome != res.outcome)),
                 "wall_time_before_s": t1 - t0, "wall_time_after_s": t2 - t1}
     return VolumeResult(settings=settings, points=X, outcomes=res.outcome, steps=res.steps,

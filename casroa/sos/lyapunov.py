@@ -42,7 +42,10 @@ class LyapunovSettings:
     loop, whose models are exact, else 4); ``domain``: where the
     training samples are drawn (absolute coordinates; None: the volume estimator's);
     ``time_budget_s``: for the search, and again for the proof (checked between levels);
-    ``level_step``: the proof tries levels ``1, 1 - level_step, ...`` of the candidate's."""
+    ``level_step``: the proof tries levels ``1, 1 - level_step, ...`` of the candidate's;
+    ``train_on``: ``"domain"`` (the training samples fill the domain: the certified fraction of a
+    full-state volume is what grows) or ``"slice"`` (only the slice's two states vary, the others at
+    x*: the slice's certified area is what grows; counterexamples are still full-state)."""
 
     degree: int = 6
     multiplier_degree: int = 0
@@ -53,6 +56,7 @@ class LyapunovSettings:
     domain: tuple[tuple[float, float], ...] | None = None
     time_budget_s: float = 60.0
     level_step: float = 0.02
+    train_on: str = "domain"
     fit_rounds: int = 4
     max_iterations: int = 40
     eps: float = 1e-3
@@ -76,6 +80,8 @@ class LyapunovSettings:
             raise ModelError(f"n_samples must be an integer >= 100, got {self.n_samples!r}")
         if not self.time_budget_s > 0:
             raise ModelError(f"time_budget_s must be > 0, got {self.time_budget_s!r}")
+        if self.train_on not in ("domain", "slice"):
+            raise ModelError(f"train_on must be 'domain' or 'slice', got {self.train_on!r}")
         if not 0 < self.level_step < 0.5:
             raise ModelError(f"level_step must be in (0, 0.5), got {self.level_step!r}")
         if not 0 < self.eps < 1:
@@ -252,15 +258,22 @@ def certify_lyapunov(closed_loop, x_star, P, simulator, settings: LyapunovSettin
     lo, hi = np.array(settings.domain).T
     rng = np.random.default_rng(settings.seed + 7919)  # not the volume estimator's points
     X = lo + rng.uniform(size=(settings.n_samples, n)) * (hi - lo)
+    on_slice = settings.train_on == "slice" and slice_indices is not None
+    if on_slice:
+        fixed = [i for i in range(n) if i not in slice_indices]
+        X[:, fixed] = x_star[fixed]
     out = simulator.run(X).outcome
     conv = out == Outcome.CONVERGED
     training = {"n_samples": int(X.shape[0]), "converged": int(conv.sum()), "seed": settings.seed + 7919}
-    if conv.sum() < 10 or (~conv).sum() < 1:
+    if conv.sum() < 10:
         return failed("failed", f"{int(conv.sum())} of {X.shape[0]} training samples converged: too few to search "
-                      "with (or none diverged: widen the domain)", training=training)
+                      "with", training=training)
+    box_x = np.maximum(np.abs(lo - x_star), np.abs(hi - x_star))
     D = np.abs(X[conv] - x_star).max(axis=0)
+    if on_slice:  # the states held at x*: scaled by the domain
+        D[fixed] = box_x[fixed]
     W = (X - x_star) / D
-    box = np.maximum(np.abs(lo - x_star), np.abs(hi - x_star)) / D
+    box = box_x / D
     try:
         f, model, poly_degree = _search_model(closed_loop, x_star, D, settings.model_degree, W[conv])
     except CasroaError as exc:

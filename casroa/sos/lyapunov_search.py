@@ -43,7 +43,7 @@ from casroa.errors import ModelError
 from casroa.poly.polynomial import Polynomial
 from casroa.sos.program import monomials
 
-__all__ = ["SearchIteration", "SearchResult", "search_lyapunov"]
+__all__ = ["SearchIteration", "SearchResult", "sample_near", "search_lyapunov"]
 
 log = logging.getLogger(__name__)
 
@@ -297,10 +297,30 @@ class _Programs:
         return Polynomial(self.n, {e: float(v) for e, v in zip(self.v_basis, c.value) if v != 0}), status
 
 
+def sample_near(V: Polynomial, box: np.ndarray, n: int, rng, reach: float = 1.5) -> np.ndarray:
+    """``n`` points: half uniform in ``box``, half uniform in the ellipsoid ``{q <= reach}`` of ``V``'s
+    quadratic part ``q`` (in 6 states a level set of ``V`` fills a tiny part of the box)."""
+    W = rng.uniform(-1, 1, size=(n - n // 2, len(box))) * box
+    q = Polynomial(V.nvars, {e: float(c) for e, c in V.terms.items() if sum(e) == 2})
+    H = np.zeros((V.nvars, V.nvars))
+    for e, c in q.terms.items():
+        i, j = [k for k in range(V.nvars) for _ in range(e[k])]
+        H[i, j] += c / (1 if i == j else 2)
+        if i != j:
+            H[j, i] += c / 2
+    try:
+        L = np.linalg.cholesky(H)
+    except np.linalg.LinAlgError:
+        return W
+    U = rng.normal(size=(n // 2, len(box)))
+    U *= (rng.uniform(size=(n // 2, 1)) ** (1 / len(box))) / np.linalg.norm(U, axis=1, keepdims=True)
+    return np.vstack([W, np.linalg.solve(L.T, np.sqrt(reach) * U.T).T])
+
+
 def _violations(V: Polynomial, f, l: Polynomial, box: np.ndarray, n: int, rng) -> tuple[np.ndarray, float]:
-    """Sampled points of ``box`` where ``Vdot + eps |w|^2 >= 0``, and the smallest ``V`` among them
-    (no level of ``V`` can be certified past it)."""
-    W = rng.uniform(-1, 1, size=(n, len(f))) * box
+    """Sampled points (:func:`sample_near`) where ``Vdot + eps |w|^2 >= 0``, and the smallest ``V``
+    among them (no level of ``V`` can be certified past it)."""
+    W = sample_near(V, box, n, rng)
     bad = W[V.along(f)(W) + l(W) >= 0]
     vals = V(bad)
     return bad[np.argsort(vals)], float(vals.min()) if vals.size else float(np.max(V(W)))
@@ -350,8 +370,10 @@ def search_lyapunov(f: list[Polynomial], V0: Polynomial, *, degree: int, converg
     # Neither is better on every benchmark (reversed Van der Pol: 2 for mu = 1, 3 for mu = 3).
     if label is not None:
         kept_out = diverged[rng.choice(diverged.shape[0], min(n_objective, diverged.shape[0]), replace=False)]
-        for variant, outside0 in (("counterexamples kept out", np.zeros((0, n))),
-                                  ("diverged samples kept out", kept_out)):
+        variants = [("counterexamples kept out", np.zeros((0, n)))]
+        if kept_out.shape[0]:
+            variants.append(("diverged samples kept out", kept_out))
+        for variant, outside0 in variants:
             decrease = converged[rng.choice(converged.shape[0], min(4000, converged.shape[0]), replace=False)]
             outside = outside0
             for k in range(fit_rounds):

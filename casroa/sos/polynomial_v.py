@@ -35,6 +35,7 @@ from casroa.interval.level import LevelProofSettings, prove_level
 from casroa.poly.polynomial import Polynomial
 from casroa.poly.taylor_model import TaylorModelError, taylor_models
 from casroa.sos.exact import rounded_to_grid
+from casroa.sos.lyapunov_search import sample_near
 from casroa.sos.positivity import prove_nonnegative
 from casroa.sos.shell import prove_shell
 
@@ -238,7 +239,7 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
         return result(0.0, local=float(c_q))
     # 3-4. Box and shell, for levels 1, 1 - step, ...
     search_box = np.asarray(search_box, dtype=float)
-    Wsamp = rng.uniform(-1, 1, size=(st.n_box_samples, n)) * search_box
+    Wsamp = sample_near(Vq, search_box, st.n_box_samples, rng, reach=3.0)
     Vs = Vq(Wsamp)
     w = ca.SX.sym("w", n)
     rhs = ca.substitute(closed_loop.rhs, closed_loop.x, ca.DM(x_star) + ca.DM(D) * w)
