@@ -104,6 +104,11 @@ def test_readme_benchmark_tables_are_the_results_files():
     table = (ROOT / "results" / "benchmarks" / "table.md").read_text()
     assert "| reversed Van der Pol, mu = 1 | quadratic V level | Drake 1.51 | 2.3045 | 2.3033 | level |" in table
     assert "| two-machine power system | quadratic V level | LyZNet | 1.04 | 1.0405 | level |" in table
+    for row in ("| reversed Van der Pol, mu = 1 | certified fraction (neural V) | LyZNet | 94.78 % | 97.37 % | **casroa** |",
+                "| reversed Van der Pol, mu = 3 | certified fraction (neural V) | LyZNet | 85.21 % | 95.19 % | **casroa** |",
+                "| two-machine power system | certified fraction (neural V) | LyZNet | 82.34 % | 83.84 % | **casroa** |"):
+        assert row in table, row
+        assert row.split("|")[5].strip() in text.split("Certified fractions: ahead", 1)[1].split("\n- **", 1)[0]
 
 
 def test_readme_lyapunov_rows_are_the_results_file():
