@@ -154,7 +154,11 @@ def test_bench_runs_a_folder_and_puts_the_peers_beside_our_numbers(tmp_path, cap
     drake = next(p for p in vdp["peers"] if p["tool"].startswith("Drake"))
     assert drake["value"] == 2.3045 and drake["ours"] == vdp["quadratic_level"] and drake["ahead"] == "level"
     neural = next(p for p in vdp["peers"] if p["V"] == "neural")
-    assert neural["ahead"] == "peer"  # a quadratic V covers less of this ROA than LyZNet's network
+    # The best proven certificate is the polynomial V (a quadratic covers 47 %), and it is the one compared.
+    assert vdp["best_certified"] == "lyapunov" and neural["ours"] == vdp["certificates"]["lyapunov"]["certified_fraction"]
+    assert neural["ahead"] == "casroa" and vdp["certificates"]["lyapunov"]["samples_inside_not_converged"] == 0
+    dreal = next(p for p in vdp["peers"] if p["step"] == "verification")
+    assert dreal["ours_V"] == "polynomial V, search and proof"
     assert "| reversed Van der Pol, mu = 1 | certified fraction (neural V) | LyZNet | 94.78 % |" in table
     assert (out / "van_der_pol_mu1" / "summary.json").is_file() and (out / "pendulum_linear" / "roa.png").is_file()
     (folder / "broken.toml").write_text("[problem]\nname = 3\n")

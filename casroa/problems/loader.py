@@ -215,12 +215,12 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     if run is None:  # every estimator but robust and lyapunov (minutes in 6 states: asked for by name); volume
         # given a domain
         run = [e for e in ESTIMATORS if e not in ("robust", "lyapunov") and (e != "volume" or volume.domain is not None)]
-    if "lyapunov" in run and lyapunov.domain is None and volume.domain is None:
-        raise ProblemFileError(path, "estimators.lyapunov.domain", "one [low, high] per state (where the search "
-                               "simulates), or an [estimators.volume] domain", detail="the key is missing")
     if "volume" in run and volume.domain is None:
         raise ProblemFileError(path, "estimators.volume.domain", "one [low, high] per state (the box sampled)",
                                detail="the key is missing")
+    if "lyapunov" in run and lyapunov.domain is None and volume.domain is None:
+        raise ProblemFileError(path, "estimators.lyapunov.domain", "one [low, high] per state (where the search "
+                               "simulates), or an [estimators.volume] domain", detail="the key is missing")
     est.finish()
     certificate_P = _certificate_matrix(top.subtable("certificate"))
     benchmark = _benchmark(top.subtable("benchmark"), name)
