@@ -7,8 +7,9 @@ for the contraction step and the Taylor-model remainders, which are outward-roun
 arithmetic:
 
 1. **Near x*: interval contraction** of the quadratic ``q(w) = w^T H w`` (``H`` from ``V``'s
-   quadratic part): ``{q <= c_q}`` is forward invariant and attracted to x*
-   (:func:`casroa.interval.level.prove_level`, contraction only).
+   quadratic part): ``{q <= c_q}`` lies in the set the contraction proof shows forward invariant
+   and attracted to the equilibrium (:func:`casroa.interval.level.prove_level`, contraction only;
+   ``c_q`` is its level less a relative 1e-9).
 2. **Inner set**: ``{V <= c_0} ⊂ {q <= c_q}``: ``c_q - q >= 0`` on ``{c_0 - V >= 0}``.
 3. **Box**: ``{V <= level} ⊂ {|w_i| <= b_i}``: ``b_i^2 - w_i^2 >= 0`` on ``{level - V >= 0}``.
 4. **Shell** ``c_0 <= V <= level``: on that box the loop is a set of Taylor models, and
@@ -30,7 +31,7 @@ from fractions import Fraction
 import casadi as ca
 import numpy as np
 
-from casroa.errors import CasroaError
+from casroa.errors import CasroaError, ModelError
 from casroa.interval.level import LevelProofSettings, prove_level
 from casroa.poly.polynomial import Polynomial
 from casroa.poly.taylor_model import TaylorModelError, taylor_models
@@ -64,6 +65,17 @@ class PolynomialProofSettings:
     n_box_samples: int = 200_000
     time_budget_s: float = 120.0  # no further level is tried past it
     seed: int = 0
+
+    def __post_init__(self):
+        # delta <= 0 would let the shell's identity allow Vdot >= 0.
+        if not 0 < self.decrease < 1:
+            raise ModelError(f"decrease must be in (0, 1), got {self.decrease!r}")
+        if not 0 < self.step < 0.5 or not 0 < self.min_fraction <= 1:
+            raise ModelError(f"step must be in (0, 0.5) and min_fraction in (0, 1], got {self.step!r}, "
+                             f"{self.min_fraction!r}")
+        if self.pieces not in (1, 2, 4, 8):
+            raise ModelError(f"pieces must be 1, 2, 4 or 8 (the pieces' centres are then exact floats), got "
+                             f"{self.pieces!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -224,6 +236,9 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
     L = np.linalg.cholesky(_matrix(qw))
     Wb = np.linalg.solve(L.T, np.sqrt(float(c_q)) * U.T).T
     c0 = 0.5 * float(np.min(Vq(Wb)))
+    if not c0 > 0:  # V is not positive on the contraction set's boundary: no inner set of this form
+        failures.append(f"V takes the value {2 * c0:.3g} <= 0 on the boundary of the contraction set")
+        return result(0.0, local=float(c_q))
     inner_ok = False
     for _ in range(6):
         c0q = Fraction(c0)
