@@ -40,6 +40,19 @@ def _exit_code(exc: KeyboardInterrupt) -> int:
     return 128 + exc.signum if isinstance(exc, Terminated) else EXIT_INTERRUPTED
 
 
+def _interrupt_inside(exc: BaseException) -> KeyboardInterrupt | None:
+    """The Ctrl-C or SIGTERM that ``exc`` wraps, if any: raised while CasADi's SWIG layer was calling
+    back into Python (``DM.__array__``), the interrupt surfaces as a SystemError "returned a result
+    with an exception set", with the interrupt as its context."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
 class ProgressBar:
     """A one-line text progress bar on stderr (only drawn on a terminal)."""
 
@@ -260,7 +273,10 @@ def _run_estimates(args, spec, problem, names, out, bar, progress, backend) -> i
             plot(trajectories=False)
         plot(trajectories=True)
         summary = save("complete")
-    except KeyboardInterrupt as exc:
+    except (KeyboardInterrupt, SystemError) as caught:
+        exc = _interrupt_inside(caught)
+        if exc is None:
+            raise
         bar.close()
         save(f"interrupted: {done} of {total} estimates done")
         print(f"interrupted; the {done} finished estimate(s) are saved in {out}", file=sys.stderr)

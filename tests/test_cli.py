@@ -394,3 +394,17 @@ def test_the_robust_certificate_in_a_run_is_drawn_tabled_and_measured(tmp_path):
     table = (out / "table.md").read_text()
     assert "| robust |" in table and "SOS robust to the proven Taylor-model remainder" in table
     assert (out / "roa.png").stat().st_size > 0
+
+
+def test_an_interrupt_wrapped_by_casadi_is_still_an_interrupt():
+    from casroa.cli import Terminated, _exit_code, _interrupt_inside
+
+    try:
+        try:
+            raise Terminated()
+        except Terminated:
+            raise SystemError("<function DM.__array__> returned a result with an exception set")
+    except SystemError as exc:
+        inner = _interrupt_inside(exc)
+    assert isinstance(inner, Terminated) and _exit_code(inner) == 143
+    assert _interrupt_inside(SystemError("a real one")) is None
