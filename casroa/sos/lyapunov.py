@@ -17,6 +17,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import asdict, dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -129,7 +130,7 @@ class LyapunovResult:
         W[:, i], W[:, j] = a.ravel(), b.ravel()
         return W, self.V(W), 4 * bi * bj * self.scale[i] * self.scale[j]
 
-    @property
+    @cached_property  # 160,000 evaluations of V; the summary, table and figure each ask for it
     def area(self) -> float:
         """The slice's area, from a 400 x 400 grid over the proven box (an estimate of a proven set)."""
         if self.status != "proven" or self.slice_indices is None:

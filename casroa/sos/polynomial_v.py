@@ -36,7 +36,7 @@ from casroa.interval.level import LevelProofSettings, prove_level
 from casroa.poly.polynomial import Polynomial
 from casroa.poly.taylor_model import TaylorModelError, taylor_models
 from casroa.sos.exact import rounded_to_grid
-from casroa.sos.lyapunov_search import sample_near
+from casroa.sos.lyapunov_search import quadratic_matrix, sample_near
 from casroa.sos.positivity import prove_nonnegative
 from casroa.sos.shell import prove_shell
 
@@ -119,23 +119,6 @@ def exact_polynomial(V: Polynomial, bits: int) -> Polynomial:
     return Polynomial(V.nvars, {k: c for k, c in out.items() if c != 0})
 
 
-def _quadratic_part(V: Polynomial) -> Polynomial:
-    return Polynomial(V.nvars, {e: c for e, c in V.terms.items() if sum(e) == 2})
-
-
-def _matrix(q: Polynomial) -> np.ndarray:
-    n = q.nvars
-    H = np.zeros((n, n))
-    for e, c in q.terms.items():
-        idx = [i for i in range(n) for _ in range(e[i])]
-        a, b = idx
-        if a == b:
-            H[a, a] = float(c)
-        else:
-            H[a, b] = H[b, a] = float(c) / 2
-    return H
-
-
 def _bound_on_box(p: Polynomial, box: list[Fraction]) -> Fraction:
     """``sum |c_a| b^a``: an upper bound of ``|p|`` on the box."""
     out = Fraction(0)
@@ -208,8 +191,7 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
                                         time_s=time.perf_counter() - t0, failures=tuple(failures[-5:]))
 
     # 1. Contraction of q = w^T H w, i.e. (x - x*)^T P (x - x*) with P = D^-1 H D^-1.
-    q = _quadratic_part(Vq)
-    H = _matrix(q)
+    H = quadratic_matrix(Vq)
     P = H / np.outer(D, D)
     try:
         np.linalg.cholesky(P)
@@ -233,7 +215,7 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
     rng = np.random.default_rng(st.seed)
     U = rng.normal(size=(20_000, n))
     U /= np.linalg.norm(U, axis=1, keepdims=True)
-    L = np.linalg.cholesky(_matrix(qw))
+    L = np.linalg.cholesky(quadratic_matrix(qw))
     Wb = np.linalg.solve(L.T, np.sqrt(float(c_q)) * U.T).T
     c0 = 0.5 * float(np.min(Vq(Wb)))
     if not c0 > 0:  # V is not positive on the contraction set's boundary: no inner set of this form
