@@ -25,6 +25,7 @@ from casroa.simulate.target import certificate_candidate
 from casroa.sos.certify import SosResult, certify_roa
 from casroa.sos.lyapunov import LyapunovResult, certify_lyapunov
 from casroa.sos.robust import RobustSosResult, certify_robust
+from casroa.sos.size import SdpTooLarge
 
 __all__ = ["ESTIMATORS", "Estimator", "certificate_matrix", "estimate_interval", "estimate_lyapunov", "estimate_robust", "estimate_sos"]
 
@@ -79,7 +80,8 @@ def estimate_sos(problem, variant) -> SosResult:
                          centre=x_star, slice_indices=variant.slice.indices, area=float("nan"),
                          approximation="", polynomial_error=float("nan"), equilibrium_residual=float("nan"),
                          symmetry=[], wall_time=0.0, settings=spec.settings,
-                         status="not_polynomial" if isinstance(exc, NonPolynomialError) else "failed",
+                         status="not_polynomial" if isinstance(exc, NonPolynomialError) else
+                         "too_large" if isinstance(exc, SdpTooLarge) else "failed",
                          message=str(exc), certifies=certifies)
 
 

@@ -160,3 +160,22 @@ def test_an_anti_stable_certificate_is_rejected_by_the_check_alone():
     chk = check_certificate(stable, np.eye(2), prog, sol.rho, sol.lam, sol.grams)
     assert chk.status is CertificateStatus.VERIFIED and chk.local_rate > 0
     assert sol.rho == pytest.approx(1.0, rel=1e-2)  # {|x|^2 <= 1} is the largest disc inside the square ROA
+
+
+def test_a_program_too_large_for_the_memory_limit_is_refused_with_its_size():
+    from casroa.poly.polynomial import Polynomial
+    from casroa.sos.positivity import prove_nonnegative
+    from casroa.sos.program import build_program
+    from casroa.sos.size import SdpSize, SdpTooLarge
+
+    size = SdpSize(n_vars=2, degree=4, blocks=(6, 3), n_equations=15)
+    assert size.n_unknowns == 21 + 6 and size.memory_bytes == 24 * (27 + 15) ** 2
+    # x' = -x + y^3, y' = -y: a degree-4 program in 2 variables (a few kB) passes a 1 MB limit and not a 1 kB one.
+    f = [Polynomial(2, {(1, 0): -1.0, (0, 3): 1.0}), Polynomial(2, {(0, 1): -1.0})]
+    build_program(f, np.eye(2), lambda_degree=1, max_memory_gb=2**-10)
+    with pytest.raises(SdpTooLarge, match=r"degree-\d+ identity in 2 variables: Gram blocks of order at most \["):
+        build_program(f, np.eye(2), lambda_degree=1, max_memory_gb=2**-20)
+    h = Polynomial(2, {(0, 0): 1, (2, 0): 1, (0, 2): 1})
+    assert prove_nonnegative(h, [], max_memory_gb=2**-10).proven
+    refused = prove_nonnegative(h, [], max_memory_gb=2**-30)
+    assert not refused.proven and refused.reason.startswith("SDP too large")

@@ -19,6 +19,7 @@ from casroa.simulate.settings import count_outcomes
 from casroa.sos.check import check_certificate
 from casroa.sos.exact import exact_check
 from casroa.sos.program import build_program
+from casroa.sos.size import SdpTooLarge
 from casroa.sos.solve import solve_program
 
 __all__ = ["SosSettings", "SosLevel", "SosResult", "certify_roa", "level_upper_bound", "sample_check"]
@@ -53,6 +54,7 @@ class SosSettings:
     n_starts: int = 40
     taylor_degree: int | None = None
     seed: int = 0
+    max_memory_gb: float = 0.0  # a program needing more is refused with its size (0: half this machine's memory)
 
     def __post_init__(self):
         object.__setattr__(self, "lambda_degrees", tuple(int(d) for d in self.lambda_degrees))
@@ -60,6 +62,8 @@ class SosSettings:
             raise ModelError(f"lambda_degrees must be 'auto' or a list of degrees >= 0, got {self.lambda_degrees!r}")
         if not (isinstance(self.max_lambda_degree, int) and self.max_lambda_degree >= 1):
             raise ModelError(f"max_lambda_degree must be an integer >= 1, got {self.max_lambda_degree!r}")
+        if not self.max_memory_gb >= 0:
+            raise ModelError(f"max_memory_gb must be >= 0 (0: half this machine's memory), got {self.max_memory_gb!r}")
         if not self.time_budget_s > 0:
             raise ModelError(f"time_budget_s must be > 0, got {self.time_budget_s!r}")
         if not 0 <= self.rho_gap < 1:
@@ -285,6 +289,7 @@ def certify_roa(closed_loop: ClosedLoop, x_star, S, settings: SosSettings = SosS
     auto = not settings.lambda_degrees
     exact_polys = None
     rho_upper, upper_point = None, None
+    refused = ""
     order = _lowest_degree(polys, Sw)
     for deg in (range(1, settings.max_lambda_degree + 1) if auto else settings.lambda_degrees):
         if auto and levels:
@@ -310,7 +315,15 @@ def certify_roa(closed_loop: ClosedLoop, x_star, S, settings: SosSettings = SosS
                 log.info("lambda degree %d would pass the time budget (%.0f s); stopping", deg,
                          settings.time_budget_s)
                 break
-        prog = build_program(polys, Sw, lambda_degree=deg, use_symmetry=settings.use_symmetry)
+        try:
+            prog = build_program(polys, Sw, lambda_degree=deg, use_symmetry=settings.use_symmetry,
+                                 max_memory_gb=settings.max_memory_gb)
+        except SdpTooLarge as exc:
+            if not levels:
+                raise
+            log.info("lambda degree %d: %s; stopping", deg, exc)
+            refused = f"lambda degree {deg} not tried: {exc}"
+            break
         gens = [g.tolist() for g in prog.generators]
         sol = solve_program(prog, solver=settings.solver, backoff=settings.backoff)
         chk = check_certificate(polys, Sw, prog, sol.rho, sol.lam, sol.grams)
@@ -345,4 +358,5 @@ def certify_roa(closed_loop: ClosedLoop, x_star, S, settings: SosSettings = SosS
                      area=area, approximation=approx, polynomial_error=err, equilibrium_residual=eq_res,
                      symmetry=gens, wall_time=time.perf_counter() - t0, settings=settings,
                      status="verified" if best.verified else "unverified", truncated=truncated,
-                     message="" if best.verified else "no multiplier degree gave a verified certificate")
+                     message="; ".join(m for m in ("" if best.verified else "no multiplier degree gave a verified "
+                                                   "certificate", refused) if m))

@@ -24,6 +24,7 @@ import scipy.sparse as sp
 from casroa.poly.polynomial import Polynomial
 from casroa.sos.exact import dyadic_sqrt_above, is_positive_definite_integer, rounded_to_grid
 from casroa.sos.program import gram_map, monomials
+from casroa.sos.size import SdpSize, SdpTooLarge, require_fits
 
 __all__ = ["PositivityCertificate", "prove_nonnegative"]
 
@@ -59,9 +60,11 @@ def _gram_polynomial(n, basis, Q) -> Polynomial:
 
 
 def prove_nonnegative(h: Polynomial, constraints: list[Polynomial], *, degree: int | None = None, solver: str = "CLARABEL",
-                      bits: int = 40) -> PositivityCertificate:
+                      bits: int = 40, max_memory_gb: float = 0.0) -> PositivityCertificate:
     """Prove ``h >= 0`` wherever every constraint is ``>= 0`` (module docstring).  ``degree``:
-    the even degree of the identity (default: ``h``'s degree rounded up to even, at least 2)."""
+    the even degree of the identity (default: ``h``'s degree rounded up to even, at least 2).  A
+    program whose solve would need more than ``max_memory_gb`` (:mod:`casroa.sos.size`; 0: half this
+    machine's memory) is not solved: the result says so, with its size."""
     import cvxpy as cp
 
     t0 = time.perf_counter()
@@ -91,6 +94,11 @@ def prove_nonnegative(h: Polynomial, constraints: list[Polynomial], *, degree: i
     support = sorted(support)
     index = {e: i for i, e in enumerate(support)}
     m = len(support)
+    try:
+        require_fits(SdpSize(n_vars=n, degree=degree, blocks=(len(main_basis), *(len(b) for _, b in gq)),
+                             n_equations=m), max_memory_gb)
+    except SdpTooLarge as exc:
+        return _fail(str(exc), t0, t0, main_basis, gq, m)
 
     def vec(p: Polynomial) -> np.ndarray:
         v = np.zeros(m)

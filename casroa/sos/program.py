@@ -23,6 +23,7 @@ import scipy.sparse as sp
 
 from casroa.errors import ModelError
 from casroa.poly.polynomial import Polynomial
+from casroa.sos.size import SdpSize, monomial_count, require_fits
 from casroa.sos.symmetry import character, sign_symmetries, symmetrize
 
 __all__ = ["SosProgram", "build_program", "gram_map", "monomials"]
@@ -93,8 +94,10 @@ class SosProgram:
 
 
 def build_program(f: list[Polynomial], S: np.ndarray, *, lambda_degree: int = 1, d: int | None = None,
-                  use_symmetry: bool = True) -> SosProgram:
-    """Assemble the coefficient-matching data of the SOS program (no solver involved)."""
+                  use_symmetry: bool = True, max_memory_gb: float = 0.0) -> SosProgram:
+    """Assemble the coefficient-matching data of the SOS program (no solver involved); a program
+    whose Gram blocks (before pruning) need more than ``max_memory_gb`` is refused
+    (:class:`~casroa.sos.size.SdpTooLarge`, with its size) before the pruning, itself quadratic in them."""
     t0 = time.perf_counter()
     n = len(f)
     S = np.asarray(S, dtype=float)
@@ -122,6 +125,11 @@ def build_program(f: list[Polynomial], S: np.ndarray, *, lambda_degree: int = 1,
         support_set |= set(p.terms)
     # Gram basis: monomials up to half the degree, minus those whose diagonal is forced to zero.
     basis = [e for e in monomials(n, half) if all(c == 1 for c in character(_add(e, e), gens))]
+    classes: dict = {}
+    for e in basis:
+        classes[character(e, gens)] = classes.get(character(e, gens), 0) + 1
+    require_fits(SdpSize(n_vars=n, degree=total, blocks=tuple(classes.values()),
+                         n_equations=monomial_count(n, total), upper_bound=True), max_memory_gb)
     changed = True
     while changed:
         changed = False

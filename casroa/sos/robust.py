@@ -71,6 +71,7 @@ class RobustSosSettings:
     n_check_points: int = 100_000  # a sampled cross-check of Vdot < 0 in the set (not part of the proof)
     n_starts: int = 40  # IPOPT starts for the upper bound rho* of what any certificate of this V can reach
     seed: int = 0
+    max_memory_gb: float = 0.0  # a shell program needing more is not solved (0: half this machine's memory)
 
     def __post_init__(self):
         if not (isinstance(self.order, int) and 0 <= self.order <= 7):
@@ -81,6 +82,8 @@ class RobustSosSettings:
             raise ModelError(f"tolerance must be in (0, growth - 1), got {self.tolerance!r}")
         if not 0 < self.decrease < 1:
             raise ModelError(f"decrease must be in (0, 1), got {self.decrease!r}")
+        if not self.max_memory_gb >= 0:
+            raise ModelError(f"max_memory_gb must be >= 0 (0: half this machine's memory), got {self.max_memory_gb!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -213,7 +216,7 @@ class _Shells:
         grad = [g.scale(2 * s) for g in _linear_rows(self.ST, n)]  # grad_x V at w = s v
         proof = prove_shell(regions, V, grad, a, b, s=s, delta=Fraction(st.decrease) * b, grad_bound=grad_bound,
                             degree=self.order + 1 + (self.order + 1) % 2, names=self.names, solver=st.solver,
-                            bits=st.bits)
+                            bits=st.bits, max_memory_gb=st.max_memory_gb)
         if not proof.proven:
             return False, proof.reason, None
         return True, "", RobustShell(inner=inner, outer=outer, regions=proof.regions, remainder=proof.remainder,

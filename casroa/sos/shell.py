@@ -50,7 +50,7 @@ class ShellProof:
 
 def prove_shell(regions: list[TaylorRegion], V: Polynomial, grad: list[Polynomial], inner: Fraction, outer: Fraction,
                 *, s: Fraction, delta: Fraction, grad_bound: list[Fraction], degree: int, names, solver: str,
-                bits: int, constraints: list[Polynomial] = ()) -> ShellProof:
+                bits: int, constraints: list[Polynomial] = (), max_memory_gb: float = 0.0) -> ShellProof:
     """The proof of the module docstring.  The regions' models are in ``w``; ``V`` and ``grad`` (the
     gradient of ``V`` with respect to the states, so that ``Vdot = sum_i grad_i f_i``) are in
     ``v = w / s`` (the shell is then O(1)), in ``n`` variables.  ``grad_bound[i]`` bounds
@@ -95,7 +95,7 @@ def prove_shell(regions: list[TaylorRegion], V: Polynomial, grad: list[Polynomia
             c = embed(substitute_scale(c, s), nv)
             big = max((abs(v) for v in c.terms.values()), default=Fraction(1))
             cons.append(c.scale(1 / Fraction(big)))
-        cert = prove_nonnegative(h, cons, degree=degree, solver=solver, bits=bits)
+        cert = prove_nonnegative(h, cons, degree=degree, solver=solver, bits=bits, max_memory_gb=max_memory_gb)
         sizes = (max(sizes[0], cert.basis_size), list(cert.multiplier_sizes))
         if not cert.proven:
             return ShellProof(proven=False, reason=f"shell [{float(inner):.6g}, {float(outer):.6g}], region "
