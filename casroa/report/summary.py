@@ -99,6 +99,7 @@ def problem_summary(problem: "Problem", *, estimates: Mapping[str, Mapping[str, 
         "settings": {
             "plant": problem.plant.name,
             "plant_parameters": dict(problem.plant.parameters),
+            "input_names": list(problem.plant.input_names),
             "controller": main.closed_loop.controller.describe(),
             "simulation": {"dt": spec.simulation.dt, "horizon": spec.simulation.horizon,
                            "divergence_bound": spec.simulation.divergence_bound, "method": spec.simulation.method,
@@ -254,6 +255,8 @@ def _converged_set_line(c: Mapping) -> str:
 
 
 def _sos_cell(e: Mapping) -> str:
+    if e["status"] == "too_large":
+        return f"not certified: {e['message']}"
     if e["status"] in ("not_polynomial", "failed"):
         return f"not certified: {e['status']}"
     up = e["rho_upper"]
@@ -347,12 +350,17 @@ def sos_levels_note(e: Mapping) -> str:
                     f"{lv['sampled_violations']} of {lv['sampled_points']} | {exact} | {lv['blocks']} | "
                     f"{lv['build_time_s']:.2f} | {lv['solve_time_s']:.1f} | "
                     + ("-" if not ex else f"{ex['time_s']:.2f}") + " |")
+    if e.get("message"):
+        rows += ["", f"  {e['message']}"]
     return "\n".join(rows)
 
 
 def _area_cell(e: Mapping | None, sc: float | None = None) -> str:
     if e is None:
         return "-"
+    if "fraction_interval" in e:  # the volume estimator: a fraction of its domain, not an area
+        lo, hi = e["fraction_interval"]
+        return f"{_pct(e['fraction'])} [{_pct(lo)}, {_pct(hi)}]"
     if "rho" in e:
         return f"{_fmt(e['area'])} (rho {e['rho']:.4g})" if e["verified"] else f"0 ({e['status']})"
     if "area_std" in e:
@@ -369,8 +377,9 @@ def comparison_table(summary: Mapping) -> str:
     est_names = []
     for b in blocks.values():
         est_names += [n for n in b["estimates"] if n not in est_names and n != "sos"]
-    head = "| controller | gains from | trim from | x* offset | " + " | ".join(f"{n} area{_unit(summary)}"
-                                                                          for n in est_names) + \
+    head = "| controller | gains from | trim from | x* offset | " + " | ".join(
+        "volume: converged fraction of the domain" if n == "volume" else f"{n} area{_unit(summary)}"
+        for n in est_names) + \
         f" | undecided ({'/'.join(est_names)}) |"
     lines = ["## Controllers compared on the same plant", "", head, "|" + "---|" * (5 + len(est_names))]
     sc = _scale(e for b in blocks.values() for e in b["estimates"].values())
@@ -397,7 +406,9 @@ def comparison_table(summary: Mapping) -> str:
     lines += ["", "Converged sets (level proven, never sampled):", ""]
     lines += [f"- {name}: level {b['converged_set']['level']:.4g} by {b['converged_set']['proof_method']} in "
               f"{b['converged_set']['proof_time_s']:.1f} s" for name, b in blocks.items() if b["converged_set"]]
-    lines += ["", "Gains K (rows u1, u2; columns " + ", ".join(names) + ") and hover input u_eq:", ""]
+    inputs = summary["settings"].get("input_names") or [f"u{i + 1}" for i in range(len(next(
+        (b["lqr"]["K"] for b in blocks.values() if b["lqr"]), [[]])))]
+    lines += ["", f"Gains K (rows {', '.join(inputs)}; columns " + ", ".join(names) + ") and hover input u_eq:", ""]
     for name, b in blocks.items():
         if b["lqr"] is None:
             continue
