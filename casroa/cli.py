@@ -224,12 +224,72 @@ def _build_and_run(args, path, spec, names, out) -> int:
 
 
 def _run_estimates(args, spec, problem, names, out, bar, progress, backend) -> int:
-    """Run and save the estimates; the caller owns the backend."""
+    """Run and save the estimates, slice by slice; the caller owns the backend."""
+    from casroa.report import markdown_table
+
+    rc, summary, results = _estimate_slice(args, spec, problem, names, out, bar, progress, backend)
+    if rc is None and spec.more_slices:
+        rc, summary = _estimate_more_slices(args, problem, names, out, bar, progress, backend, summary, results)
+    if rc is not None:
+        return rc
+    for name, block in (summary.get("controllers") or {problem.main.name: summary}).items():
+        for w in block.get("warnings", []):
+            print(f"casroa: warning ({spec.name}/{name}): {w}", file=sys.stderr)
+    if getattr(args, "quiet", False):  # casroa bench prints its own line per problem
+        return 0
+    print(markdown_table(summary) if not spec.more_slices else (out / "table.md").read_text())
+    print(f"run time {summary['machine']['run_wall_time_s']:.1f} s")
+    written = ", ".join(str(out / f) for f in ("summary.json", "table.md", "roa.png"))
+    extra = f", {out / 'slices'}/*/" if spec.more_slices else ""
+    print(f"wrote {written}{extra}" + (f", {out / 'loss.png'}, {out / 'network.npz'}" if problem.learning else ""))
+    return 0
+
+
+def _estimate_more_slices(args, problem, names, out, bar, progress, backend, summary, results):
+    """The simulation estimators again on each ``[[slice.also]]`` (into ``out/slices/<a>-<b>/``), the
+    certificates' cuts by every slice, and the first slice's summary and table extended with both."""
+    from casroa.problems.build import on_slice
+    from casroa.report import markdown_table, to_json, write_text_atomic
+    from casroa.report.slices import SIMULATED, certificate_slice_areas, slices_section
+
+    spec = problem.spec
+    simulated = [n for n in names if n in SIMULATED]
+    slices, areas = [summary], []
+
+    def cuts(p) -> dict:
+        return {v.name: certificate_slice_areas(results[v.name], v.slice.indices)
+                for v in p.variants if v.failure is None}
+
+    areas.append(cuts(problem))
+    rc = None
+    for i, extra in enumerate(spec.more_slices):
+        sub = on_slice(problem, i)
+        rc, sub_summary, _ = _estimate_slice(args, sub.spec, sub, simulated, out / "slices" / extra.label, bar,
+                                             progress, backend)
+        slices.append(sub_summary)
+        areas.append(cuts(sub))
+        if rc is not None:
+            break
+    status = summary["status"] if rc is None else f"interrupted on slice {len(slices)} of {len(spec.more_slices) + 1}"
+    folders = ["."] + [f"slices/{e.label}" for e in spec.more_slices]
+    summary = {**summary, "status": status, "slices": [
+        {"states": s["settings"]["slice"]["states"], "folder": folder, "status": s["status"], "certificate_areas": a}
+        for s, a, folder in zip(slices, areas, folders)]}
+    summary["machine"]["run_wall_time_s"] = time.perf_counter() - args.started
+    write_text_atomic(out / "summary.json", to_json(summary))
+    write_text_atomic(out / "table.md", markdown_table(summary) + "\n" + slices_section(slices, areas))
+    return rc, summary
+
+
+def _estimate_slice(args, spec, problem, names, out, bar, progress, backend):
+    """One slice's estimates, saved as each finishes: ``(None, summary, results)`` when done,
+    ``(exit code, summary, results)`` when interrupted (what finished is saved)."""
     from casroa.plots.roa import plot_comparison, plot_roa
     from casroa.report import markdown_table, problem_summary, to_json, write_text_atomic
     from casroa.roa.figure_trajectories import figure_trajectories
     from casroa.runner import run_estimators
 
+    out.mkdir(parents=True, exist_ok=True)
     results: dict[str, list] = {v.name: [] for v in problem.variants}
     estimates: dict[str, dict] = {v.name: {} for v in problem.variants}
     total = len(names) * len(problem.variants)  # a robust certificate per model counts as one more when it comes
@@ -259,7 +319,7 @@ def _run_estimates(args, spec, problem, names, out, bar, progress, backend) -> i
         else:
             plot_comparison(problem, results, out / "roa.png", trajectories=shown)
 
-    save(f"running: 0 of {total} estimates done")
+    summary = save(f"running: 0 of {total} estimates done")
     try:
         for variant_name, result in run_estimators(problem, names, jobs=args.jobs, backend=backend,
                                                    progress=progress, checkpoint_dir=out / "checkpoints",
@@ -269,7 +329,7 @@ def _run_estimates(args, spec, problem, names, out, bar, progress, backend) -> i
             estimates[variant_name][result.name] = result.summary()
             done += 1
             total = max(total, done)
-            save(f"running: {done} of {total} estimates done")
+            summary = save(f"running: {done} of {total} estimates done")
             plot(trajectories=False)
         plot(trajectories=True)
         summary = save("complete")
@@ -278,19 +338,10 @@ def _run_estimates(args, spec, problem, names, out, bar, progress, backend) -> i
         if exc is None:
             raise
         bar.close()
-        save(f"interrupted: {done} of {total} estimates done")
+        summary = save(f"interrupted: {done} of {total} estimates done")
         print(f"interrupted; the {done} finished estimate(s) are saved in {out}", file=sys.stderr)
-        return _exit_code(exc)
-    for name, block in (summary.get("controllers") or {problem.main.name: summary}).items():
-        for w in block.get("warnings", []):
-            print(f"casroa: warning ({spec.name}/{name}): {w}", file=sys.stderr)
-    if getattr(args, "quiet", False):  # casroa bench prints its own line per problem
-        return 0
-    print(markdown_table(summary))
-    print(f"run time {summary['machine']['run_wall_time_s']:.1f} s")
-    written = ", ".join(str(out / f) for f in ("summary.json", "table.md", "roa.png"))
-    print(f"wrote {written}" + (f", {out / 'loss.png'}, {out / 'network.npz'}" if problem.learning else ""))
-    return 0
+        return _exit_code(exc), summary, results
+    return None, summary, results
 
 
 def _cmd_bench(args) -> int:

@@ -135,3 +135,21 @@ def test_the_generated_readme_example_compiles_verbatim_and_runs(tmp_path):
                          SimulationSettings(engine="casadi", fast_math=False)).run(x0[None, :])
     assert printed.startswith(f"converged after {ref.steps[0]} steps; final x = ")
     assert ref.outcome[0] == 1
+
+
+def test_exported_12_state_quadrotor_loop_matches_python(tmp_path):
+    """`casroa codegen` on the 3-D quadrotor (exact trigonometry, drag): the C loop classifies and
+    integrates as casroa's simulator does."""
+    problem = build_problem(load_problem(DATA / "small_quadrotor3d.toml"))
+    v = problem.main
+    rng = np.random.default_rng(3)
+    X0 = np.tile(v.equilibrium.x_star, (8, 1))
+    X0[:, :3] += rng.uniform(-250, 250, (8, 3))
+    X0[:, 6:9] += rng.uniform(-0.6, 0.6, (8, 3))
+    got = _compile_and_run(tmp_path, problem, c_identifier(problem.spec.name), X0)
+    nx = v.closed_loop.nx
+    assert nx == 12
+    ref = CasadiBatchSimulator(v.closed_loop, v.target, problem.spec.simulation).run(X0)
+    assert np.array_equal(got[:, 0].astype(int), ref.outcome) and len(set(ref.outcome.tolist())) >= 2
+    np.testing.assert_array_equal(got[:, 1].astype(int), ref.steps)
+    np.testing.assert_allclose(got[:, 2:2 + nx], ref.final, rtol=1e-8, atol=1e-8)

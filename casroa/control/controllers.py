@@ -98,7 +98,10 @@ class ClosedLoop:
 
 
 def close_loop(system: ControlSystem, controller: Controller) -> ClosedLoop:
-    """Substitute ``u = k(x)`` into ``f(x, u)``."""
+    """Substitute ``u = k(x)`` into ``f(x, u)``, common subexpressions merged (``ca.cse``: a model
+    and its disturbance each build the rotation, and the 3-D quadrotor's loop then evaluates 15
+    sines and cosines where 6 are distinct; merged, its compiled kernel runs faster, the values
+    unchanged)."""
     u = controller.law(system.x)
     if system.nu == 0:
         rhs = system.rhs
@@ -106,4 +109,5 @@ def close_loop(system: ControlSystem, controller: Controller) -> ClosedLoop:
         if u.shape != (system.nu, 1):
             raise ModelError(f"controller gives {u.shape[0]} inputs, system '{system.name}' has {system.nu}")
         rhs = ca.substitute(system.rhs, system.u, u)
+    rhs = ca.cse(rhs)
     return ClosedLoop(system=system, controller=controller, x=system.x, rhs=rhs, input_expr=u)

@@ -24,7 +24,7 @@ from casroa.nn.train import train_mlp
 from casroa.atomic import write_text_atomic
 from casroa.report.summary import jsonable
 from casroa.systems.base import ControlSystem
-from casroa.systems.learned import BODY_FEATURES, LABEL_ROWS, LearnedDisturbance
+from casroa.systems.learned import LearnedDisturbance
 
 __all__ = ["LearnedDisturbanceModel", "learn_disturbance", "training_key"]
 
@@ -112,8 +112,8 @@ def learn_disturbance(spec, model: ControlSystem, base_variant, *, cache_dir: Pa
             bar = progress("training")
             bar.plan(spec.learning.training.epochs, "training", unit="epochs")
             hook = lambda epoch, tl, vl: bar.advance(1, note=f"loss {tl:.3g} / val {vl:.3g}")  # noqa: E731
-        result = train_mlp(dataset.features, dataset.labels, spec.learning.training, input_names=BODY_FEATURES,
-                           output_names=LABEL_ROWS, progress=hook, threads=jobs)
+        result = train_mlp(dataset.features, dataset.labels, spec.learning.training, input_names=dataset.feature_names,
+                           output_names=dataset.label_names, progress=hook, threads=jobs)
         mlp = result.mlp
         training = jsonable({**result.summary(), "train_loss": result.train_loss, "val_loss": result.val_loss})
         if folder is not None:

@@ -9,6 +9,7 @@ it, cached), so the recipes can use it.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,14 +23,14 @@ from casroa.control import (
 )
 from casroa.errors import CasroaError, ProblemFileError
 from casroa.problems.registry import BUILTIN_SYSTEMS, BUILTIN_TERMS, build_component, resolve_factory
-from casroa.problems.spec import ProblemSpec
+from casroa.problems.spec import ProblemSpec, SliceSpec
 from casroa.roa.slice import Slice2D
 from casroa.backends import Backend
 from casroa.engines import make_simulator
 from casroa.simulate import BatchSimulator, TargetSet, local_target
 from casroa.systems.base import AdditiveTerm, ControlSystem
 
-__all__ = ["Problem", "Variant", "build_problem", "build_variant"]
+__all__ = ["Problem", "Variant", "build_problem", "build_variant", "on_slice"]
 
 log = logging.getLogger(__name__)
 
@@ -233,9 +234,29 @@ def build_problem(spec: ProblemSpec, *, cache_dir: Path | None = None, retrain: 
                                      progress=progress)
         learned = learning.model
         models = design_models(spec, model, plant, learned)
+    for i, extra in enumerate(spec.more_slices):  # a typo is an error now, not after the first slice's work
+        if any(n not in plant.state_names for n in extra.states):
+            raise ProblemFileError(spec.path, f"slice.also[{i}].states", f"two of {names}", list(extra.states))
     variants = [built.get(n) or build_variant(spec, n, models, plant) for n in spec.controllers]
     if all(v.failure is not None for v in variants):
         raise ProblemFileError(spec.path, "compare.controllers", "at least one design with a stable equilibrium",
                                list(spec.controllers), detail="; ".join(f"{v.name}: {v.failure}" for v in variants))
     return Problem(spec=spec, model=model, plant=plant, variants=tuple(variants), learned_model=learned,
                    learning=learning)
+
+
+def on_slice(problem: Problem, index: int) -> Problem:
+    """The same problem (models, controllers, converged sets) measured on ``[[slice.also]]`` entry
+    ``index``: its slice through each variant's x* and its estimator settings."""
+    extra: SliceSpec = problem.spec.more_slices[index]
+    names = problem.plant.state_names
+    try:
+        variants = tuple(v if v.failure is not None else
+                         dataclasses.replace(v, slice=Slice2D.through(extra.states, names, v.equilibrium.x_star))
+                         for v in problem.variants)
+    except CasroaError:
+        raise ProblemFileError(problem.spec.path, f"slice.also[{index}].states", f"two of {list(names)}",
+                               list(extra.states)) from None
+    spec = dataclasses.replace(problem.spec, slice_states=extra.states, rays=extra.rays, sampling=extra.sampling,
+                               grid=extra.grid, more_slices=())
+    return dataclasses.replace(problem, spec=spec, variants=variants)

@@ -24,7 +24,7 @@ from casroa.learning.dataset import DatasetSettings
 from casroa.nn.train import TrainingSettings
 from casroa.problems.spec import (
     ESTIMATORS, BenchmarkSpec, ComponentSpec, ControllerSpec, LearningSpec, PeerNumber, ProblemSpec, ROBUST_MODELS,
-    RobustSpec, SosSpec,
+    RobustSpec, SliceSpec, SosSpec,
 )
 from casroa.problems.toml_fields import TableReader, settings_from_table
 from casroa.roa.grid import GridSettings
@@ -170,6 +170,9 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     states = slice_reader.strings("states", length=2)
     if states is None:
         raise slice_reader.fail("states", "a list of 2 state names", detail="the key is missing")
+    also = slice_reader.raw("also", [])
+    if not isinstance(also, list):
+        raise slice_reader.fail("also", "an array of tables [[slice.also]]", also)
     slice_reader.finish()
 
     est = top.subtable("estimators") or TableReader(path, "estimators", {})
@@ -186,6 +189,7 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     sampling = settings_from_table(SamplingSettings, samp_reader,
                                    fixed={"seeds": tuple(range(base_seed, base_seed + n_seeds))})
     grid = settings_from_table(GridSettings, est.subtable("grid") or TableReader(path, "estimators.grid", {}))
+    more_slices = _more_slices(path, also, tuple(states), data.get("estimators", {}), sampling.seeds)
     sos_reader = est.subtable("sos") or TableReader(path, "estimators.sos", {})
     sos_model = sos_reader.string("model", "plant", choices=("plant", "nominal"))
     sos_controllers = tuple(sos_reader.strings("controllers", []))
@@ -247,7 +251,33 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
         estimators=tuple(run), rays=rays, sampling=sampling, n_sampling_seeds=n_seeds, grid=grid,
         plot_trajectories=n_traj, sos=sos, paper_table=paper, learning=learning, controllers=controllers, custom_recipes=custom,
         interval=interval, robust=robust, lyapunov=lyapunov, volume=volume, certificate_P=certificate_P, benchmark=benchmark,
+        more_slices=more_slices,
     )
+
+
+def _more_slices(path: Path, entries: list, first: tuple[str, str], estimators: dict, seeds) -> tuple[SliceSpec, ...]:
+    """``[[slice.also]]``: each entry's rays/sampling/grid tables override the file's estimator tables
+    key by key (read as the same settings, so an error names the entry's key)."""
+    out, seen = [], {first}
+    for i, entry in enumerate(entries):
+        reader = TableReader(path, f"slice.also[{i}]", entry)
+        states = reader.strings("states", length=2)
+        if states is None:
+            raise reader.fail("states", "a list of 2 state names", detail="the key is missing")
+        if tuple(states) in seen:
+            raise reader.fail("states", "a slice not measured already", states)
+        seen.add(tuple(states))
+        settings = {}
+        for name, cls in (("rays", RaySettings), ("sampling", SamplingSettings), ("grid", GridSettings)):
+            own = reader.subtable(name)
+            base = dict(estimators.get(name, {})) if isinstance(estimators.get(name, {}), dict) else {}
+            base.pop("n_seeds", None)
+            merged = {**base, **(own.accept_all() if own else {})}
+            fixed = {"seeds": seeds} if name == "sampling" else None
+            settings[name] = settings_from_table(cls, TableReader(path, reader.key(name), merged), fixed=fixed)
+        reader.finish()
+        out.append(SliceSpec(states=tuple(states), **settings))
+    return tuple(out)
 
 
 def _certificate_matrix(reader: TableReader | None):

@@ -18,7 +18,9 @@ from typing import Callable
 
 from casroa.errors import ModelDefinitionError, ModelError, ProblemFileError
 from casroa.problems.spec import ComponentSpec
-from casroa.systems import PayloadDragDisturbance, cubic_strip, planar_quadrotor, van_der_pol_reversed
+from casroa.systems import (
+    PayloadDragDisturbance, PayloadDragDisturbance3D, cubic_strip, planar_quadrotor, quadrotor3d, van_der_pol_reversed,
+)
 from casroa.systems.base import ControlSystem
 from casroa.systems.equations import EquationError, system_from_equations
 
@@ -26,11 +28,13 @@ __all__ = ["BUILTIN_SYSTEMS", "BUILTIN_TERMS", "build_component", "build_equatio
 
 BUILTIN_SYSTEMS: dict[str, Callable] = {
     "planar_quadrotor": planar_quadrotor,
+    "quadrotor3d": quadrotor3d,
     "van_der_pol_reversed": van_der_pol_reversed,
     "cubic_strip": cubic_strip,
 }
 BUILTIN_TERMS: dict[str, Callable] = {
     "payload_drag": PayloadDragDisturbance,
+    "payload_drag_3d": PayloadDragDisturbance3D,
 }
 
 

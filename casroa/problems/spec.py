@@ -22,7 +22,7 @@ from casroa.simulate.settings import SimulationSettings
 from casroa.simulate.target import TargetSettings
 
 __all__ = ["BenchmarkSpec", "ComponentSpec", "ControllerSpec", "LearningSpec", "PEER_QUANTITIES", "PEER_STEPS", "PeerNumber",
-           "ProblemSpec", "SosSpec", "ESTIMATORS"]
+           "ProblemSpec", "SliceSpec", "SosSpec", "ESTIMATORS"]
 
 PEER_QUANTITIES = ("quadratic_level", "certified_fraction", "time_s")
 PEER_STEPS = ("ground_truth", "verification", "training")  # what a time_s measures, beside which of ours
@@ -154,6 +154,22 @@ class BenchmarkSpec:
 
 
 @dataclass(frozen=True, kw_only=True)
+class SliceSpec:
+    """One more slice a run measures (``[[slice.also]]``): its two states and the simulation
+    estimators' settings there (the file's, with what the entry overrides: an angle plane needs
+    radii in rad, not m)."""
+
+    states: tuple[str, str]
+    rays: RaySettings
+    sampling: SamplingSettings
+    grid: GridSettings
+
+    @property
+    def label(self) -> str:
+        return "-".join(self.states)
+
+
+@dataclass(frozen=True, kw_only=True)
 class ProblemSpec:
     path: Path
     name: str
@@ -184,3 +200,5 @@ class ProblemSpec:
     # [certificate] P: the V of the sos and interval certificates (None: the LQR's S, else -I's P).
     certificate_P: tuple[tuple[float, ...], ...] | None = None
     benchmark: BenchmarkSpec | None = None
+    # [[slice.also]]: the simulation estimators run again on each (certificates are measured on all).
+    more_slices: tuple[SliceSpec, ...] = ()

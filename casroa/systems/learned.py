@@ -1,15 +1,18 @@
 """A learned disturbance: a trained network added to a model as one CasADi expression.
 
-The network sees the paper's features ``(bvx, bvy, theta, u1, u2)`` (body-frame
-velocity, attitude, thrusts) and predicts the disturbance acceleration on the
-``vx, vy`` rows.  The features are built from the system's own symbols with
-its trigonometry option, and the same function makes the training data, so
-training and use cannot drift apart.
+The network sees the paper's features: body-frame velocity, attitude and thrusts,
+``(bvx, bvy, theta, u1, u2)`` for the planar quadrotor and
+``(bvx, bvy, bvz, phi, theta, psi, u1, u2, u3, u4)`` for the 3-D one, and predicts
+the disturbance acceleration on the velocity rows (``vx, vy``; ``vx, vy, vz``).
+The features are built from the system's own symbols with its trigonometry
+option, and the same function makes the training data, so training and use
+cannot drift apart.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import casadi as ca
 
@@ -17,9 +20,11 @@ from casroa.errors import ModelError
 from casroa.nn.embed import mlp_expression
 from casroa.nn.mlp import MLP
 from casroa.systems.base import AdditiveTerm, ControlSystem
+from casroa.systems.rotation import rotation_zyx
 from casroa.systems.trig import trig_pair
 
-__all__ = ["BODY_FEATURES", "LABEL_ROWS", "LearnedDisturbance", "body_velocity_features"]
+__all__ = ["BODY_FEATURES", "FeatureMap", "LABEL_ROWS", "LearnedDisturbance", "body_velocity_features",
+           "body_velocity_features_3d", "feature_map"]
 
 BODY_FEATURES = ("bvx", "bvy", "theta", "u1", "u2")
 LABEL_ROWS = ("vx", "vy")
@@ -39,22 +44,53 @@ def body_velocity_features(system: ControlSystem) -> ca.SX:
     return ca.vertcat(c * vx + s * vy, -s * vx + c * vy, th, system.u[0], system.u[1])
 
 
+def body_velocity_features_3d(system: ControlSystem) -> ca.SX:
+    """``(bvx, bvy, bvz, phi, theta, psi, u1, u2, u3, u4)`` of a 3-D quadrotor, ``bv = R^T v``."""
+    names = ("vx", "vy", "vz", "phi", "theta", "psi")
+    try:
+        vx, vy, vz, phi, theta, psi = (system.x[system.state_index(n)] for n in names)
+    except ModelError as exc:
+        raise ModelError(f"3-D body-velocity features need states {list(names)}: {exc}") from None
+    rot = rotation_zyx(phi, theta, psi, str(system.parameters.get("trig", "exact")))
+    return ca.vertcat(rot.T @ ca.vertcat(vx, vy, vz), phi, theta, psi, system.u)
+
+
+@dataclass(frozen=True, kw_only=True)
+class FeatureMap:
+    """What the network sees (``names``, built by ``build``) and the rows it predicts."""
+
+    names: tuple[str, ...]
+    label_rows: tuple[str, ...]
+    build: Callable[[ControlSystem], ca.SX]
+
+
+PLANAR = FeatureMap(names=BODY_FEATURES, label_rows=LABEL_ROWS, build=body_velocity_features)
+SPATIAL = FeatureMap(names=("bvx", "bvy", "bvz", "phi", "theta", "psi", "u1", "u2", "u3", "u4"),
+                     label_rows=("vx", "vy", "vz"), build=body_velocity_features_3d)
+
+
+def feature_map(system: ControlSystem) -> FeatureMap:
+    """The 3-D map for a model with a ``vz`` state and four thrusts, else the planar one."""
+    return SPATIAL if "vz" in system.state_names and system.nu == 4 else PLANAR
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class LearnedDisturbance(AdditiveTerm):
-    """``pi_hat(x, u) = mlp(features(x, u))`` on the rows ``rows``."""
+    """``pi_hat(x, u) = mlp(features(x, u))`` on the model's velocity rows (:func:`feature_map`)."""
 
     mlp: MLP
-    rows: tuple[str, ...] = LABEL_ROWS
     name: str = "learned"
 
     def expression(self, system: ControlSystem) -> ca.SX:
-        feats = body_velocity_features(system)
-        if self.mlp.n_inputs != feats.shape[0] or self.mlp.n_outputs != len(self.rows):
+        fmap = feature_map(system)
+        feats = fmap.build(system)
+        if self.mlp.n_inputs != feats.shape[0] or self.mlp.n_outputs != len(fmap.label_rows):
             raise ModelError(f"network has {self.mlp.n_inputs} inputs and {self.mlp.n_outputs} outputs; "
-                             f"expected {feats.shape[0]} and {len(self.rows)}")
+                             f"'{system.name}' needs {feats.shape[0]} ({list(fmap.names)}) and "
+                             f"{len(fmap.label_rows)} ({list(fmap.label_rows)})")
         out = ca.SX.zeros(system.nx, 1)
         pred = mlp_expression(self.mlp, feats)
-        for k, row in enumerate(self.rows):
+        for k, row in enumerate(fmap.label_rows):
             out[system.state_index(row)] = pred[k]
         return out
 

@@ -13,7 +13,7 @@ import casadi as ca
 
 from casroa.errors import ModelError
 
-__all__ = ["Trig", "TRIG_MODES", "trig_pair"]
+__all__ = ["Trig", "TRIG_MODES", "tan_sec", "trig_pair"]
 
 Trig = Literal["exact", "taylor3"]
 TRIG_MODES = ("exact", "taylor3")
@@ -25,4 +25,17 @@ def trig_pair(trig: str) -> tuple[Callable, Callable]:
         return ca.sin, ca.cos
     if trig == "taylor3":
         return (lambda t: t - t**3 / 6), (lambda t: 1 - t**2 / 2)
+    raise ModelError(f"trig must be one of {list(TRIG_MODES)}, got {trig!r}")
+
+
+def tan_sec(trig: str) -> tuple[Callable, Callable]:
+    """Return ``(tan, sec)`` for the option ``trig``: the Euler-angle kinematics need them.
+
+    ``taylor3`` truncates each at the same order as its sin/cos: ``tan(t) ~ t + t^3/3`` and
+    ``sec(t) ~ 1 + t^2/2`` (so a ``taylor3`` model stays polynomial).
+    """
+    if trig == "exact":
+        return ca.tan, (lambda t: 1 / ca.cos(t))
+    if trig == "taylor3":
+        return (lambda t: t + t**3 / 3), (lambda t: 1 + t**2 / 2)
     raise ModelError(f"trig must be one of {list(TRIG_MODES)}, got {trig!r}")

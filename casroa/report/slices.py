@@ -1,0 +1,74 @@
+"""A run over several slices (``[[slice.also]]``): the certificates' cut by each, and one table.
+
+The simulation estimators run on every slice (each slice's own ``summary.json`` under
+``slices/<a>-<b>/``); a certificate is one set in the whole state space, proven once, and
+its cut by each slice through x* is computed here from its ``V``, never re-proven.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from casroa.report.summary import _fmt, area_unit, consistency_warnings
+from casroa.roa.certificate import ellipse_slice_area
+
+__all__ = ["certificate_slice_areas", "slices_section"]
+
+SIMULATED = ("rays", "grid", "sampling")
+
+
+def certificate_slice_areas(results: Sequence, indices: tuple[int, int]) -> dict[str, float]:
+    """The area of each quadratic certificate among ``results`` in the plane ``indices`` through its
+    centre: ``{V <= level}`` of the interval and robust proofs, ``{V <= rho}`` of the SOS program."""
+    out = {}
+    for r in results:
+        if hasattr(r, "rho") and hasattr(r, "S"):  # the SOS estimator
+            out[r.name] = ellipse_slice_area(r.S, r.rho, indices) if r.verified else float("nan")
+        elif hasattr(r, "level") and hasattr(r, "P") and getattr(r, "proof", None) is not None:
+            out[r.name] = ellipse_slice_area(r.P, r.level, indices)
+    return out
+
+
+def _cell(e: Mapping | None, scale) -> str:
+    if e is None:
+        return "-"
+    if "area_lower" in e:
+        return f"{_fmt(e['area'], scale)} [{_fmt(e['area_lower'], scale)}, {_fmt(e['area_upper'], scale)}]"
+    if "area_std" in e:
+        return f"{_fmt(e['area'], scale)} ± {_fmt(e['area_std'], scale)}"
+    return _fmt(e["area"], scale)
+
+
+def _agree(estimates: Mapping) -> str:
+    r, g = estimates.get("rays"), estimates.get("grid")
+    if r is None or g is None:
+        return "-"
+    return "no" if any("disagree beyond their bounds" in w for w in consistency_warnings(estimates)) else "yes"
+
+
+def slices_section(slices: Sequence[Mapping], certificate_areas: Sequence[Mapping[str, Mapping[str, float]]]) -> str:
+    """Markdown: one row per slice and controller, the simulated areas with their bounds, whether
+    rays and grid agree within them, and each certificate's cut.  ``slices[k]`` is slice k's
+    summary; ``certificate_areas[k]`` maps controller -> certificate -> area in that slice."""
+    certs = sorted({c for areas in certificate_areas for per in areas.values() for c in per})
+    head = ["slice", "controller", *[f"{n} area" for n in SIMULATED], "rays and grid agree", *[f"{c} area" for c in certs]]
+    lines = ["## Every slice", "",
+             "Each slice passes through the controller's own x*, every other state at its equilibrium value. "
+             "Simulated areas with their bounds (rays, grid) or spread over seeds (sampling); certificates: "
+             "the cut of the one proven set by the plane (proven once, in all states).", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for summary, areas in zip(slices, certificate_areas):
+        states = summary["settings"]["slice"]["states"]
+        unit = area_unit(summary["settings"]["slice"].get("units") or ["", ""])
+        blocks = summary.get("controllers") or {summary["settings"].get("variant", "main"): summary}
+        for name, block in blocks.items():
+            est = block.get("estimates", {})
+            scale = max((e["area"] for e in est.values() if e.get("n_simulated") and np.isfinite(e["area"])),
+                        default=None)
+            cells = [f"{states[0]}-{states[1]} ({unit})", name, *[_cell(est.get(n), scale) for n in SIMULATED],
+                     _agree(est), *[_fmt(areas.get(name, {}).get(c, float("nan"))) if c in areas.get(name, {})
+                                    else "-" for c in certs]]
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
