@@ -420,6 +420,14 @@ def _cmd_report(args) -> int:
         raise ProblemFileError(folder / "summary.json", "", "a summary.json written by casroa run",
                                detail=str(exc)) from None
     text = markdown_table(summary)
+    if summary.get("slices"):
+        from casroa.report.slices import slices_from_folder, slices_section
+
+        try:
+            text += "\n" + slices_section(*slices_from_folder(summary, folder))
+        except (OSError, ValueError, KeyError) as exc:
+            raise ProblemFileError(folder / "summary.json", "slices", "the slices' summaries beside it",
+                                   detail=str(exc)) from None
     write_text_atomic(folder / "table.md", text)
     print(text)
     print(f"wrote {folder / 'table.md'} (from {folder / 'summary.json'})")

@@ -114,3 +114,15 @@ def test_a_slice_of_states_the_model_lacks_is_refused_before_any_work(tmp_path):
     with pytest.raises(ProblemFileError) as info:
         build_problem(spec)
     assert info.value.key == "slice.also[1].states" and "omega" in str(info.value)
+
+
+def test_report_rewrites_the_table_with_every_slice(three_slices, tmp_path, capsys):
+    import shutil
+
+    out, _ = three_slices
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    before = (copy / "table.md").read_text()
+    (copy / "table.md").unlink()
+    assert cli.main(["report", str(copy)]) == 0
+    assert (copy / "table.md").read_text() == before

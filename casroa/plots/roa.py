@@ -212,7 +212,7 @@ def plot_comparison(problem, results: Mapping[str, Sequence], path, *,
     n = len(problem.variants)
     cols = int(np.ceil(np.sqrt(n)))
     rows = -(-n // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(5.6 * cols, 5.4 * rows + 1.6), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.6 * cols, 5.8 * rows + 1.6), squeeze=False)
     handles: dict = {}
     for ax, v in zip(axes.ravel(), problem.variants):
         if v.failure is not None:
@@ -237,8 +237,11 @@ def plot_comparison(problem, results: Mapping[str, Sequence], path, *,
     # One legend for all panels (areas per panel are in table.md).
     fig.legend([h for h, _ in handles.values()], [lab for _, lab in handles.values()], loc="lower center",
                ncol=3, fontsize=8, framealpha=0.9)
-    fig.suptitle(f"{problem.spec.name}: ROA of each controller on the same plant (areas in table.md)", fontsize=12)
-    fig.tight_layout(rect=(0, 1.4 / (5.4 * rows + 1.6), 1, 1))
+    a, b = problem.spec.slice_states
+    fig.suptitle(f"{problem.spec.name}: ROA of each controller on the same plant, {a}-{b} slice (areas in table.md)",
+                 fontsize=12)
+    height = 5.8 * rows + 1.6
+    fig.tight_layout(rect=(0, 1.4 / height, 1, 1 - 0.45 / height), h_pad=3.0)  # the top strip: the title
     return _save(fig, path)
 
 

@@ -7,6 +7,8 @@ its cut by each slice through x* is computed here from its ``V``, never re-prove
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -14,7 +16,7 @@ import numpy as np
 from casroa.report.summary import _fmt, area_unit, consistency_warnings
 from casroa.roa.certificate import ellipse_slice_area
 
-__all__ = ["certificate_slice_areas", "slices_section"]
+__all__ = ["certificate_slice_areas", "slices_from_folder", "slices_section"]
 
 SIMULATED = ("rays", "grid", "sampling")
 
@@ -72,3 +74,11 @@ def slices_section(slices: Sequence[Mapping], certificate_areas: Sequence[Mappin
                                     else "-" for c in certs]]
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def slices_from_folder(summary: Mapping, folder: Path) -> tuple[list, list]:
+    """Every slice's summary and certificate areas of a results folder (``casroa report``): the
+    first is ``summary`` itself, the others are read from their ``slices/<a>-<b>/``."""
+    subs = [summary if e["folder"] == "." else json.loads((Path(folder) / e["folder"] / "summary.json").read_text())
+            for e in summary["slices"]]
+    return subs, [e["certificate_areas"] for e in summary["slices"]]

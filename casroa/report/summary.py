@@ -370,6 +370,22 @@ def _area_cell(e: Mapping | None, sc: float | None = None) -> str:
     return _fmt(e["area"], sc)
 
 
+def learned_jacobian_error(blocks: Mapping, states, inputs) -> str:
+    """How far the learned model's linearisation at hover (eq. 16: the re-designed LQR's A, B) is from
+    the plant's (the oracle's), largest entry; "" without both designs."""
+    a, b = blocks.get("redesigned"), blocks.get("oracle_redesigned")
+    if not (a and b and a.get("lqr") and b.get("lqr")):
+        return ""
+    dA = np.abs(np.array(a["lqr"]["A"]) - np.array(b["lqr"]["A"]))
+    dB = np.abs(np.array(a["lqr"]["B"]) - np.array(b["lqr"]["B"]))
+    i, j = np.unravel_index(np.argmax(dA), dA.shape)
+    k, m = np.unravel_index(np.argmax(dB), dB.shape)
+    return (f"Learned model's linearisation at hover against the plant's (eq. 16, the re-designed LQR's model, "
+            f"each at its own trim): largest error in A {dA[i, j]:.3g}, d{states[i]}'/d{states[j]} (the plant's "
+            f"{b['lqr']['A'][i][j]:.3g}); in B {dB[k, m]:.3g}, d{states[k]}'/d{inputs[m]} (the plant's "
+            f"{b['lqr']['B'][k][m]:.3g}).")
+
+
 def comparison_table(summary: Mapping) -> str:
     """One row per controller design: where its gains and trim came from, x*, the areas, and K."""
     names = summary["equilibrium"]["state_names"]
@@ -415,6 +431,9 @@ def comparison_table(summary: Mapping) -> str:
         K = b["lqr"]["K"]
         rows = "; ".join("[" + ", ".join(f"{k:+.4f}" for k in row) + "]" for row in K)
         lines.append(f"- {name}: K = [{rows}], u_eq = [" + ", ".join(f"{u:.5f}" for u in b["lqr"]["u_eq"]) + "]")
+    jac = learned_jacobian_error(blocks, names, inputs)
+    if jac:
+        lines += ["", jac]
     if "learning" in summary:
         L = summary["learning"]
         t = L["training"]
