@@ -120,3 +120,29 @@ def test_readme_lyapunov_rows_are_the_results_file():
     for row in rows:
         assert row in table, row
     assert "10,085.7" in rows[2] and "(proven)" in rows[2]
+
+
+def test_readme_quadrotor3d_section_is_the_results_files():
+    import json
+
+    text = README.read_text()
+    section = text.split("## The 3-D quadrotor: the paper's future work", 1)[1].split("\n## ", 1)[0]
+    table = (ROOT / "results" / "quadrotor3d" / "table.md").read_text()
+    every = [r for r in _rows(section) if r.startswith(("| x-y", "| x-z", "| phi-theta"))]
+    assert len(every) == 12
+    for row in every:
+        assert row in table.split("## Every slice", 1)[1], row
+    speed = (ROOT / "results" / "quadrotor3d_speed.md").read_text()
+    rows = [r for r in _rows(section) if "RK4" in r or "compiled" in r]
+    assert len(rows) == 6
+    for row in rows:
+        assert row in speed, row
+    summary = json.loads((ROOT / "results" / "quadrotor3d" / "summary.json").read_text())
+    assert summary["learning"]["reused_from_cache"] is False  # the time quoted includes the training
+    assert f"took {summary['machine']['run_wall_time_s']:.0f} s on 2 cores" in section
+    for quoted in re.findall(r"\d+\.\d+ % \[\d+\.\d+ %, \d+\.\d+ %\]", section):
+        assert quoted in table, quoted
+    jacobian = next(line for line in table.splitlines() if line.startswith("Learned model's linearisation"))
+    assert jacobian in section
+    no_dither = (ROOT / "results" / "quadrotor3d_no_dither" / "table.md").read_text()
+    assert next(line for line in no_dither.splitlines() if line.startswith("Learned model's linearisation")) in section
