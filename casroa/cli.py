@@ -269,6 +269,8 @@ def _estimate_more_slices(args, problem, names, out, bar, progress, backend, sum
         slices.append(sub_summary)
         areas.append(cuts(sub))
         if rc is not None:
+            done = ", ".join(f"'{f}'" for f in ["."] + [f"slices/{e.label}" for e in spec.more_slices[:i]])
+            print(f"the {i + 1} slice(s) before it are complete in {out} ({done})", file=sys.stderr)
             break
     status = summary["status"] if rc is None else f"interrupted on slice {len(slices)} of {len(spec.more_slices) + 1}"
     folders = ["."] + [f"slices/{e.label}" for e in spec.more_slices]

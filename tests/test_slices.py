@@ -92,6 +92,21 @@ def test_an_interrupt_on_a_later_slice_keeps_the_slices_done(tmp_path, monkeypat
     assert set(summary["estimates"]) == {"rays"}
     assert [s["status"] for s in summary["slices"]] == ["complete", "interrupted: 0 of 1 estimates done"]
     assert not (out / "slices" / "phi-theta").exists()
+    assert f"the 1 slice(s) before it are complete in {out} ('.')" in capsys.readouterr().err
+
+
+def test_a_new_run_marks_every_older_slice_summary_superseded(tmp_path):
+    """A run with other slices (or one interrupted before them) must not leave an older run's
+    slice folders standing as 'complete'."""
+    from casroa.report.output_folder import mark_superseded
+
+    for folder in (tmp_path, tmp_path / "slices" / "x-z", tmp_path / "slices" / "phi-theta"):
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "summary.json").write_text(json.dumps({"problem": "older", "status": "complete"}))
+    mark_superseded(tmp_path, "newer")
+    for path in tmp_path.rglob("summary.json"):
+        status = json.loads(path.read_text())["status"]
+        assert status.startswith("superseded: a run of 'newer' started at"), (path, status)
 
 
 @pytest.mark.parametrize("old, new, key", [

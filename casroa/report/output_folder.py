@@ -65,9 +65,14 @@ def locked_output(out: Path):
 
 
 def mark_superseded(out: Path, problem_name: str) -> None:
-    """An existing ``summary.json`` in ``out`` is marked as replaced by the run now starting, so an
-    interrupted new run never leaves an older, 'complete' summary standing as if it were its own."""
-    path = out / "summary.json"
+    """Every existing ``summary.json`` in ``out`` and its ``slices/*/`` is marked as replaced by the
+    run now starting, so neither an interrupted new run nor one with other slices leaves an older,
+    'complete' summary standing as if it were its own."""
+    for path in [out / "summary.json", *sorted(out.glob("slices/*/summary.json"))]:
+        _mark(path, problem_name)
+
+
+def _mark(path: Path, problem_name: str) -> None:
     try:
         summary = json.loads(path.read_text())
     except (OSError, ValueError):
