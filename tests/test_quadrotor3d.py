@@ -109,6 +109,12 @@ def test_bad_parameters_are_refused():
         PayloadDragDisturbance3D(Dr=(0.2, 0.4))
     with pytest.raises(ModelError, match="3-D quadrotor"):
         planar_quadrotor().add(PayloadDragDisturbance3D())
+    with pytest.raises(ModelError, match=r"payload_drag_3d: the drag coefficients Dr must be >= 0"):
+        quadrotor3d().add(PayloadDragDisturbance3D(Dr=(0.2, -0.2, 0.4)))
+    with pytest.raises(ModelError, match=r"payload_drag_3d: the drag coefficients Df must be >= 0"):
+        quadrotor3d().add(PayloadDragDisturbance3D(Df=-0.3))
+    with pytest.raises(ModelError, match=r"payload_drag_3d: m \+ dm must be > 0"):
+        quadrotor3d().add(PayloadDragDisturbance3D(dm=-0.5))
 
 
 def test_features_are_body_velocity_attitude_and_thrusts():

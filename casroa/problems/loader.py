@@ -116,6 +116,10 @@ def _controller(reader: TableReader) -> ControllerSpec:
         u_min=_tuple(reader.numbers("u_min")),
         u_max=_tuple(reader.numbers("u_max")),
     )
+    if any(q < 0 for q in spec.Q):  # the design's error would name neither the key nor the value
+        raise reader.fail("Q", "a diagonal of Q with every entry >= 0 (Q positive semidefinite)", list(spec.Q))
+    if any(r <= 0 for r in spec.R):
+        raise reader.fail("R", "a diagonal of R with every entry > 0 (R positive definite)", list(spec.R))
     if spec.u_min is not None and spec.u_max is not None:
         if len(spec.u_min) != len(spec.u_max) or any(a > b for a, b in zip(spec.u_min, spec.u_max)):
             raise reader.fail("u_min", f"bounds no larger than u_max = {list(spec.u_max)}, one per input",

@@ -14,12 +14,18 @@ from casroa.systems.trig import trig_pair
 __all__ = ["PayloadDragDisturbance", "PayloadDragDisturbance3D", "payload_drag_acceleration"]
 
 
-def payload_drag_acceleration(force, rot, v, *, m: float, dm: float, Dr, Df) -> ca.SX:
+def payload_drag_acceleration(force, rot, v, *, m: float, dm: float, Dr, Df, term: str = "payload_drag") -> ca.SX:
     """``-F dm/(m mT) - R (Dr bv + Df bv|bv|) / mT`` with ``bv = R^T v``: the world-frame acceleration
-    the payload (the thrust ``F`` now moves ``mT = m + dm``) and the body-frame drag add."""
+    the payload (the thrust ``F`` now moves ``mT = m + dm``) and the body-frame drag add.  ``dm`` may
+    be negative (a design model heavier than the plant); drag may not (it would feed energy in)."""
     mT = m + dm
     if not mT > 0:
-        raise ModelError(f"payload_drag: m + dm must be > 0, got {mT}")
+        raise ModelError(f"{term}: m + dm must be > 0, got {mT}")
+    for name, values in (("Dr", Dr), ("Df", Df)):
+        values = list(values) if isinstance(values, (list, tuple)) else [values]
+        if not all(float(c) >= 0 for c in values):
+            raise ModelError(f"{term}: the drag coefficients {name} must be >= 0 (drag opposes the motion), "
+                             f"got {values}")
     bv = rot.T @ v
     drag_body = ca.diag(ca.DM(Dr)) @ bv + ca.DM(Df) * bv * ca.fabs(bv)
     return -force * dm / (m * mT) - rot @ drag_body / mT
@@ -107,7 +113,7 @@ class PayloadDragDisturbance3D(AdditiveTerm):
         rot = rotation_zyx(phi, theta, psi, str(system.parameters.get("trig", "exact")))
         force = rot[:, 2] * ca.sum1(system.u)
         acc = payload_drag_acceleration(force, rot, ca.vertcat(vx, vy, vz), m=float(system.parameters["m"]),
-                                        dm=self.dm, Dr=self.Dr, Df=self.Df)
+                                        dm=self.dm, Dr=self.Dr, Df=self.Df, term=self.name)
         out = ca.SX.zeros(system.nx, 1)
         for k, row in enumerate(("vx", "vy", "vz")):
             out[system.state_index(row)] = acc[k]
