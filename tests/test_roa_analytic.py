@@ -176,6 +176,30 @@ def test_polygon_and_hull_areas():
     assert convex_hull(np.array([[0, 0], [1, 1], [2, 2]]))[1] == 0.0
 
 
+def test_an_estimate_cut_short_by_its_horizon_says_so():
+    """Undecided points count as not converged: with a horizon far below the loop's time constant
+    half the points are undecided, and the summary must say so rather than pass the area off as the ROA."""
+    from casroa.engines import make_simulator
+    from casroa.report.summary import consistency_warnings
+    from test_interval import pendulum
+
+    cl, lqr = pendulum(3.0)
+    eq = find_equilibrium(cl, [0, 0])
+    target = local_target(cl, eq, P=lqr.S)
+    sl = Slice2D.through(("theta", "omega"), cl.state_names, eq.x_star)
+    sim = make_simulator(cl, target, SimulationSettings(horizon=0.3))
+    short = estimate_sampling(sim, sl, SamplingSettings(box=((-2, 2), (-2, 2)), n_initial=40, n_boundary=10,
+                                                        seeds=(1,))).summary()
+    (warning,) = consistency_warnings({"sampling": short})
+    assert warning.startswith(f"sampling: {short['counts']['undecided']} of ") and "longer simulation.horizon" in warning
+    # Below the threshold, no warning; rays (and grid) crowd their points at the boundary, where
+    # undecided points are the rule, and are not judged by their fraction.
+    counts = {**short["counts"], "undecided": 0}
+    assert consistency_warnings({"sampling": {**short, "counts": counts}}) == []
+    rays = estimate_rays(sim, sl, RaySettings(n_rays=16, tolerance=1e-2, max_radius=10.0, n_scan=8)).summary()
+    assert rays["counts"]["undecided"] > 0.3 * sum(rays["counts"].values()) and consistency_warnings({"rays": rays}) == []
+
+
 def test_a_roa_that_is_not_star_shaped_is_reported():
     """The pendulum under LQR with |u| <= 3 (tests/test_interval.py): its slice ROA is not star-shaped
     from x*, so rays (first crossing) and grid (everything) disagree beyond their bounds, and the

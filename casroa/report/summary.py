@@ -36,6 +36,9 @@ def to_json(summary: Mapping) -> str:
     return json.dumps(jsonable(summary), indent=2) + "\n"
 
 
+UNDECIDED_WARNING = 0.1  # the fraction of undecided uniform samples that a summary warns about
+
+
 def consistency_warnings(estimates: Mapping[str, Mapping]) -> list[str]:
     """What the estimates of one closed loop say against each other: rays and grid bound the same
     area only where the slice ROA is star-shaped from x* (at their resolutions)."""
@@ -52,6 +55,14 @@ def consistency_warnings(estimates: Mapping[str, Mapping]) -> list[str]:
                        f"(V <= {c['level']:.6g}) did not converge, e.g. {c['first_contradictions'][0]}: "
                        + ("the certificate is unsound, or the simulation is wrong there" if c["proven"] else
                           "it certifies an approximation of the model, not the model"))
+    for name in ("sampling", "volume"):  # uniform draws: rays and grid crowd their points at the boundary,
+        counts = (estimates.get(name) or {}).get("counts") or {}  # where undecided ones are the rule
+        total, undecided = sum(counts.values()), counts.get("undecided", 0)
+        if total and undecided > UNDECIDED_WARNING * total:
+            out.append(f"{name}: {undecided} of {total} simulated points ({100 * undecided / total:.0f} %) were still "
+                       "undecided when the horizon ran out and count as not converged: either they never converge "
+                       "(a bounded motion that does not reach x*) or the horizon is too short for them (a run "
+                       "with a longer simulation.horizon tells which)")
     failed = {n: e["counts"].get("failed", 0) for n, e in estimates.items() if e.get("counts", {}).get("failed")}
     if failed:
         out.append("the integrator failed on " + ", ".join(f"{v} {n} points" for n, v in failed.items())
