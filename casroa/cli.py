@@ -261,6 +261,7 @@ def _estimate_more_slices(args, problem, names, out, bar, progress, backend, sum
                 for v in p.variants if v.failure is None}
 
     areas.append(cuts(problem))
+    folders = ["."] + [f"slices/{e.label}" for e in spec.more_slices]
     rc = None
     for i, extra in enumerate(spec.more_slices):
         sub = on_slice(problem, i)
@@ -269,11 +270,10 @@ def _estimate_more_slices(args, problem, names, out, bar, progress, backend, sum
         slices.append(sub_summary)
         areas.append(cuts(sub))
         if rc is not None:
-            done = ", ".join(f"'{f}'" for f in ["."] + [f"slices/{e.label}" for e in spec.more_slices[:i]])
+            done = ", ".join(f"'{f}'" for f in folders[:i + 1])
             print(f"the {i + 1} slice(s) before it are complete in {out} ({done})", file=sys.stderr)
             break
-    status = summary["status"] if rc is None else f"interrupted on slice {len(slices)} of {len(spec.more_slices) + 1}"
-    folders = ["."] + [f"slices/{e.label}" for e in spec.more_slices]
+    status = summary["status"] if rc is None else f"interrupted on slice {len(slices)} of {len(folders)}"
     summary = {**summary, "status": status, "slices": [
         {"states": s["settings"]["slice"]["states"], "folder": folder, "status": s["status"], "certificate_areas": a}
         for s, a, folder in zip(slices, areas, folders)]}

@@ -11,9 +11,8 @@ import json
 from pathlib import Path
 from typing import Mapping, Sequence
 
-import numpy as np
 
-from casroa.report.summary import _fmt, area_unit, consistency_warnings
+from casroa.report.summary import _area_cell, _fmt, _scale, area_unit, consistency_warnings
 from casroa.roa.certificate import ellipse_slice_area
 
 __all__ = ["certificate_slice_areas", "slices_from_folder", "slices_section"]
@@ -31,16 +30,6 @@ def certificate_slice_areas(results: Sequence, indices: tuple[int, int]) -> dict
         elif hasattr(r, "level") and hasattr(r, "P") and getattr(r, "proof", None) is not None:
             out[r.name] = ellipse_slice_area(r.P, r.level, indices)
     return out
-
-
-def _cell(e: Mapping | None, scale) -> str:
-    if e is None:
-        return "-"
-    if "area_lower" in e:
-        return f"{_fmt(e['area'], scale)} [{_fmt(e['area_lower'], scale)}, {_fmt(e['area_upper'], scale)}]"
-    if "area_std" in e:
-        return f"{_fmt(e['area'], scale)} ± {_fmt(e['area_std'], scale)}"
-    return _fmt(e["area"], scale)
 
 
 def _agree(estimates: Mapping) -> str:
@@ -67,9 +56,8 @@ def slices_section(slices: Sequence[Mapping], certificate_areas: Sequence[Mappin
         blocks = summary.get("controllers") or {summary["settings"].get("variant", "main"): summary}
         for name, block in blocks.items():
             est = block.get("estimates", {})
-            scale = max((e["area"] for e in est.values() if e.get("n_simulated") and np.isfinite(e["area"])),
-                        default=None)
-            cells = [f"{states[0]}-{states[1]} ({unit})", name, *[_cell(est.get(n), scale) for n in SIMULATED],
+            scale = _scale(est.values())
+            cells = [f"{states[0]}-{states[1]} ({unit})", name, *[_area_cell(est.get(n), scale) for n in SIMULATED],
                      _agree(est), *[_fmt(areas.get(name, {}).get(c, float("nan"))) if c in areas.get(name, {})
                                     else "-" for c in certs]]
             lines.append("| " + " | ".join(cells) + " |")

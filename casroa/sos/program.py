@@ -15,6 +15,7 @@ diagonal entry is forced to zero).
 from __future__ import annotations
 
 import itertools
+from collections import Counter
 import time
 from dataclasses import dataclass
 
@@ -125,9 +126,7 @@ def build_program(f: list[Polynomial], S: np.ndarray, *, lambda_degree: int = 1,
         support_set |= set(p.terms)
     # Gram basis: monomials up to half the degree, minus those whose diagonal is forced to zero.
     basis = [e for e in monomials(n, half) if all(c == 1 for c in character(_add(e, e), gens))]
-    classes: dict = {}
-    for e in basis:
-        classes[character(e, gens)] = classes.get(character(e, gens), 0) + 1
+    classes = Counter(character(e, gens) for e in basis)
     require_fits(SdpSize(n_vars=n, degree=total, blocks=tuple(classes.values()),
                          n_equations=monomial_count(n, total), upper_bound=True), max_memory_gb)
     changed = True

@@ -28,13 +28,8 @@ def rotation_zyx(phi, theta, psi, trig: str) -> ca.SX:
 def euler_rates_matrix(phi, theta, trig: str) -> ca.SX:
     """``W(phi, theta)`` with ``[phi', theta', psi'] = W [p, q, r]`` (singular at theta = +-90 deg)."""
     sin, cos = trig_pair(trig)
-    sf, cf = sin(phi), cos(phi)
-    if trig == "exact":  # from the sine and cosine the rotation needs anyway: no tan call of its own
-        ct = cos(theta)
-        tt, st = sin(theta) / ct, 1 / ct
-    else:
-        tan, sec = tan_sec(trig)
-        tt, st = tan(theta), sec(theta)
+    tan, sec = tan_sec(trig)
+    sf, cf, tt, st = sin(phi), cos(phi), tan(theta), sec(theta)
     return ca.vertcat(
         ca.horzcat(1, sf * tt, cf * tt),
         ca.horzcat(0, cf, -sf),

@@ -31,11 +31,13 @@ def trig_pair(trig: str) -> tuple[Callable, Callable]:
 def tan_sec(trig: str) -> tuple[Callable, Callable]:
     """Return ``(tan, sec)`` for the option ``trig``: the Euler-angle kinematics need them.
 
-    ``taylor3`` truncates each at the same order as its sin/cos: ``tan(t) ~ t + t^3/3`` and
-    ``sec(t) ~ 1 + t^2/2`` (so a ``taylor3`` model stays polynomial).
+    ``exact`` builds them from ``sin`` and ``cos`` (which a rotation of the same angle needs anyway:
+    the closed loop's merged subexpressions then call no tan of their own); ``taylor3`` truncates
+    each at the same order as its sin/cos: ``tan(t) ~ t + t^3/3`` and ``sec(t) ~ 1 + t^2/2`` (so a
+    ``taylor3`` model stays polynomial).
     """
     if trig == "exact":
-        return ca.tan, (lambda t: 1 / ca.cos(t))
+        return (lambda t: ca.sin(t) / ca.cos(t)), (lambda t: 1 / ca.cos(t))
     if trig == "taylor3":
         return (lambda t: t + t**3 / 3), (lambda t: 1 + t**2 / 2)
     raise ModelError(f"trig must be one of {list(TRIG_MODES)}, got {trig!r}")
