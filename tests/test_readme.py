@@ -1,11 +1,31 @@
-"""The README's library example runs and says what the README says."""
+"""The README's library example runs and says what the README says; every number the README
+and the docs/ pages copy from results/ is the one in the results files; the README stays a
+front door and every relative link of README.md and docs/*.md leads somewhere."""
 
+import json
 import re
 from pathlib import Path
 
 import numpy as np
 
 README = Path(__file__).resolve().parent.parent / "README.md"
+ROOT = README.parent
+DOCS = ROOT / "docs"
+
+# Pages the code redesign writes (a reference generated from the code, the package layout). Links to
+# them are checked once they exist; until then their absence is not an error.
+PAGES_WRITTEN_BY_THE_CODE_REDESIGN = {"docs/problem-files.md", "docs/architecture.md"}
+
+
+def _text(page: str) -> str:
+    return (ROOT / page).read_text()
+
+
+def _section(page: str, start: str, end: str = "\n## ") -> str:
+    """The text of `page` (README.md or docs/....md) after the first `start`, up to the next `end`."""
+    text = _text(page)
+    assert start in text, (page, start)
+    return text.split(start, 1)[1].split(end, 1)[0]
 
 
 def test_readme_python_example_runs(capsys):
@@ -29,26 +49,98 @@ def test_readme_commands_match_ci():
     assert "python -m pytest -q" in text and "python -m pytest -q" in ci
 
 
-ROOT = README.parent
-
-
 def _rows(text: str) -> list[str]:
     return [line for line in text.splitlines() if line.startswith("| ") and not line.startswith("|---")]
 
 
-def test_readme_result_tables_are_the_results_files():
-    """Every table row the README shows for a problem run is a row of that run's results/*/table.md,
-    and the paper's claims are the ones the main command printed."""
+def test_readme_is_a_front_door():
+    """The README is the front door (what, install, run, outputs, estimators, links); the rest is in docs/."""
+    lines = README.read_text().splitlines()
+    assert len(lines) <= 250, len(lines)
+
+
+def _without_code(text: str) -> str:
+    text = re.sub(r"^```.*?^```", "", text, flags=re.S | re.M)
+    return re.sub(r"`[^`\n]*`", "", text)
+
+
+def _anchors(text: str) -> set[str]:
+    """GitHub's heading anchors: lower case, punctuation dropped, spaces to hyphens, repeats numbered."""
+    seen: dict[str, int] = {}
+    anchors = set()
+    for line in re.sub(r"^```.*?^```", "", text, flags=re.S | re.M).splitlines():
+        m = re.match(r"#{1,6} +(.*?) *#* *$", line)
+        if not m:
+            continue
+        slug = re.sub(r"[^\w\- ]", "", m.group(1).lower()).replace(" ", "-")
+        n = seen.get(slug, 0)
+        seen[slug] = n + 1
+        anchors.add(slug if n == 0 else f"{slug}-{n}")
+    return anchors
+
+
+def test_relative_links_lead_to_files_that_exist():
+    pages = [README, *sorted(DOCS.glob("*.md"))]
+    checked = 0
+    for page in pages:
+        for target in re.findall(r"\[[^\]]*\]\(([^)\s]+)\)", _without_code(page.read_text())):
+            if re.match(r"[a-z][a-z0-9+.-]*:", target):  # https:, mailto:: not a file of this repository
+                continue
+            path, _, anchor = target.partition("#")
+            dest = (page.parent / path).resolve() if path else page
+            where = f"{page.relative_to(ROOT)} -> {target}"
+            assert ROOT in dest.parents or dest == ROOT, where
+            rel = dest.relative_to(ROOT).as_posix()
+            if rel in PAGES_WRITTEN_BY_THE_CODE_REDESIGN and not dest.exists():
+                continue
+            assert dest.exists(), where
+            if anchor:
+                assert dest.suffix == ".md", where
+                assert anchor in _anchors(dest.read_text()), where
+            checked += 1
+    assert checked >= 20
+
+
+def test_readme_links_every_docs_page():
     text = README.read_text()
+    pages = {p.relative_to(ROOT).as_posix() for p in DOCS.glob("*.md")} | PAGES_WRITTEN_BY_THE_CODE_REDESIGN
+    for page in sorted(pages):
+        assert f"]({page})" in text or f"]({page}#" in text, page
+
+
+def test_readme_main_job_time_is_the_summary():
+    summary = json.loads((ROOT / "results" / "paper" / "summary.json").read_text())
+    quoted = f"({summary['machine']['run_wall_time_s']:.1f} s measured, `machine.run_wall_time_s` in `results/paper/summary.json`)"
+    assert quoted in " ".join(README.read_text().split())
+    assert quoted in " ".join(_text("docs/paper.md").split())
+
+
+def test_readme_results_at_a_glance_are_the_results_files():
+    section = _section("README.md", "## Results at a glance")
+    paper = (ROOT / "results" / "paper" / "table.md").read_text()
+    claims = [line for line in section.splitlines() if line.startswith(("- learned", "- Lyapunov"))]
+    assert len(claims) == 3
+    for line in claims:
+        assert line in paper, line
+    table = (ROOT / "results" / "benchmarks" / "table.md").read_text()
+    rows = [r for r in _rows(section) if not r.startswith("| system")]
+    assert len(rows) == 4
+    for row in rows:
+        assert row in table, row
+
+
+def test_readme_result_tables_are_the_results_files():
+    """Every table row docs/paper.md shows for a problem run is a row of that run's results/*/table.md,
+    and the paper's claims are the ones the main command printed."""
     for name in ("planar_quadrotor_payload", "planar_quadrotor_nominal", "van_der_pol_reversed"):
-        section = text.split(f"**{name}**", 1)[1].split("\n\n**", 1)[0]
+        section = _section("docs/paper.md", f"**{name}**", "\n\n**")
         table = (ROOT / "results" / name / "table.md").read_text()
         rows = [r for r in _rows(section) if r.split("|")[1].strip() in ("rays", "sampling", "grid")]
         assert len(rows) == 3, name
         for row in rows:
             assert row in table, (name, row)
     paper = (ROOT / "results" / "paper" / "table.md").read_text()
-    section = text.split("## The paper's Table I, reproduced", 1)[1].split("\n## ", 1)[0]
+    section = _section("docs/paper.md", "## The paper's Table I, reproduced")
     rows = [r for r in _rows(section) if not r.startswith("| technique")]
     claims = [line for line in section.splitlines() if line.startswith("- learned") or line.startswith("- Lyapunov")]
     assert len(rows) == 14 and len(claims) == 7
@@ -57,10 +149,7 @@ def test_readme_result_tables_are_the_results_files():
 
 
 def test_readme_converged_set_levels_are_the_results():
-    import json
-
-    text = README.read_text()
-    section = text.split("### The converged set", 1)[1].split("\n## ", 1)[0]
+    section = _section("docs/concepts.md", "## The converged set")
     for row in _rows(section)[1:]:
         cells = [c.strip() for c in row.strip("|").split("|")]
         name, level = cells[0], float(cells[2])
@@ -70,8 +159,7 @@ def test_readme_converged_set_levels_are_the_results():
 
 
 def test_readme_rk4_artefact_numbers_are_the_results_file():
-    text = README.read_text()
-    para = text.split('**Most "diverged" quadrotor points are an RK4 artefact.**', 1)[1].split("\n\n", 1)[0]
+    para = _section("docs/concepts.md", '**Most "diverged" quadrotor points are an RK4 artefact.**', "\n\n")
     table = (ROOT / "results" / "rk4_artefact.md").read_text()
     rows = {r.split("|")[1].strip(): [c.strip() for c in r.split("|")[2:-1]] for r in _rows(table)[1:]}
     assert "28,264 points" in para and "the 28264 points" in table
@@ -82,8 +170,7 @@ def test_readme_rk4_artefact_numbers_are_the_results_file():
 
 
 def test_readme_sos_solver_table_is_the_results_file():
-    text = README.read_text()
-    section = text.split("Solvers on the degree-1 program", 1)[1].split("\n\n", 2)[1]
+    section = _text("docs/paper.md").split("Solvers on the degree-1 program", 1)[1].split("\n\n", 2)[1]
     table = (ROOT / "results" / "sos_solvers.md").read_text()
     rows = [r for r in _rows(section) if not r.startswith("| multiplier")]
     assert len(rows) == 6
@@ -92,9 +179,8 @@ def test_readme_sos_solver_table_is_the_results_file():
 
 
 def test_readme_benchmark_tables_are_the_results_files():
-    text = README.read_text()
     for name in ("results/benchmarks/table.md", "results/volume_speed.md"):
-        section = text.split(f"<!-- {name} -->", 1)[1].split(f"<!-- end of {name} -->", 1)[0]
+        section = _section("docs/benchmarks.md", f"<!-- {name} -->", f"<!-- end of {name} -->")
         rows = _rows(section)
         assert len(rows) >= 7, name
         results = (ROOT / name).read_text()
@@ -104,16 +190,16 @@ def test_readme_benchmark_tables_are_the_results_files():
     table = (ROOT / "results" / "benchmarks" / "table.md").read_text()
     assert "| reversed Van der Pol, mu = 1 | quadratic V level | Drake 1.51 | 2.3045 | 2.3033 | level |" in table
     assert "| two-machine power system | quadratic V level | LyZNet | 1.04 | 1.0405 | level |" in table
+    prose = _section("docs/benchmarks.md", "Certified fractions: ahead", "\n- **")
     for row in ("| reversed Van der Pol, mu = 1 | certified fraction (neural V) | LyZNet | 94.78 % | 97.37 % | **casroa** |",
                 "| reversed Van der Pol, mu = 3 | certified fraction (neural V) | LyZNet | 85.21 % | 95.19 % | **casroa** |",
                 "| two-machine power system | certified fraction (neural V) | LyZNet | 82.34 % | 83.84 % | **casroa** |"):
         assert row in table, row
-        assert row.split("|")[5].strip() in text.split("Certified fractions: ahead", 1)[1].split("\n- **", 1)[0]
+        assert row.split("|")[5].strip() in prose
 
 
 def test_readme_lyapunov_rows_are_the_results_file():
-    text = README.read_text()
-    section = text.split("**planar_quadrotor_lyapunov**", 1)[1].split("\n## ", 1)[0]
+    section = _section("docs/paper.md", "**planar_quadrotor_lyapunov**")
     table = (ROOT / "results" / "planar_quadrotor_lyapunov" / "table.md").read_text()
     rows = [r for r in _rows(section) if r.split("|")[1].strip() in ("rays", "sos", "lyapunov")]
     assert len(rows) == 3
@@ -123,10 +209,7 @@ def test_readme_lyapunov_rows_are_the_results_file():
 
 
 def test_readme_quadrotor3d_section_is_the_results_files():
-    import json
-
-    text = README.read_text()
-    section = text.split("## The 3-D quadrotor: the paper's future work", 1)[1].split("\n## ", 1)[0]
+    section = _section("docs/quadrotor3d.md", "## The 3-D quadrotor: the paper's future work")
     table = (ROOT / "results" / "quadrotor3d" / "table.md").read_text()
     every = [r for r in _rows(section) if r.startswith(("| x-y", "| x-z", "| phi-theta"))]
     assert len(every) == 12
