@@ -48,7 +48,8 @@ from casroa.control import close_loop, find_equilibrium
 from casroa.problems import build_problem, load_problem
 from casroa.atomic import write_text_atomic
 from casroa.roa.rays import estimate_rays
-from casroa.simulate import CasadiBatchSimulator, local_target
+from casroa.simulate import CasadiBatchSimulator
+from casroa.certificates.converged_set import prove_converged_set
 from casroa.simulate.cvodes import CvodesBatchSimulator
 from casroa.simulate.rk4 import rk4_step
 from casroa.simulate.steppers import build_stepper
@@ -150,7 +151,7 @@ def main(argv=None) -> None:
     spec = load_problem(ROOT / "problems" / "planar_quadrotor_payload.toml")
     problem = build_problem(spec)
     v = problem.main
-    cl, target = v.closed_loop, v.target
+    cl, target = v.closed_loop, v.converged_set
     dt, steps, n = spec.simulation.dt, args.steps, args.n
     fixed = dataclasses.replace(spec.simulation, horizon=steps * dt)
     rng = np.random.default_rng(0)
@@ -189,7 +190,7 @@ def main(argv=None) -> None:
         # The same plant with exact sin/cos (glibc's vector sin/cos inside the kernel).
         exact_spec = load_problem(_exact_trig_file(spec.path))
         ev = build_problem(exact_spec).main
-        exact = CompiledBatchSimulator(ev.closed_loop, ev.target, fixed)
+        exact = CompiledBatchSimulator(ev.closed_loop, ev.converged_set, fixed)
         exact.run(X0)
         t_ex, r_ex = best_of(lambda: exact.run(X0), 15)
         rows.append(("casroa compiled, 1 core, trig = exact (vector sin/cos)", r_ex.steps.sum() / t_ex, t_ex,
@@ -201,7 +202,7 @@ def main(argv=None) -> None:
         redesigned = {x.name: x for x in lp.variants}["redesigned"]
         lloop = close_loop(lp.learning.model, redesigned.closed_loop.controller)
         leq = find_equilibrium(lloop, np.zeros(6))
-        ltarget = local_target(lloop, leq)
+        ltarget = prove_converged_set(lloop, leq)
         LX0 = X0 - v.equilibrium.x_star + leq.x_star
         lsim = CompiledBatchSimulator(lloop, ltarget, fixed)
         lsim.run(LX0)
@@ -225,11 +226,11 @@ def main(argv=None) -> None:
             t0 = time.perf_counter()
             sim = CompiledBatchSimulator(cl, target, spec.simulation, backend=pool)
             compile_s = sim.compile_seconds
-            cold = estimate_rays(sim, v.slice, spec.rays)
+            cold = estimate_rays(sim, v.slice, spec.estimator_settings["rays"])
             t_cold = time.perf_counter() - t0
             t0 = time.perf_counter()
             sim = CompiledBatchSimulator(cl, target, spec.simulation, backend=pool)
-            warm = estimate_rays(sim, v.slice, spec.rays)
+            warm = estimate_rays(sim, v.slice, spec.estimator_settings["rays"])
             t_warm = time.perf_counter() - t0
             sample = v.slice.lift(warm.points[::20])
             t0 = time.perf_counter()
@@ -250,7 +251,7 @@ def main(argv=None) -> None:
     vm_rays = None
     if not args.quick:
         t0 = time.perf_counter()
-        vm_rays = estimate_rays(CasadiBatchSimulator(cl, target, spec.simulation, jobs=2), v.slice, spec.rays)
+        vm_rays = estimate_rays(CasadiBatchSimulator(cl, target, spec.simulation, jobs=2), v.slice, spec.estimator_settings["rays"])
         t_vm_rays = time.perf_counter() - t0
 
     gcc = find_compiler() or "none"
@@ -287,7 +288,7 @@ def main(argv=None) -> None:
         lines.append(f"| CasADi VM, in-process, 2 threads | {t_vm_rays:.2f} | {vm_rays.area:,.1f} | "
                      f"{vm_rays.points.shape[0]} |")
         lines += ["", f"Warm compiled / CasADi VM: {t_vm_rays / t_warm:.0f}x faster; area difference "
-                      f"{abs(warm.area - vm_rays.area):.3g} m^2 (the ray tolerance is {spec.rays.tolerance} m)."]
+                      f"{abs(warm.area - vm_rays.area):.3g} m^2 (the ray tolerance is {spec.estimator_settings['rays'].tolerance} m)."]
     lines += [
         "",
         f"## Steps per trajectory on every 20th point of that estimate ({sample.shape[0]} points; CVODES on "

@@ -21,7 +21,6 @@ import dataclasses
 import os
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -59,13 +58,13 @@ def measure(trig: str, n: int, steps: int) -> tuple[list[tuple], float]:
     rhs = numpy_rhs(v.closed_loop)
     t_np, X_np = best_of(lambda: numpy_rk4(rhs, X0.T.copy(), fixed.dt, steps), 2)
     rows = [(f"numpy vectorised RK4, trig = {trig}", n * steps / t_np, t_np, 1.0)]
-    one = CompiledBatchSimulator(v.closed_loop, v.target, fixed, backend=InProcess())
+    one = CompiledBatchSimulator(v.closed_loop, v.converged_set, fixed, backend=InProcess())
     one.run(X0)  # compile (cached) and warm up
     t1, r1 = best_of(lambda: one.run(X0), 7)
     rate1 = r1.steps.sum() / t1
     rows.append((f"casroa compiled, 1 core, trig = {trig}", rate1, t1, rate1 / (n * steps / t_np)))
     with ThreadPool(2) as pool:
-        two = CompiledBatchSimulator(v.closed_loop, v.target, fixed, backend=pool)
+        two = CompiledBatchSimulator(v.closed_loop, v.converged_set, fixed, backend=pool)
         two.run(X0)
         t2, r2 = best_of(lambda: two.run(X0), 7)
     rate2 = r2.steps.sum() / t2

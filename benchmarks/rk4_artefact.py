@@ -38,7 +38,7 @@ def main(argv=None) -> None:
     base = problem.spec.simulation
     t0 = time.perf_counter()
     with ThreadPool(2) as pool:
-        rays = estimate_rays(make_simulator(v.closed_loop, v.target, base, backend=pool), v.slice, problem.spec.rays)
+        rays = estimate_rays(make_simulator(v.closed_loop, v.converged_set, base, backend=pool), v.slice, problem.spec.estimator_settings["rays"])
         X0 = v.slice.lift(rays.points)
         ref = rays.outcomes
         rows = []
@@ -46,12 +46,12 @@ def main(argv=None) -> None:
                 (f"RK4, dt = {base.dt / 2:g}", dataclasses.replace(base, dt=base.dt / 2)),
                 (f"RK4, dt = {base.dt / 4:g}", dataclasses.replace(base, dt=base.dt / 4)),
                 ("dopri5, rtol = atol = 1e-6", dataclasses.replace(base, method="dopri5"))):
-            res = make_simulator(v.closed_loop, v.target, settings, backend=pool).run(X0)
+            res = make_simulator(v.closed_loop, v.converged_set, settings, backend=pool).run(X0)
             rows.append((label, res.outcome, np.arange(len(X0))))
     conv = np.flatnonzero(ref == Outcome.CONVERGED)[::args.cvodes_every]
     div = np.flatnonzero(ref == Outcome.DIVERGED)
     picked = np.concatenate([conv, div])
-    cv = make_simulator(v.closed_loop, v.target, dataclasses.replace(base, method="cvodes")).run(X0[picked])
+    cv = make_simulator(v.closed_loop, v.converged_set, dataclasses.replace(base, method="cvodes")).run(X0[picked])
     rows.append((f"CVODES (BDF, 1e-6), every {args.cvodes_every}th converged point and every diverged one",
                  cv.outcome, picked))
     n_div = int(np.sum(ref == Outcome.DIVERGED))

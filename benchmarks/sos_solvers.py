@@ -23,9 +23,9 @@ import numpy as np
 
 from casroa.atomic import write_text_atomic
 from casroa.problems import build_problem, load_problem
-from casroa.sos.certify import shifted_polynomials
-from casroa.sos.program import build_program
-from casroa.sos.solve import _programme
+from casroa.poly.extract import loop_polynomials
+from casroa.certificates.quadratic_sos.program import build_program
+from casroa.certificates.quadratic_sos.solve import _programme
 
 ROOT = Path(__file__).resolve().parent.parent
 SOLVERS = {
@@ -56,7 +56,7 @@ def main(argv=None) -> None:
     for multiplier in args.multipliers.split(","):
         scale = 1 / np.sqrt(np.diag(S)) if multiplier == "scaled" else np.ones(6)
         t0 = time.perf_counter()
-        polys, _, _, _ = shifted_polynomials(p.closed_loop, p.equilibrium.x_star, None, scale)
+        polys, _, _, _ = loop_polynomials(p.closed_loop, p.equilibrium.x_star, None, scale)
         prog = build_program(polys, S * np.outer(scale, scale), lambda_degree=args.lambda_degree)
         build = time.perf_counter() - t0
         base = None

@@ -54,7 +54,7 @@ def measure(path: Path, subsample: int, repeats: int) -> tuple[list[str], str]:
     """Table rows for one problem (casroa, solve_ivp) and a sentence on the outcomes."""
     problem = build_problem(load_problem(path))
     v, spec = problem.main, problem.spec
-    X = volume_samples(spec.volume)
+    X = volume_samples(spec.estimator_settings["volume"])
     with ThreadPool(2) as pool:
         sim = v.simulator(spec.simulation, backend=pool)
         sim.run(X[:64])  # compile (cached) and load before timing
@@ -69,7 +69,7 @@ def measure(path: Path, subsample: int, repeats: int) -> tuple[list[str], str]:
     sub = np.linspace(0, X.shape[0] - 1, subsample).astype(int)
     s = spec.simulation
     t0 = time.perf_counter()
-    ivp = np.array([ivp_outcome(f, v.target, s.divergence_bound, s.horizon, X[i]) for i in sub])
+    ivp = np.array([ivp_outcome(f, v.converged_set, s.divergence_bound, s.horizon, X[i]) for i in sub])
     per_ivp = (time.perf_counter() - t0) / len(sub)
     per_casroa = t_casroa / X.shape[0]
     rows = [f"| {spec.name} | casroa compiled RK4, dt = {s.dt:g} s, 2 threads | {X.shape[0]:,} | {t_casroa:.3f} | "

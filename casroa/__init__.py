@@ -1,38 +1,96 @@
-"""casroa: regions of attraction of controlled systems, measured by simulation
-and certified by Lyapunov/SOS analysis, for models with learned parts."""
+"""casroa: regions of attraction of controlled systems, measured by simulation and certified by
+Lyapunov/SOS analysis, for models with learned parts.
+
+The whole job is one call, :func:`run_problem`; its pieces (models, controllers, simulators,
+estimators, certificates) are importable from here too.  Every name is imported on first use, so
+``import casroa.errors`` (or ``casroa --version``) does not load CasADi, cvxpy or torch.
+"""
+
+from __future__ import annotations
+
+import importlib
 
 from casroa._version import __version__
-from casroa.control import (
-    BUILTIN_RECIPES, ClosedLoop, DesignModels, LinearStateFeedback, close_loop, design_controller, design_lqr,
-    find_equilibrium, linearize, trim_input,
-)
-from casroa.nn import MLP, mlp_expression, mlp_from_torch, train_mlp
-from casroa.problems import build_problem, load_problem
-from casroa.sos import (
-    LyapunovSettings, RobustSosSettings, SosSettings, certify_lyapunov, certify_roa, certify_robust, prove_robust_level,
-)
-from casroa.systems.learned import LearnedDisturbance
-from casroa.errors import CasroaError, ModelError, ProblemFileError, SolverError
-from casroa.roa import (
-    GridSettings, RaySettings, SamplingSettings, Slice2D, estimate_grid, estimate_rays, estimate_sampling,
-)
-from casroa.simulate import CasadiBatchSimulator, Outcome, SimulationSettings, local_target
-from casroa.backends import DaskBackend, InProcess, ThreadPool, make_backend
-from casroa.compiled import CompiledBatchSimulator, export_problem
-from casroa.engines import make_simulator
-from casroa.systems import (
-    AdditiveTerm, ControlSystem, PayloadDragDisturbance, cubic_strip, planar_quadrotor, van_der_pol_reversed,
-)
 
-__all__ = [
-    "BUILTIN_RECIPES", "DesignModels", "LearnedDisturbance", "MLP", "RobustSosSettings", "SosSettings", "build_problem",
-    "LyapunovSettings", "certify_lyapunov", "certify_roa", "certify_robust", "prove_robust_level",
-    "design_controller", "load_problem", "mlp_expression", "mlp_from_torch", "train_mlp",
-    "CompiledBatchSimulator", "DaskBackend", "InProcess", "ThreadPool", "export_problem", "make_backend",
-    "make_simulator",
-    "AdditiveTerm", "CasadiBatchSimulator", "CasroaError", "ClosedLoop", "ControlSystem", "GridSettings",
-    "LinearStateFeedback", "ModelError", "Outcome", "PayloadDragDisturbance", "ProblemFileError", "RaySettings",
-    "SamplingSettings", "SimulationSettings", "Slice2D", "SolverError", "__version__", "close_loop", "cubic_strip",
-    "design_lqr", "estimate_grid", "estimate_rays", "estimate_sampling", "find_equilibrium", "linearize",
-    "local_target", "planar_quadrotor", "trim_input", "van_der_pol_reversed",
-]
+# name -> the module that defines it (imported when the name is first asked for)
+_EXPORTS = {
+    "BUILTIN_RECIPES": "casroa.control",
+    "ClosedLoop": "casroa.control",
+    "DesignModels": "casroa.control",
+    "LinearStateFeedback": "casroa.control",
+    "close_loop": "casroa.control",
+    "design_controller": "casroa.control",
+    "design_lqr": "casroa.control",
+    "find_equilibrium": "casroa.control",
+    "linearize": "casroa.control",
+    "trim_input": "casroa.control",
+    "MLP": "casroa.nn",
+    "mlp_expression": "casroa.nn",
+    "mlp_from_torch": "casroa.nn",
+    "train_mlp": "casroa.nn",
+    "build_problem": "casroa.problems",
+    "load_problem": "casroa.problems",
+    "Certificate": "casroa.certificates",
+    "CertificateStatus": "casroa.certificates",
+    "Certifies": "casroa.certificates",
+    "ConvergedSetSettings": "casroa.certificates",
+    "IntervalCertificateSettings": "casroa.certificates",
+    "LyapunovSettings": "casroa.certificates",
+    "RobustSosSettings": "casroa.certificates",
+    "SosSettings": "casroa.certificates",
+    "certify_lyapunov": "casroa.certificates",
+    "certify_roa": "casroa.certificates",
+    "certify_robust": "casroa.certificates",
+    "prove_certificate": "casroa.certificates",
+    "prove_converged_set": "casroa.certificates",
+    "prove_robust_level": "casroa.certificates",
+    "LearnedDisturbance": "casroa.systems.learned",
+    "CasroaError": "casroa.errors",
+    "ModelError": "casroa.errors",
+    "ProblemFileError": "casroa.errors",
+    "SolverError": "casroa.errors",
+    "GridSettings": "casroa.roa",
+    "RaySettings": "casroa.roa",
+    "SamplingSettings": "casroa.roa",
+    "Slice2D": "casroa.roa",
+    "estimate_grid": "casroa.roa",
+    "estimate_rays": "casroa.roa",
+    "estimate_sampling": "casroa.roa",
+    "VolumeSettings": "casroa.roa.volume",
+    "estimate_volume": "casroa.roa.volume",
+    "CasadiBatchSimulator": "casroa.simulate",
+    "Outcome": "casroa.simulate",
+    "SimulationSettings": "casroa.simulate",
+    "DaskBackend": "casroa.backends",
+    "InProcess": "casroa.backends",
+    "ThreadPool": "casroa.backends",
+    "make_backend": "casroa.backends",
+    "CompiledBatchSimulator": "casroa.compiled",
+    "export_problem": "casroa.compiled",
+    "make_simulator": "casroa.engines",
+    "AdditiveTerm": "casroa.systems",
+    "ControlSystem": "casroa.systems",
+    "PayloadDragDisturbance": "casroa.systems",
+    "cubic_strip": "casroa.systems",
+    "planar_quadrotor": "casroa.systems",
+    "van_der_pol_reversed": "casroa.systems",
+    "ESTIMATORS": "casroa.estimators",
+    "RunInterrupted": "casroa.run",
+    "RunReport": "casroa.run",
+    "rewrite_table": "casroa.run",
+    "run_benchmarks": "casroa.run",
+    "run_problem": "casroa.run",
+}
+
+__all__ = ["__version__", *sorted(_EXPORTS)]
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'casroa' has no attribute {name!r}")
+    return getattr(importlib.import_module(module), name)
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

@@ -1,27 +1,25 @@
 """Command line: ``casroa run PROBLEM``, ``casroa bench [FOLDER]``, ``casroa codegen PROBLEM --out DIR``,
 ``casroa report DIR``, ``casroa list``, ``casroa --version``.
 
-Thin by design: argv -> problem spec -> library calls -> files.
+Thin by design: argv -> options -> one library call (:mod:`casroa.run`) -> progress bar, exit code.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
 import logging
 import os
-import platform
 import signal
 import sys
 import time
 from pathlib import Path
 
 from casroa._version import __version__
+from casroa.backends import BACKENDS
 from casroa.errors import CasroaError, ProblemFileError
+from casroa.estimators import ESTIMATORS
 from casroa.problems import build_problem, load_problem
-from casroa.backends import BACKENDS, make_backend
-from casroa.problems.spec import ESTIMATORS
+from casroa.run import RunInterrupted
 from casroa.simulate.settings import ENGINES
 
 log = logging.getLogger("casroa")
@@ -38,19 +36,6 @@ class Terminated(KeyboardInterrupt):
 
 def _exit_code(exc: KeyboardInterrupt) -> int:
     return 128 + exc.signum if isinstance(exc, Terminated) else EXIT_INTERRUPTED
-
-
-def _interrupt_inside(exc: BaseException) -> KeyboardInterrupt | None:
-    """The Ctrl-C or SIGTERM that ``exc`` wraps, if any: raised while CasADi's SWIG layer was calling
-    back into Python (``DM.__array__``), the interrupt surfaces as a SystemError "returned a result
-    with an exception set", with the interrupt as its context."""
-    seen = set()
-    while exc is not None and id(exc) not in seen:
-        if isinstance(exc, KeyboardInterrupt):
-            return exc
-        seen.add(id(exc))
-        exc = exc.__cause__ or exc.__context__
-    return None
 
 
 class ProgressBar:
@@ -142,260 +127,72 @@ def _cache_dir(args) -> Path:
     return Path(args.cache_dir) if args.cache_dir else network_cache_dir()
 
 
-def _check_writable(problem: Path, out: Path) -> None:
-    """Refuse an output folder that cannot be written before any work is done (creating nothing)."""
-    import os
-    import tempfile
-
-    if out.exists() and not out.is_dir():
-        raise ProblemFileError(problem, "--out", "a folder (or a path where one can be made)", str(out),
-                               detail="it is a file")
-    if out.is_dir():
-        try:
-            with tempfile.NamedTemporaryFile(dir=out, prefix=".casroa-write-test-"):
-                pass
-        except OSError as exc:
-            raise ProblemFileError(problem, "--out", "a writable folder", str(out),
-                                   detail=f"{type(exc).__name__}: {exc.strerror or exc}") from None
-        return
-    parent = out.absolute().parent
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
-        raise ProblemFileError(problem, "--out", "a path where a folder can be made", str(out),
-                               detail=f"{parent} is not a writable folder")
-
-
-def _cmd_run(args) -> int:
-    from casroa.report.output_folder import locked_output, mark_superseded
-
-    args.started = time.perf_counter()  # the run's wall time, problem building and training included
-    path = resolve_problem(args.problem)
-    spec = load_problem(path, seed=args.seed)
-    names = spec.estimators
-    if args.estimators is not None:
-        names = tuple(n.strip() for n in args.estimators.split(",") if n.strip())
-        bad = [n for n in names if n not in ESTIMATORS]
-        if bad or not names:
-            raise ProblemFileError(path, "--estimators", f"a comma-separated list drawn from {list(ESTIMATORS)}",
-                                   args.estimators)
-    if args.jobs < 1:
-        raise ProblemFileError(path, "--jobs", "an integer >= 1", args.jobs)
-    if args.engine:
-        spec = dataclasses.replace(spec, simulation=dataclasses.replace(spec.simulation, engine=args.engine))
-    out = Path(args.out) if args.out else Path("results") / spec.name
-    _check_writable(path, out)
-    with locked_output(out):
-        mark_superseded(out, spec.name)
-        return _build_and_run(args, path, spec, names, out)
-
-
-def _build_and_run(args, path, spec, names, out) -> int:
-    from casroa.plots.roa import plot_loss
-
-    bar = ProgressBar()
-
+def _bar_factory(bar: ProgressBar):
     def progress(label):
         bar.close()
         return bar
 
-    try:
-        problem = build_problem(spec, cache_dir=_cache_dir(args), retrain=args.retrain, jobs=args.jobs,
-                                progress=progress)
-    except KeyboardInterrupt as exc:
-        bar.close()
-        print("interrupted while building the problem; no results written", file=sys.stderr)
-        return _exit_code(exc)
+    return progress
+
+
+def _interrupted(exc: RunInterrupted, bar: ProgressBar) -> int:
     bar.close()
-    for v in problem.variants:
-        if v.equilibrium is not None:  # a design that failed has none
-            log.info("%s: x* = %s (offset %s)", v.name, v.equilibrium.x_star, v.equilibrium.offset)
-    if problem.learning is not None:
-        from casroa.nn.io import save_mlp
-
-        save_mlp(problem.learning.mlp, out / "network")
-        plot_loss(problem.learning.training, out / "loss.png")
-
-    kind = args.backend or ("dask" if args.scheduler else "pool" if args.jobs > 1 else "inprocess")
-    if args.scheduler and kind != "dask":
-        raise ProblemFileError(path, "--scheduler", "to be used with --backend dask", args.scheduler)
-    with make_backend(kind, jobs=args.jobs, scheduler=args.scheduler) as backend:
-        return _run_estimates(args, spec, problem, names, out, bar, progress, backend)
+    print(exc.message, file=sys.stderr)
+    return _exit_code(exc.__cause__ if isinstance(exc.__cause__, KeyboardInterrupt) else exc)
 
 
-def _run_estimates(args, spec, problem, names, out, bar, progress, backend) -> int:
-    """Run and save the estimates, slice by slice; the caller owns the backend."""
-    from casroa.report import markdown_table
+def _cmd_run(args) -> int:
+    from casroa.run import RunInterrupted, run_problem
 
-    rc, summary, results = _estimate_slice(args, spec, problem, names, out, bar, progress, backend)
-    if rc is None and spec.more_slices:
-        rc, summary = _estimate_more_slices(args, problem, names, out, bar, progress, backend, summary, results)
-    if rc is not None:
-        return rc
-    for name, block in (summary.get("controllers") or {problem.main.name: summary}).items():
-        for w in block.get("warnings", []):
-            print(f"casroa: warning ({spec.name}/{name}): {w}", file=sys.stderr)
-    if getattr(args, "quiet", False):  # casroa bench prints its own line per problem
-        return 0
-    print(markdown_table(summary) if not spec.more_slices else (out / "table.md").read_text())
-    print(f"run time {summary['machine']['run_wall_time_s']:.1f} s")
+    path = resolve_problem(args.problem)
+    spec = load_problem(path, seed=args.seed)
+    names = None
+    if args.estimators is not None:
+        names = tuple(n.strip() for n in args.estimators.split(",") if n.strip())
+        if not names or any(n not in ESTIMATORS for n in names):
+            raise ProblemFileError(path, "--estimators", f"a comma-separated list drawn from {list(ESTIMATORS)}",
+                                   args.estimators)
+    out = Path(args.out) if args.out else Path("results") / spec.name
+    bar = ProgressBar()
+    try:
+        report = run_problem(spec, out, estimators=names, jobs=args.jobs, backend=args.backend,
+                             scheduler=args.scheduler, engine=args.engine, resume=args.resume, retrain=args.retrain,
+                             cache_dir=_cache_dir(args), progress=_bar_factory(bar))
+    except RunInterrupted as exc:
+        return _interrupted(exc, bar)
+    bar.close()
+    for name, w in report.warnings:
+        print(f"casroa: warning ({spec.name}/{name}): {w}", file=sys.stderr)
+    print(report.table)
+    print(f"run time {report.summary['machine']['run_wall_time_s']:.1f} s")
     written = ", ".join(str(out / f) for f in ("summary.json", "table.md", "roa.png"))
     extra = f", {out / 'slices'}/*/" if spec.more_slices else ""
-    print(f"wrote {written}{extra}" + (f", {out / 'loss.png'}, {out / 'network.npz'}" if problem.learning else ""))
+    learned = f", {out / 'loss.png'}, {out / 'network.npz'}" if report.problem.learning else ""
+    print(f"wrote {written}{extra}{learned}")
     return 0
-
-
-def _estimate_more_slices(args, problem, names, out, bar, progress, backend, summary, results):
-    """The simulation estimators again on each ``[[slice.also]]`` (into ``out/slices/<a>-<b>/``), the
-    certificates' cuts by every slice, and the first slice's summary and table extended with both."""
-    from casroa.problems.build import on_slice
-    from casroa.report import markdown_table, to_json, write_text_atomic
-    from casroa.report.slices import SIMULATED, certificate_slice_areas, slices_section
-
-    spec = problem.spec
-    simulated = [n for n in names if n in SIMULATED]
-    slices, areas = [summary], []
-
-    def cuts(p) -> dict:
-        return {v.name: certificate_slice_areas(results[v.name], v.slice.indices)
-                for v in p.variants if v.failure is None}
-
-    areas.append(cuts(problem))
-    folders = ["."] + [f"slices/{e.label}" for e in spec.more_slices]
-    rc = None
-    for i, extra in enumerate(spec.more_slices):
-        sub = on_slice(problem, i)
-        rc, sub_summary, _ = _estimate_slice(args, sub.spec, sub, simulated, out / "slices" / extra.label, bar,
-                                             progress, backend)
-        slices.append(sub_summary)
-        areas.append(cuts(sub))
-        if rc is not None:
-            done = ", ".join(f"'{f}'" for f in folders[:i + 1])
-            print(f"the {i + 1} slice(s) before it are complete in {out} ({done})", file=sys.stderr)
-            break
-    status = summary["status"] if rc is None else f"interrupted on slice {len(slices)} of {len(folders)}"
-    summary = {**summary, "status": status, "slices": [
-        {"states": s["settings"]["slice"]["states"], "folder": folder, "status": s["status"], "certificate_areas": a}
-        for s, a, folder in zip(slices, areas, folders)]}
-    summary["machine"]["run_wall_time_s"] = time.perf_counter() - args.started
-    write_text_atomic(out / "summary.json", to_json(summary))
-    write_text_atomic(out / "table.md", markdown_table(summary) + "\n" + slices_section(slices, areas))
-    return rc, summary
-
-
-def _estimate_slice(args, spec, problem, names, out, bar, progress, backend):
-    """One slice's estimates, saved as each finishes: ``(None, summary, results)`` when done,
-    ``(exit code, summary, results)`` when interrupted (what finished is saved)."""
-    from casroa.plots.roa import plot_comparison, plot_roa
-    from casroa.report import markdown_table, problem_summary, to_json, write_text_atomic
-    from casroa.roa.figure_trajectories import figure_trajectories
-    from casroa.runner import run_estimators
-
-    out.mkdir(parents=True, exist_ok=True)
-    results: dict[str, list] = {v.name: [] for v in problem.variants}
-    estimates: dict[str, dict] = {v.name: {} for v in problem.variants}
-    total = len(names) * len(problem.variants)  # a robust certificate per model counts as one more when it comes
-    done = 0
-
-    def save(status: str) -> dict:
-        summary = problem_summary(problem, estimates=estimates, jobs=args.jobs, status=status,
-                                  backend=backend.describe(), run_wall_time_s=time.perf_counter() - args.started)
-        write_text_atomic(out / "summary.json", to_json(summary))
-        write_text_atomic(out / "table.md", markdown_table(summary))
-        return summary
-
-    last_plot = [0.0]
-
-    def plot(trajectories: bool) -> None:
-        # The figure follows the estimates as they finish, redrawn at most every 5 s (a comparison
-        # of four controllers takes about a second to draw); trajectories, simulated again for
-        # it, only on the final one.
-        if not trajectories and time.perf_counter() - last_plot[0] < 5.0:
-            return
-        last_plot[0] = time.perf_counter()
-        shown = {v.name: figure_trajectories(v, results[v.name], spec.simulation, spec.plot_trajectories)
-                 for v in problem.variants if v.failure is None} if trajectories else {}
-        if len(problem.variants) == 1:
-            plot_roa(problem.main, results[problem.main.name], out / "roa.png",
-                     trajectories=shown.get(problem.main.name, ()), title_prefix=spec.name)
-        else:
-            plot_comparison(problem, results, out / "roa.png", trajectories=shown)
-
-    summary = save(f"running: 0 of {total} estimates done")
-    try:
-        for variant_name, result in run_estimators(problem, names, jobs=args.jobs, backend=backend,
-                                                   progress=progress, checkpoint_dir=out / "checkpoints",
-                                                   resume=args.resume):
-            bar.close()
-            results[variant_name].append(result)
-            estimates[variant_name][result.name] = result.summary()
-            done += 1
-            total = max(total, done)
-            summary = save(f"running: {done} of {total} estimates done")
-            plot(trajectories=False)
-        plot(trajectories=True)
-        summary = save("complete")
-    except (KeyboardInterrupt, SystemError) as caught:
-        exc = _interrupt_inside(caught)
-        if exc is None:
-            raise
-        bar.close()
-        summary = save(f"interrupted: {done} of {total} estimates done")
-        print(f"interrupted; the {done} finished estimate(s) are saved in {out}", file=sys.stderr)
-        return _exit_code(exc), summary, results
-    return None, summary, results
 
 
 def _cmd_bench(args) -> int:
     """Run every problem of a folder (default: the shipped benchmarks) and write the benchmark table."""
-    from casroa.report import to_json, write_text_atomic
-    from casroa.report.bench import bench_rows, bench_table
+    from casroa.run import RunInterrupted, run_benchmarks
 
     folder = Path(args.folder) if args.folder else next(
         (d / "benchmarks" for d in problem_dirs() if (d / "benchmarks").is_dir()), Path("problems/benchmarks"))
-    files = sorted(folder.glob("*.toml")) if folder.is_dir() else []
-    if not files:
-        raise ProblemFileError(folder, "", "a folder of problem files (*.toml)",
-                               detail="no such folder" if not folder.is_dir() else "it holds no .toml file")
-    if args.jobs < 1:
-        raise ProblemFileError(folder, "--jobs", "an integer >= 1", args.jobs)
-    specs = [load_problem(f) for f in files]  # every file is checked before any is run
     out = Path(args.out) if args.out else Path("results") / "benchmarks"
-    for spec in specs:
-        _check_writable(spec.path, out / spec.name)
-    t0 = time.perf_counter()
-    entries, status = [], "complete"
-    for k, spec in enumerate(specs, 1):
-        # The run command's own parser: every option of `casroa run` keeps its default here.
-        run_args = build_parser().parse_args(
-            ["run", str(spec.path), "--out", str(out / spec.name), "--jobs", str(args.jobs)]
-            + (["--cache-dir", args.cache_dir] if args.cache_dir else []) + (["-v"] if args.verbose else []))
-        run_args.quiet = True
-        t1 = time.perf_counter()
-        try:
-            code = _cmd_run(run_args)
-        except KeyboardInterrupt as exc:  # between two problems' estimates
-            code = _exit_code(exc)
-        if code != 0:
-            status = f"interrupted during {spec.name}: {len(entries)} of {len(specs)} problems"
-            print(f"casroa bench: interrupted during {spec.name}; the table below has the {len(entries)} problems "
-                  "that finished", file=sys.stderr)
-            break
-        entries.append((spec.benchmark, json.loads((out / spec.name / "summary.json").read_text())))
-        print(f"[{k}/{len(specs)}] {spec.name}: {time.perf_counter() - t1:.1f} s", file=sys.stderr)
-    rows = bench_rows(entries)
-    total = time.perf_counter() - t0
-    shown = os.path.relpath(folder)  # no path of this machine in the table
-    shown = shown if not shown.startswith("..") else folder.name
-    machine = f"Python {platform.python_version()}, {os.cpu_count()} cores, --jobs {args.jobs}"
-    text = bench_table(rows, total_s=total, machine=machine, folder=shown, status=status)
-    write_text_atomic(out / "table.json", to_json({"rows": rows, "total_wall_time_s": total, "machine": machine,
-                                                    "folder": shown, "status": status}))
-    write_text_atomic(out / "table.md", text)
-    if status != "complete":
-        return code
-    print(text)
-    print(f"wrote {out / 'table.md'}, {out / 'table.json'} and one folder per problem (suite {total:.0f} s)")
+    bar = ProgressBar()
+
+    def finished(k, n, name, seconds):
+        bar.close()
+        print(f"[{k}/{n}] {name}: {seconds:.1f} s", file=sys.stderr)
+
+    try:
+        bench = run_benchmarks(folder, out, jobs=args.jobs, cache_dir=args.cache_dir, progress=_bar_factory(bar),
+                               on_problem=finished)
+    except RunInterrupted as exc:
+        return _interrupted(exc, bar)
+    print(bench.text)
+    print(f"wrote {out / 'table.md'}, {out / 'table.json'} and one folder per problem "
+          f"(suite {bench.total_wall_time_s:.0f} s)")
     return 0
 
 
@@ -413,25 +210,10 @@ def _cmd_codegen(args) -> int:
 
 def _cmd_report(args) -> int:
     """Rewrite table.md from a results folder's summary.json (no simulation)."""
-    from casroa.report import markdown_table, write_text_atomic
+    from casroa.run import rewrite_table
 
     folder = Path(args.results)
-    try:
-        summary = json.loads((folder / "summary.json").read_text())
-    except (OSError, ValueError) as exc:
-        raise ProblemFileError(folder / "summary.json", "", "a summary.json written by casroa run",
-                               detail=str(exc)) from None
-    text = markdown_table(summary)
-    if summary.get("slices"):
-        from casroa.report.slices import slices_from_folder, slices_section
-
-        try:
-            text += "\n" + slices_section(*slices_from_folder(summary, folder))
-        except (OSError, ValueError, KeyError) as exc:
-            raise ProblemFileError(folder / "summary.json", "slices", "the slices' summaries beside it",
-                                   detail=str(exc)) from None
-    write_text_atomic(folder / "table.md", text)
-    print(text)
+    print(rewrite_table(folder))
     print(f"wrote {folder / 'table.md'} (from {folder / 'summary.json'})")
     return 0
 

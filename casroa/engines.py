@@ -12,14 +12,14 @@ from casroa.control.controllers import ClosedLoop
 from casroa.simulate.batch import BatchSimulator, CasadiBatchSimulator
 from casroa.simulate.cvodes import CvodesBatchSimulator
 from casroa.simulate.settings import SimulationSettings
-from casroa.simulate.target import TargetSet
+from casroa.simulate.stopping import StoppingSet
 
 __all__ = ["make_simulator"]
 
 log = logging.getLogger(__name__)
 
 
-def make_simulator(closed_loop: ClosedLoop, target: TargetSet, settings: SimulationSettings, *,
+def make_simulator(closed_loop: ClosedLoop, stopping: StoppingSet, settings: SimulationSettings, *,
                    backend: Backend | None = None, jobs: int = 1) -> BatchSimulator:
     """The simulator ``settings`` asks for.
 
@@ -30,11 +30,11 @@ def make_simulator(closed_loop: ClosedLoop, target: TargetSet, settings: Simulat
     """
     backend = backend or InProcess()
     if settings.method == "cvodes":
-        return CvodesBatchSimulator(closed_loop, target, settings, backend=backend)
+        return CvodesBatchSimulator(closed_loop, stopping, settings, backend=backend)
     if settings.engine in ("auto", "compiled"):
         flags = FAST_FLAGS if settings.fast_math else STRICT_FLAGS
         try:
-            return CompiledBatchSimulator(closed_loop, target, settings, backend=backend, flags=flags)
+            return CompiledBatchSimulator(closed_loop, stopping, settings, backend=backend, flags=flags)
         except (CompileError, UnsupportedExpression) as exc:
             if settings.engine == "compiled":
                 raise
@@ -46,4 +46,4 @@ def make_simulator(closed_loop: ClosedLoop, target: TargetSet, settings: Simulat
                  backend.workers, backend.workers)
         jobs, backend = backend.workers, InProcess()
     internal = jobs if isinstance(backend, InProcess) else 1
-    return CasadiBatchSimulator(closed_loop, target, settings, jobs=internal, backend=backend)
+    return CasadiBatchSimulator(closed_loop, stopping, settings, jobs=internal, backend=backend)

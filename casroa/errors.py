@@ -8,6 +8,7 @@ from __future__ import annotations
 
 __all__ = [
     "CasroaError",
+    "InvalidSetting",
     "ModelDefinitionError",
     "ModelError",
     "NonPolynomialError",
@@ -22,6 +23,17 @@ class CasroaError(Exception):
 
 class ModelError(CasroaError, ValueError):
     """A model, controller or setting is inconsistent (wrong shape, unknown name)."""
+
+
+class InvalidSetting(ModelError):
+    """A setting outside what it may be.  ``field`` is the settings field (the problem file's key
+    of the same name), so a reader can name the key without parsing the message."""
+
+    def __init__(self, field: str, expected: str, given: object):
+        self.field = field
+        self.expected = expected
+        self.given = given
+        super().__init__(f"{field} must be {expected}, got {given!r}")
 
 
 class ModelDefinitionError(ModelError):

@@ -1,7 +1,16 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from casroa.control import LinearStateFeedback, close_loop, design_lqr, find_equilibrium, linearize, trim_input
+from casroa.control import (
+    LinearStateFeedback,
+    close_loop,
+    design_lqr,
+    find_equilibrium,
+    linearize,
+    trim_input,
+)
 from casroa.systems import PayloadDragDisturbance, planar_quadrotor
 
 Q_PAPER = [1, 100, 10, 100, 10, 1000]
@@ -40,3 +49,15 @@ def kernel_cache(tmp_path_factory):
             os.environ.pop(k, None)
         else:
             os.environ[k] = v
+
+
+@pytest.fixture(scope="session")
+def learned_problem(tmp_path_factory):
+    """``tests/data/small_learned.toml`` built once for the session, its network trained into a cache
+    of its own (this first build trains: ``learning.cached`` is False); tests that need a trained
+    network and are not about training reuse that cache."""
+    from casroa.problems import build_problem, load_problem
+
+    cache = tmp_path_factory.mktemp("learned-cache")
+    data = Path(__file__).resolve().parent / "data"
+    return build_problem(load_problem(data / "small_learned.toml"), cache_dir=cache, jobs=2), cache

@@ -6,13 +6,20 @@ import pickle
 import numpy as np
 import pytest
 
-from casroa.backends import BackendError, DaskBackend, InProcess, ThreadPool, make_backend
+from casroa.backends import (
+    BackendError,
+    DaskBackend,
+    InProcess,
+    ThreadPool,
+    make_backend,
+)
+from casroa.certificates.converged_set import prove_converged_set
 from casroa.compiled.simulator import CompiledBatchSimulator
 from casroa.engines import make_simulator
 from casroa.roa import GridSettings, RaySettings, estimate_grid, estimate_rays
 from casroa.roa.checkpoint import PointCheckpoint
 from casroa.roa.slice import Slice2D
-from casroa.simulate import CasadiBatchSimulator, SimulationSettings, local_target
+from casroa.simulate import CasadiBatchSimulator, SimulationSettings
 
 SETTINGS = SimulationSettings(dt=0.01, horizon=300.0)
 RAYS = RaySettings(n_rays=24, tolerance=1.0, max_radius=400.0, n_scan=8)
@@ -21,7 +28,7 @@ RAYS = RaySettings(n_rays=24, tolerance=1.0, max_radius=400.0, n_scan=8)
 @pytest.fixture(scope="module")
 def case(payload_loop):
     cl, eq = payload_loop
-    target = local_target(cl, eq)
+    target = prove_converged_set(cl, eq)
     slice_ = Slice2D.through(["x", "y"], cl.state_names, eq.x_star)
     X0 = slice_.lift(eq.x_star[[0, 2]] + np.random.default_rng(4).uniform(-350, 350, (200, 2)))
     return cl, target, slice_, X0
@@ -125,7 +132,7 @@ def strip_case():
 
     cl = close_loop(cubic_strip(), NoInput())
     eq = find_equilibrium(cl, [0, 0])
-    sim = make_simulator(cl, local_target(cl, eq), SimulationSettings(dt=0.01, horizon=20.0))
+    sim = make_simulator(cl, prove_converged_set(cl, eq), SimulationSettings(dt=0.01, horizon=20.0))
     return sim, Slice2D.through(["x", "y"], cl.state_names, eq.x_star)
 
 
@@ -160,11 +167,12 @@ def test_a_worker_without_a_compiler_is_a_clear_error(strip_case, monkeypatch):
 
 def test_casadi_vm_on_a_thread_pool_uses_casadis_own_threads(payload_loop):
     """The VM holds the GIL: Python threads would run its pieces serially, CasADi's map does not."""
+    from casroa.certificates.converged_set import prove_converged_set
     from casroa.engines import make_simulator
-    from casroa.simulate import CasadiBatchSimulator, SimulationSettings, local_target
+    from casroa.simulate import CasadiBatchSimulator, SimulationSettings
 
     cl, eq = payload_loop
-    target = local_target(cl, eq)
+    target = prove_converged_set(cl, eq)
     settings = SimulationSettings(engine="casadi", horizon=20.0)
     with ThreadPool(2) as pool:
         sim = make_simulator(cl, target, settings, backend=pool)

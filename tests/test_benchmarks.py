@@ -10,18 +10,27 @@ import numpy as np
 import pytest
 from scipy.stats import binomtest
 
+from casroa.certificates.certificate import (
+    Certificate,
+    CertificateStatus,
+    Certifies,
+    QuadraticV,
+)
+from casroa.certificates.quadratic_sos.estimator import SosSettings, certify_roa
 from casroa.cli import main
 from casroa.control import close_loop, find_equilibrium
 from casroa.control.controllers import NoInput
-from casroa.errors import ProblemFileError
-from casroa.estimators import estimate_interval, estimate_sos
 from casroa.problems import build_problem, load_problem
 from casroa.report.bench import compare
-from casroa.roa.certificate import QuadraticCertificate
 from casroa.roa.rays import estimate_rays
-from casroa.roa.volume import VolumeSettings, binomial_interval, estimate_volume, volume_samples
+from casroa.roa.volume import (
+    VolumeSettings,
+    binomial_interval,
+    estimate_volume,
+    volume_samples,
+)
+from casroa.run import estimate, run_estimators
 from casroa.simulate.settings import Outcome
-from casroa.sos.certify import SosSettings, certify_roa
 from casroa.systems import cubic_strip
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -64,14 +73,15 @@ def strip_loop():
 
 def test_volume_of_a_known_roa_and_the_certificates_measured_against_it():
     """x' = -x + x^3, y' = -y: the ROA is exactly |x| < 1, half of the domain [-2, 2] x [-1, 1]."""
+    from casroa.certificates.converged_set import prove_converged_set
     from casroa.engines import make_simulator
-    from casroa.simulate import SimulationSettings, local_target
+    from casroa.simulate import SimulationSettings
 
     cl, eq = strip_loop()
-    target = local_target(cl, eq)
+    target = prove_converged_set(cl, eq)
     sim = make_simulator(cl, target, SimulationSettings(dt=0.01, horizon=30.0, divergence_bound=10.0))
-    sound = QuadraticCertificate(name="disk", shift=np.zeros(2), P=np.eye(2), level=0.81, proven=True, method="",
-                                 state_names=("x", "y"))
+    sound = Certificate(name="disk", V=QuadraticV(centre=np.zeros(2), P=np.eye(2)), level=0.81,
+                        status=CertificateStatus.PROVEN, state_names=("x", "y"))
     unsound = dataclasses.replace(sound, name="too_big", level=4.0)
     res = estimate_volume(sim, None, VolumeSettings(domain=((-2, 2), (-1, 1)), n_samples=20000),
                           certificates=(sound, unsound))
@@ -91,7 +101,7 @@ def test_volume_of_a_known_roa_and_the_certificates_measured_against_it():
     V = bad["V"]
     x = res.points[:50] - np.array(V["shift"])
     vals = sum(c * np.prod(x ** np.array(e), axis=1) for e, c in zip(V["monomials"], V["coefficients"]))
-    assert np.allclose(vals, unsound.values(res.points[:50]))
+    assert np.allclose(vals, unsound.V.values(res.points[:50]))
 
 
 def test_volume_agrees_with_the_slice_estimators_on_a_two_state_system(tmp_path):
@@ -99,46 +109,51 @@ def test_volume_agrees_with_the_slice_estimators_on_a_two_state_system(tmp_path)
     p = build_problem(load_problem(small("van_der_pol_mu1", tmp_path, n_samples=30000)))
     v = p.main
     sim = v.simulator(p.spec.simulation)
-    vol = estimate_volume(sim, v.slice, p.spec.volume).summary()
-    rays = estimate_rays(sim, v.slice, dataclasses.replace(p.spec.rays, n_rays=64)).summary()
+    vol = estimate_volume(sim, v.slice, p.spec.estimator_settings["volume"]).summary()
+    rays = estimate_rays(sim, v.slice, dataclasses.replace(p.spec.estimator_settings["rays"], n_rays=64)).summary()
     lo, hi = vol["volume_interval"]
     assert lo <= rays["area_upper"] and rays["area_lower"] <= hi
     assert abs(vol["area"] - rays["area"]) < 0.02 * rays["area"]
 
 
+@pytest.mark.slow
 def test_the_acceptance_levels_van_der_pol_by_sos_and_power_system_by_intervals(tmp_path):
     vdp = build_problem(load_problem(BENCH / "van_der_pol_mu1.toml"))
-    sos = estimate_sos(vdp, vdp.main)
-    assert sos.verified and sos.rho >= 2.3022 and sos.rho <= sos.rho_upper  # Drake: 2.3045
+    (cert,) = estimate(vdp, "sos")
+    sos = cert.details
+    assert cert.proven and sos.verified and sos.rho >= 2.3022 and sos.rho <= sos.rho_upper  # Drake: 2.3045
     degrees = [lv.lambda_degree for lv in sos.levels]
     assert degrees[0] == 1 and len(degrees) >= 2  # degree 1 stops at 2.2583: the search went on
     assert sos.rho >= (1 - sos.settings.rho_gap) * sos.rho_upper
     # P of the Lyapunov equation A^T P + P A = -I at x*, as Drake and LyZNet use.
     J = vdp.main.equilibrium.jacobian
-    assert np.allclose(J.T @ sos.S + sos.S @ J, -np.eye(2), atol=1e-12)
+    S = cert.V.P
+    assert np.allclose(J.T @ S + S @ J, -np.eye(2), atol=1e-12)
     power = build_problem(load_problem(BENCH / "power_system.toml"))
-    cert = estimate_interval(power, power.main)
-    assert np.array_equal(cert.P, [[2, 1], [1, 3]]) and cert.status == "proven"
+    (cert,) = estimate(power, "interval")
+    assert np.array_equal(cert.V.P, [[2, 1], [1, 3]]) and cert.status == "proven"
     assert cert.level >= 1.040  # LyZNet's level, here proven for the sine itself
-    assert cert.sampled_violations == 0 and cert.summary()["sampled_points"] == 100_000  # the cross-check ran
-    sos_p = estimate_sos(power, power.main)
-    assert cert.level <= sos_p.rho_upper and "Taylor" in sos_p.approximation
-    assert sos_p.certificate(power.plant.state_names).proven is False  # a truncation is not a proof
+    assert cert.check.violations == 0 and cert.summary()["sampled_points"] == 100_000  # the cross-check ran
+    (sos_p,) = estimate(power, "sos")
+    assert cert.level <= sos_p.details.rho_upper and "Taylor" in sos_p.details.approximation
+    assert sos_p.certified and not sos_p.proven  # a truncation is not a proof
+    assert sos_p.certifies is Certifies.TRUNCATION and sos_p.caveats == ("a Taylor truncation",)
 
 
 def test_the_automatic_degree_stops_at_its_budget_and_an_explicit_list_is_kept():
+    from casroa.certificates.converged_set import lyapunov_matrix
     from casroa.systems import van_der_pol_reversed
-    from casroa.simulate.target import lyapunov_matrix
 
     cl = close_loop(van_der_pol_reversed(), NoInput())
     eq = find_equilibrium(cl, np.zeros(2))
     P = lyapunov_matrix(eq.jacobian)
     one = certify_roa(cl, eq.x_star, P, SosSettings(time_budget_s=1e-6, n_starts=5))
-    assert [lv.lambda_degree for lv in one.levels] == [1]  # the next degree would pass the budget
+    assert [lv.lambda_degree for lv in one.details.levels] == [1]  # the next degree would pass the budget
     listed = certify_roa(cl, eq.x_star, P, SosSettings(lambda_degrees=(3, 1), n_starts=5))
-    assert [lv.lambda_degree for lv in listed.levels] == [3, 1]
+    assert [lv.lambda_degree for lv in listed.details.levels] == [3, 1]
 
 
+@pytest.mark.slow
 def test_bench_runs_a_folder_and_puts_the_peers_beside_our_numbers(tmp_path, capsys):
     folder = tmp_path / "suite"
     folder.mkdir()
@@ -176,10 +191,10 @@ def test_who_is_ahead():
 @pytest.mark.parametrize("path", sorted(BENCH.glob("*.toml")), ids=lambda p: p.stem)
 def test_every_benchmark_problem_loads_with_a_domain_and_builds(path):
     spec = load_problem(path)
-    assert "volume" in spec.estimators and spec.volume.n_samples == 90000 and spec.benchmark is not None
+    assert "volume" in spec.estimators and spec.estimator_settings["volume"].n_samples == 90000 and spec.benchmark is not None
     p = build_problem(spec)
-    assert len(spec.volume.domain) == p.plant.nx and p.equilibrium.stable
-    lo, hi = np.array(spec.volume.domain).T
+    assert len(spec.estimator_settings["volume"].domain) == p.plant.nx and p.equilibrium.stable
+    lo, hi = np.array(spec.estimator_settings["volume"].domain).T
     assert (lo < p.equilibrium.x_star).all() and (p.equilibrium.x_star < hi).all()
 
 
@@ -201,20 +216,21 @@ def test_bad_benchmark_keys_name_the_key(tmp_path, capsys, old, new, key):
     assert f"key '{key}" in capsys.readouterr().err
 
 
-def test_the_interval_certificate_runs_for_every_controller_the_sos_filter_names_only_sos(tmp_path):
+@pytest.mark.slow
+def test_the_interval_certificate_runs_for_every_controller_the_sos_filter_names_only_sos(learned_problem):
     """[estimators.sos] controllers limits the SOS program; the interval certificate is every loop's,
     and the paper table shows a row per controller."""
     from casroa.report.paper import paper_table
-    from casroa.runner import run_estimators
 
     spec = load_problem(ROOT / "tests" / "data" / "small_learned.toml")
-    spec = dataclasses.replace(spec, sos=dataclasses.replace(spec.sos, controllers=(spec.controllers[0],)))
-    problem = build_problem(spec, cache_dir=tmp_path)
+    sos = dataclasses.replace(spec.estimator_settings["sos"], controllers=(spec.controllers[0],))
+    spec = dataclasses.replace(spec, estimator_settings={**spec.estimator_settings, "sos": sos})
+    problem = build_problem(spec, cache_dir=learned_problem[1])  # the network trained for the session
     blocks = {v.name: {"estimates": {}} for v in problem.variants}
     done = []
     for v, r in run_estimators(problem, ["interval", "sos"]):
         done.append((v, r.name))
-        blocks[v]["estimates"][r.name] = r.summary()
+        blocks[v]["estimates"][r.name] = r.summary(problem.main.slice)
     live = [v.name for v in problem.variants if v.failure is None]
     assert [v for v, n in done if n == "interval"] == live
     assert [v for v, n in done if n == "sos"] == [spec.controllers[0]]
@@ -222,9 +238,10 @@ def test_the_interval_certificate_runs_for_every_controller_the_sos_filter_names
     assert table.count("| Lyapunov analysis (interval arithmetic, the plant itself) |") == len(live)
 
 
+@pytest.mark.slow
 def test_an_interval_proof_the_samples_contradict_certifies_nothing(monkeypatch):
     """A bug in the proof would show as sampled points of the set with Vdot >= 0: then no level."""
-    import casroa.interval.certificate as ic
+    import casroa.certificates.interval as ic
 
     p = build_problem(load_problem(BENCH / "van_der_pol_mu1.toml"))
     real = ic.prove_level
@@ -233,6 +250,6 @@ def test_an_interval_proof_the_samples_contradict_certifies_nothing(monkeypatch)
         return dataclasses.replace(real(*args, **kwargs), level=10.0)  # the true limit for this V is 2.3045
 
     monkeypatch.setattr(ic, "prove_level", too_large)
-    cert = estimate_interval(p, p.main)
-    assert cert.status == "contradicted" and cert.sampled_violations > 0 and cert.level == 0
-    assert cert.certificate(p.plant.state_names) is None
+    (cert,) = estimate(p, "interval")
+    assert cert.status == "contradicted" and cert.check.violations > 0 and cert.level == 0
+    assert not cert.certified and not cert.proven

@@ -120,7 +120,7 @@ def test_an_older_summary_is_marked_when_a_new_run_starts(tmp_path, monkeypatch,
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr("casroa.cli.build_problem", interrupted)
+    monkeypatch.setattr("casroa.run.build_problem", interrupted)
     assert cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(out)]) == 130
     status = json.loads((out / "summary.json").read_text())["status"]
     assert status.startswith("superseded: a run of 'small_strip' started at") and "not finished" in status
@@ -168,7 +168,7 @@ def test_list_and_version(capsys, monkeypatch):
 
 
 def test_atomic_write_keeps_old_file_on_failure(tmp_path):
-    from casroa.report import write_atomic, write_text_atomic
+    from casroa.atomic import write_atomic, write_text_atomic
     target = tmp_path / "summary.json"
     write_text_atomic(target, "old")
 
@@ -190,7 +190,8 @@ def test_sos_estimator_in_a_run(tmp_path):
     # No LQR here: V = x^T P x with J^T P + P J = -I, J = -I, so P = I/2 and rho* = V(1, 0) = 1/2.
     assert sos["verified"] and sos["rho"] == pytest.approx(0.5, abs=1e-3)
     assert sos["rho_upper"] == pytest.approx(0.5, abs=1e-6)
-    assert sos["area"] == pytest.approx(np.pi * sos["rho"] / 0.5, rel=1e-9)
+    assert sos["level"] == pytest.approx(sos["rho"], rel=2e-6) and sos["level"] < sos["rho"]  # the margin, once
+    assert sos["area"] == pytest.approx(np.pi * sos["level"] / 0.5, rel=1e-9)
     assert "| sos |" in (out / "table.md").read_text() and "lambda degree" in (out / "table.md").read_text()
     # A certificate simulates nothing: its count cells are "-", not zeros.
     sos_row = next(line for line in (out / "table.md").read_text().splitlines() if line.startswith("| sos |"))
@@ -198,7 +199,7 @@ def test_sos_estimator_in_a_run(tmp_path):
 
 
 def test_results_are_readable_by_others(tmp_path):
-    from casroa.report import write_text_atomic
+    from casroa.atomic import write_text_atomic
     path = write_text_atomic(tmp_path / "table.md", "x")
     assert path.stat().st_mode & 0o044 == 0o044
 
@@ -223,8 +224,9 @@ def test_grid_interrupted_then_resumed(tmp_path, monkeypatch, caplog):
 
     real = ESTIMATORS["grid"]
 
-    def small_tiles_then_stop(sim, slice_, settings, *, checkpoint=None, **kw):
+    def small_tiles_then_stop(ctx):
         calls = {"n": 0}
+        sim = ctx.simulator
         real_run = sim.run
 
         def run(X0, **k):
@@ -234,7 +236,8 @@ def test_grid_interrupted_then_resumed(tmp_path, monkeypatch, caplog):
             return real_run(X0, **k)
 
         monkeypatch.setattr(sim, "run", run)
-        return grid.estimate_grid(sim, slice_, settings, checkpoint=checkpoint, tile_size=8, **kw)
+        return grid.estimate_grid(sim, ctx.variant.slice, ctx.settings, checkpoint=ctx.checkpoint, tile_size=8,
+                                  progress=ctx.progress)
 
     monkeypatch.setitem(ESTIMATORS, "grid", dataclasses.replace(real, run=small_tiles_then_stop))
     out = tmp_path / "res"
@@ -256,6 +259,7 @@ def test_grid_interrupted_then_resumed(tmp_path, monkeypatch, caplog):
     assert resumed["area"] == fresh["area"] and resumed["counts"] == fresh["counts"]
 
 
+@pytest.mark.slow
 def test_backends_from_the_command_line(tmp_path, capsys):
     base = ["run", str(DATA / "small_strip.toml"), "--estimators", "rays"]
     areas = {}
@@ -300,7 +304,7 @@ def test_grid_checkpoints_are_keyed_by_content_not_by_printed_constants():
     import casadi as ca
 
     from casroa.problems import build_problem, load_problem
-    from casroa.runner import grid_fingerprint
+    from casroa.run import grid_fingerprint
 
     problem = build_problem(load_problem(DATA / "small_strip.toml"))
     v = problem.main
@@ -318,6 +322,7 @@ def test_grid_checkpoints_are_keyed_by_content_not_by_printed_constants():
     assert grid_fingerprint(problem, v) == grid_fingerprint(again, again.main)
 
 
+@pytest.mark.slow
 def test_the_dask_backend_is_quiet_unless_verbose(tmp_path):
     """A real process, since distributed reads its logging config once, when first imported."""
     import os
@@ -373,6 +378,7 @@ def test_one_number_format_per_table():
     assert "± 0.7867 (sd over 5 seeds; min 10.6006, max 12.3385)" in markdown_table(small)
 
 
+@pytest.mark.slow
 def test_the_robust_certificate_in_a_run_is_drawn_tabled_and_measured(tmp_path):
     """The saturated pendulum (fmin/fmax around the LQR torque): the robust SOS level is proven for the
     loop itself, shown in the table and on the figure, and counted by the volume estimator."""
@@ -397,7 +403,8 @@ def test_the_robust_certificate_in_a_run_is_drawn_tabled_and_measured(tmp_path):
 
 
 def test_an_interrupt_wrapped_by_casadi_is_still_an_interrupt():
-    from casroa.cli import Terminated, _exit_code, _interrupt_inside
+    from casroa.cli import Terminated, _exit_code
+    from casroa.run import interrupt_inside as _interrupt_inside
 
     try:
         try:

@@ -66,7 +66,7 @@ def test_exported_payload_closed_loop_matches_python(tmp_path):
     X0[:, 1] += rng.normal(size=12)
     got = _compile_and_run(tmp_path, problem, c_identifier(problem.spec.name), X0)
     nx = v.closed_loop.nx
-    ref = CasadiBatchSimulator(v.closed_loop, v.target, problem.spec.simulation).run(X0)
+    ref = CasadiBatchSimulator(v.closed_loop, v.converged_set, problem.spec.simulation).run(X0)
     assert np.array_equal(got[:, 0].astype(int), ref.outcome)
     assert len(set(ref.outcome.tolist())) >= 2
     np.testing.assert_array_equal(got[:, 1].astype(int), ref.steps)
@@ -80,8 +80,9 @@ def test_exported_payload_closed_loop_matches_python(tmp_path):
     np.testing.assert_allclose(got[:, 2 + 2 * nx:], np.asarray(step.map(len(X0))(X0.T)).T, rtol=1e-12, atol=1e-12)
 
 
-def test_exported_learned_problem_has_the_network_and_every_variant(tmp_path):
-    problem = build_problem(load_problem(DATA / "small_learned.toml"), cache_dir=tmp_path / "cache")
+@pytest.mark.slow
+def test_exported_learned_problem_has_the_network_and_every_variant(tmp_path, learned_problem):
+    problem, _ = learned_problem
     name = problem.spec.name
     rng = np.random.default_rng(3)
     U = rng.normal(size=(5, 5))
@@ -131,12 +132,13 @@ def test_the_generated_readme_example_compiles_verbatim_and_runs(tmp_path):
         assert f"PLANAR_QUADROTOR_PAYLOAD_{name}" in header
     assert "#define CASROA_CONVERGED 1" in header
     x0 = problem.equilibrium.x_star + np.array([10.0, 0, 5.0, 0, 0, 0])
-    ref = make_simulator(problem.closed_loop, problem.target,
+    ref = make_simulator(problem.closed_loop, problem.converged_set,
                          SimulationSettings(engine="casadi", fast_math=False)).run(x0[None, :])
     assert printed.startswith(f"converged after {ref.steps[0]} steps; final x = ")
     assert ref.outcome[0] == 1
 
 
+@pytest.mark.slow
 def test_exported_12_state_quadrotor_loop_matches_python(tmp_path):
     """`casroa codegen` on the 3-D quadrotor (exact trigonometry, drag): the C loop classifies and
     integrates as casroa's simulator does."""
@@ -149,7 +151,7 @@ def test_exported_12_state_quadrotor_loop_matches_python(tmp_path):
     got = _compile_and_run(tmp_path, problem, c_identifier(problem.spec.name), X0)
     nx = v.closed_loop.nx
     assert nx == 12
-    ref = CasadiBatchSimulator(v.closed_loop, v.target, problem.spec.simulation).run(X0)
+    ref = CasadiBatchSimulator(v.closed_loop, v.converged_set, problem.spec.simulation).run(X0)
     assert np.array_equal(got[:, 0].astype(int), ref.outcome) and len(set(ref.outcome.tolist())) >= 2
     np.testing.assert_array_equal(got[:, 1].astype(int), ref.steps)
     np.testing.assert_allclose(got[:, 2:2 + nx], ref.final, rtol=1e-8, atol=1e-8)

@@ -10,13 +10,14 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from casroa.certificates.converged_set import prove_converged_set
 from casroa.compiled.build import FAST_FLAGS, STRICT_FLAGS, CompileError, build_library
 from casroa.compiled.emit import UnsupportedExpression, emit_statements
 from casroa.compiled.simulator import CompiledBatchSimulator
 from casroa.engines import make_simulator
 from casroa.roa import RaySettings, estimate_rays
 from casroa.roa.slice import Slice2D
-from casroa.simulate import CasadiBatchSimulator, Outcome, SimulationSettings, local_target
+from casroa.simulate import CasadiBatchSimulator, Outcome, SimulationSettings
 from casroa.simulate.cvodes import CvodesBatchSimulator
 
 SHORT = SimulationSettings(dt=0.01, horizon=300.0)
@@ -25,7 +26,7 @@ SHORT = SimulationSettings(dt=0.01, horizon=300.0)
 @pytest.fixture(scope="module")
 def payload(payload_loop):
     cl, eq = payload_loop
-    target = local_target(cl, eq)
+    target = prove_converged_set(cl, eq)
     rng = np.random.default_rng(1)
     X0 = np.tile(eq.x_star, (64, 1))
     X0[:, 0] += rng.uniform(-300, 300, 64)
@@ -60,6 +61,7 @@ def test_unsupported_operation_is_named():
         emit_statements(f, [["a", "b"]], [["o"]])
 
 
+@pytest.mark.slow
 def test_strict_compiled_reproduces_casadi_bit_for_bit(payload):
     cl, eq, target, X0 = payload
     ref = CasadiBatchSimulator(cl, target, SHORT).run(X0)
@@ -70,6 +72,7 @@ def test_strict_compiled_reproduces_casadi_bit_for_bit(payload):
     assert len(set(ref.outcome.tolist())) == 3  # the batch has all three outcomes
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("trig", ["taylor3", "exact"])
 def test_fast_math_keeps_the_classification_of_a_whole_ray_estimate(payload, trig):
     """The claim behind FAST_FLAGS: the bisection takes the same path, point for point,
@@ -88,7 +91,14 @@ def test_fast_math_keeps_the_classification_of_a_whole_ray_estimate(payload, tri
 
 
 def _exact_trig_loop():
-    from casroa.control import LinearStateFeedback, close_loop, design_lqr, find_equilibrium, linearize, trim_input
+    from casroa.control import (
+        LinearStateFeedback,
+        close_loop,
+        design_lqr,
+        find_equilibrium,
+        linearize,
+        trim_input,
+    )
     from casroa.systems import PayloadDragDisturbance, planar_quadrotor
 
     model = planar_quadrotor(trig="exact")
@@ -97,7 +107,7 @@ def _exact_trig_loop():
     cl = close_loop(model.add(PayloadDragDisturbance(dm=0.1)), LinearStateFeedback(K=lqr.K, u_eq=u_eq,
                                                                                     x_des=np.zeros(6)))
     eq = find_equilibrium(cl, np.zeros(6))
-    return cl, eq, local_target(cl, eq)
+    return cl, eq, prove_converged_set(cl, eq)
 
 
 def test_non_finite_and_out_of_bound_states_diverge_at_once(payload):
@@ -158,6 +168,7 @@ def test_no_compiler_falls_back_to_casadi_with_a_warning(payload, monkeypatch, c
     assert isinstance(make_simulator(cl, target, SHORT), CompiledBatchSimulator)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("engine", ["compiled", "casadi"])
 def test_dopri5_keeps_the_converged_set_with_fewer_steps(payload, engine):
     cl, eq, target, X0 = payload
@@ -239,7 +250,7 @@ def test_adaptive_methods_classify_van_der_pol_like_rk4():
 
     cl = close_loop(van_der_pol_reversed(), NoInput())
     eq = find_equilibrium(cl, [0, 0])
-    target = local_target(cl, eq)
+    target = prove_converged_set(cl, eq)
     base = SimulationSettings(dt=0.01, horizon=200.0)
     # Radii 0.97 and 1.03 of the limit cycle's along 16 rays (from the 256-ray estimate's boundary).
     slice_ = Slice2D.through(["x1", "x2"], cl.state_names, eq.x_star)

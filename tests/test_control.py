@@ -1,7 +1,13 @@
 import numpy as np
 import pytest
 
-from casroa.control import LinearStateFeedback, close_loop, design_lqr, find_equilibrium, trim_input
+from casroa.control import (
+    LinearStateFeedback,
+    close_loop,
+    design_lqr,
+    find_equilibrium,
+    trim_input,
+)
 from casroa.errors import ModelError, SolverError
 from casroa.systems import planar_quadrotor
 

@@ -9,7 +9,11 @@ import pytest
 from casroa.cli import main
 from casroa.problems import build_problem, load_problem
 from casroa.systems import van_der_pol_reversed
-from casroa.systems.equations import EquationError, parse_expression, system_from_equations
+from casroa.systems.equations import (
+    EquationError,
+    parse_expression,
+    system_from_equations,
+)
 
 POWER = """
 [problem]
@@ -79,7 +83,7 @@ def test_a_problem_file_of_equations_runs_and_its_errors_name_file_key_equation_
     path.write_text(POWER)
     p = build_problem(load_problem(path))
     assert p.plant.state_names == ("x1", "x2") and p.plant.parameters["delta"] == pytest.approx(math.pi / 3)
-    assert np.allclose(p.equilibrium.x_star, 0, atol=1e-12) and p.target.level > 0
+    assert np.allclose(p.equilibrium.x_star, 0, atol=1e-12) and p.converged_set.level > 0
     bad = POWER.replace("sin(delta))", "sin(delta)) + x3")
     path.write_text(bad)
     assert main(["run", str(path), "--out", str(tmp_path / "out")]) == 2

@@ -6,13 +6,15 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from casroa.certificates.certificate import CertificateStatus
+from casroa.certificates.quadratic_sos.estimator import SosSettings, certify_roa
+from casroa.certificates.quadratic_sos.exact_check import exact_check
+from casroa.certificates.quadratic_sos.program import build_program
+from casroa.certificates.quadratic_sos.solve import solve_program
 from casroa.control import close_loop
 from casroa.control.controllers import NoInput
-from casroa.poly.extract import to_polynomials
-from casroa.sos.certify import SosSettings, certify_roa, shifted_polynomials
-from casroa.sos.exact import exact_check, is_positive_definite_integer, is_positive_semidefinite
-from casroa.sos.program import build_program
-from casroa.sos.solve import solve_program
+from casroa.poly.extract import loop_polynomials, to_polynomials
+from casroa.sdp.rational import is_positive_definite_integer, is_positive_semidefinite
 from casroa.systems.equations import system_from_equations
 
 
@@ -34,18 +36,19 @@ def star_loop():
 
 def test_the_star_is_certified_below_its_true_limit_and_the_proof_is_exact():
     res = certify_roa(star_loop(), np.zeros(2), np.eye(2), SosSettings(multiplier="identity", n_starts=20))
-    assert res.rho_upper == pytest.approx(0.05, rel=1e-6)  # the bound found by IPOPT: the true limit
-    assert 0.045 <= res.rho <= 0.05 and res.proven and res.verified
-    best = res.best_level
+    assert res.details.rho_upper == pytest.approx(0.05, rel=1e-6)  # the bound found by IPOPT: the true limit
+    assert 0.045 <= res.details.rho <= 0.05 and res.proven and res.details.verified
+    assert res.level == pytest.approx(res.details.rho, rel=2e-6) and res.level < res.details.rho  # the margin
+    best = res.details.best_level
     assert best.exact["proven"] and best.exact["not_covered"] == "" and best.exact["time_s"] < 30
     # The automatic degree went on while lower degrees failed to verify or fell short of rho*.
-    assert [lv.lambda_degree for lv in res.levels][0] == 1 and best.lambda_degree > 1
+    assert [lv.lambda_degree for lv in res.details.levels][0] == 1 and best.lambda_degree > 1
 
 
 def test_gram_matrices_claiming_more_than_the_true_limit_are_rejected():
     cl = star_loop()
-    polys, *_ = shifted_polynomials(cl, np.zeros(2), None)
-    exact_polys, *_ = shifted_polynomials(cl, np.zeros(2), None, exact=True)
+    polys, *_ = loop_polynomials(cl, np.zeros(2), None)
+    exact_polys, *_ = loop_polynomials(cl, np.zeros(2), None, exact=True)
     prog = build_program(polys, np.eye(2), lambda_degree=4)
     sol = solve_program(prog)
     ok = exact_check(exact_polys, np.eye(2), prog, sol.rho, sol.lam, sol.grams)
@@ -92,10 +95,10 @@ def test_an_equilibrium_the_floats_cannot_hold_is_exact_only_for_f_minus_f_of_x_
 
     eq = find_equilibrium(cl, np.zeros(2))
     res = certify_roa(cl, eq.x_star, np.eye(2), SosSettings(lambda_degrees=(2,), n_starts=5))
-    best = res.best_level
+    best = res.details.best_level
     assert best.exact is not None and best.exact["proven"]
     assert best.exact["not_covered"].startswith("the equilibrium residual") and not res.proven
-    assert res.certificate(("x1", "x2")) is not None and not res.certificate(("x1", "x2")).proven
+    assert res.certified and res.status is CertificateStatus.VERIFIED and res.caveats == ("f(x*) dropped",)
 
 
 def test_the_sign_the_definiteness_of_s_and_a_nonpositive_level_are_each_checked():
@@ -132,5 +135,5 @@ def test_rational_matrices_and_between_block_entries():
     cl = close_loop(sys, NoInput())
     res = certify_roa(cl, np.zeros(2), np.array([[1.5, -0.5], [-0.5, 1.0]]),
                       SosSettings(lambda_degrees=(2,), n_starts=5))
-    ex = res.best_level.exact
+    ex = res.details.best_level.exact
     assert res.proven and ex["proven"] and "bounded by 0;" not in ex["reason"], ex["reason"]

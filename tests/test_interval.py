@@ -5,10 +5,21 @@ import numpy as np
 import pytest
 import scipy.special
 
-from casroa.control import NoInput, close_loop, design_lqr, find_equilibrium, LinearStateFeedback
-from casroa.interval import Interval, IntervalFunction, LevelProofSettings, UnsupportedIntervalOperation, prove_level
-from casroa.simulate import local_target
-from casroa.simulate.target import lyapunov_matrix
+from casroa.certificates.converged_set import lyapunov_matrix, prove_converged_set
+from casroa.control import (
+    LinearStateFeedback,
+    NoInput,
+    close_loop,
+    design_lqr,
+    find_equilibrium,
+)
+from casroa.interval import (
+    Interval,
+    IntervalFunction,
+    LevelProofSettings,
+    UnsupportedIntervalOperation,
+    prove_level,
+)
 from casroa.systems import ControlSystem, cubic_strip
 
 RNG = np.random.default_rng(11)
@@ -141,18 +152,18 @@ def test_pendulum_target_is_proven_and_trajectories_are_integrated(u_max):
 
     cl, lqr = pendulum(u_max)
     eq = find_equilibrium(cl, [0, 0])
-    target = local_target(cl, eq, P=lqr.S, P_source="S")
-    assert target.method == "interval" and target.P_source == "S" and target.proof_time_s > 0
+    target = prove_converged_set(cl, eq, P=lqr.S, P_source="S")
+    assert target.details.proof_method == "interval" and target.details.P_source == "S" and target.wall_time > 0
     assert 0 < target.level < 1e3
     # Sound: the exact sublevel set has Vdot < 0 at every sampled point (sin and the saturation exact).
-    L = np.linalg.cholesky(target.P)
+    L = np.linalg.cholesky(target.V.P)
     d = RNG.normal(size=(20000, 2))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     Z = np.sqrt(target.level) * RNG.uniform(1e-3, 1, (20000, 1)) * np.linalg.solve(L.T, d.T).T
     F = np.asarray(cl.function().map(20000)(Z.T)).T
-    assert np.all(2 * np.einsum("ni,ij,nj->n", Z, target.P, F) < 0)
+    assert np.all(2 * np.einsum("ni,ij,nj->n", Z, target.V.P, F) < 0)
     # The points of a slice are integrated, not declared converged on sight as with the sampled level.
-    starts = np.diag(np.sqrt(1.05 * target.level / np.diag(target.P)))  # just outside, on each axis
+    starts = np.diag(np.sqrt(1.05 * target.level / np.diag(target.V.P)))  # just outside, on each axis
     assert not target.contains(starts).any()
     res = CasadiBatchSimulator(cl, target, SimulationSettings(horizon=30.0)).run(starts)
     assert np.all(res.steps > 0) and np.all(res.outcome == Outcome.CONVERGED)
@@ -177,8 +188,10 @@ def test_kinks_and_jumps_are_never_taken_for_smoothness():
 
 
 def test_a_certificate_for_a_point_that_is_no_equilibrium_is_refused():
+    from casroa.certificates.quadratic_sos.check import CheckStatus, check_certificate
+    from casroa.certificates.quadratic_sos.program import build_program
+    from casroa.certificates.quadratic_sos.solve import solve_program
     from casroa.poly import to_polynomials
-    from casroa.sos import CertificateStatus, build_program, check_certificate, solve_program
 
     x = ca.SX.sym("x", 2)
     stable = to_polynomials(ca.vertcat(-x[0] + x[0] ** 3, -x[1] + x[1] ** 3), x)
@@ -186,4 +199,4 @@ def test_a_certificate_for_a_point_that_is_no_equilibrium_is_refused():
     sol = solve_program(prog)
     shifted = to_polynomials(ca.vertcat(-x[0] + x[0] ** 3 + 1e-3, -x[1] + x[1] ** 3), x)
     chk = check_certificate(shifted, np.eye(2), prog, sol.rho, sol.lam, sol.grams)
-    assert chk.status is CertificateStatus.NOT_LOCALLY_DECREASING and "f(0) != 0" in chk.reason
+    assert chk.status is CheckStatus.NOT_LOCALLY_DECREASING and "f(0) != 0" in chk.reason

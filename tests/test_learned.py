@@ -3,6 +3,7 @@
 import json
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -12,7 +13,6 @@ from casroa.learning import load_dataset
 from casroa.problems import build_problem, load_problem
 from casroa.systems import planar_quadrotor
 from casroa.systems.learned import body_velocity_features
-import casadi as ca
 
 DATA = Path(__file__).resolve().parent / "data"
 M, G = 0.486, 9.81
@@ -28,12 +28,12 @@ def edited(tmp_path, replacements, name="small_learned.toml"):
     return path
 
 
-@pytest.fixture(scope="module")
-def learned(tmp_path_factory):
-    cache = tmp_path_factory.mktemp("cache")
-    return build_problem(load_problem(DATA / "small_learned.toml"), cache_dir=cache, jobs=2), cache
+@pytest.fixture
+def learned(learned_problem):
+    return learned_problem
 
 
+@pytest.mark.slow
 def test_variants_and_their_designs(learned):
     problem, _ = learned
     v = {x.name: x for x in problem.variants}
@@ -55,6 +55,7 @@ def test_variants_and_their_designs(learned):
     assert problem.learning.training["val_mse"][1] < problem.learning.training["label_variance"][1]
 
 
+@pytest.mark.slow
 def test_training_is_cached_and_retrain_forces_it(learned):
     problem, cache = learned
     assert problem.learning.cached is False
@@ -71,6 +72,7 @@ def test_training_is_cached_and_retrain_forces_it(learned):
     assert ds.features.shape[1] == 5 and ds.labels.shape == (ds.features.shape[0], 2)
 
 
+@pytest.mark.slow
 def test_changing_the_data_changes_the_key(tmp_path, learned):
     problem, cache = learned
     path = edited(tmp_path, [("label_noise_std = 0.0", "label_noise_std = 0.05")])
@@ -81,6 +83,7 @@ def test_changing_the_data_changes_the_key(tmp_path, learned):
     assert 0.03 < np.std(dirty.labels - clean.labels) < 0.07
 
 
+@pytest.mark.slow
 def test_the_training_key_sees_constants_the_printed_model_hides(learned):
     """A nominal model that differs by a term its name and parameters do not show: another key."""
     import dataclasses
@@ -95,6 +98,7 @@ def test_the_training_key_sees_constants_the_printed_model_hides(learned):
     assert training_key(problem.spec, bumped, base) != problem.learning.key
 
 
+@pytest.mark.slow
 def test_no_disturbance_means_nothing_learned(tmp_path):
     path = edited(tmp_path, [("dm = 0.1", "dm = 0.0"), ("Dr = [0.2, 0.4]", "Dr = [0.0, 0.0]"), ("Df = 0.3", "Df = 0.0")])
     problem = build_problem(load_problem(path))
@@ -130,10 +134,13 @@ def test_learned_controllers_need_a_learning_table(tmp_path):
         load_problem(path2)
 
 
-def test_cli_writes_the_comparison(tmp_path, capsys):
+@pytest.mark.slow
+def test_cli_writes_the_comparison(tmp_path, capsys, learned):
+    """The run writes the comparison; its network is the one the session trained (the cache says so)."""
+    _, cache = learned
     out = tmp_path / "out"
     code = cli.main(["run", str(DATA / "small_learned.toml"), "--out", str(out), "--jobs", "2",
-                     "--cache-dir", str(tmp_path / "cache")])
+                     "--cache-dir", str(cache)])
     assert code == 0
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["controllers"]) == {"nominal", "compensated", "redesigned", "oracle_compensated",
@@ -147,13 +154,11 @@ def test_cli_writes_the_comparison(tmp_path, capsys):
     assert "| compensated | nominal | learned |" in table and "| redesigned | learned | learned |" in table
     for f in ("roa.png", "loss.png", "network.npz", "network.json"):
         assert (out / f).is_file(), f
-    assert "reused from cache" not in table
-    assert cli.main(["run", str(DATA / "small_learned.toml"), "--out", str(out), "--cache-dir",
-                     str(tmp_path / "cache")]) == 0
-    assert "reused from cache" in (out / "table.md").read_text()
+    assert "reused from cache" in table and summary["learning"]["reused_from_cache"] is True
 
 
-def test_custom_recipes_and_unstable_designs_are_reported(tmp_path):
+@pytest.mark.slow
+def test_custom_recipes_and_unstable_designs_are_reported(tmp_path, learned):
     import shutil
     shutil.copy(DATA / "recipes.py", tmp_path / "recipes.py")
     path = edited(tmp_path, [
@@ -162,9 +167,11 @@ def test_custom_recipes_and_unstable_designs_are_reported(tmp_path):
          '[[compare.custom]]\nname = "half"\nmodule = "recipes.py"\nfactory = "half_gain"\n'
          '[[compare.custom]]\nname = "bad"\nmodule = "recipes.py"\nfactory = "positive_feedback"\n'),
     ])
+    cache = str(learned[1])  # the recipes do not change the network's key: the session's is reused
     out = tmp_path / "out"
-    assert cli.main(["run", str(path), "--out", str(out), "--cache-dir", str(tmp_path / "cache")]) == 0
+    assert cli.main(["run", str(path), "--out", str(out), "--cache-dir", cache]) == 0
     summary = json.loads((out / "summary.json").read_text())
+    assert summary["learning"]["reused_from_cache"] is True
     c = summary["controllers"]
     assert np.allclose(np.array(c["half"]["controller"]["K"]), 0.5 * np.array(c["nominal"]["controller"]["K"]))
     assert c["half"]["estimates"]["rays"]["area"] > 0
@@ -176,14 +183,15 @@ def test_custom_recipes_and_unstable_designs_are_reported(tmp_path):
     text = path.read_text().replace('controllers = ["nominal", "half", "bad"]', 'controllers = ["bad", "half"]')
     path.write_text(text)
     out2 = tmp_path / "out2"
-    assert cli.main(["run", str(path), "--out", str(out2), "--cache-dir", str(tmp_path / "cache")]) == 0
+    assert cli.main(["run", str(path), "--out", str(out2), "--cache-dir", cache]) == 0
     s2 = json.loads((out2 / "summary.json").read_text())
     assert s2["controllers"]["bad"]["failure"] and s2["estimates"]["rays"]["area"] > 0
     assert s2["settings"]["controller"]["K"] == s2["controllers"]["half"]["controller"]["K"]
     path.write_text(text.replace('controllers = ["bad", "half"]', 'controllers = ["bad"]'))
-    assert cli.main(["run", str(path), "--out", str(tmp_path / "out3"), "--cache-dir", str(tmp_path / "cache")]) == 2
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "out3"), "--cache-dir", cache]) == 2
 
 
+@pytest.mark.slow
 def test_training_data_come_from_the_nominal_controller_whatever_the_order(tmp_path, learned):
     problem, cache = learned
     path = edited(tmp_path, [
@@ -194,6 +202,7 @@ def test_training_data_come_from_the_nominal_controller_whatever_the_order(tmp_p
     assert other.learning.key == problem.learning.key and other.learning.cached
 
 
+@pytest.mark.slow
 def test_data_collection_and_training_report_progress(tmp_path):
     """A fresh user sees the trajectories of the data collection and the epochs with their loss."""
     seen: dict = {}

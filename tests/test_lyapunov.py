@@ -9,15 +9,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from casroa.certificates.lyapunov.estimator import LyapunovSettings, certify_lyapunov
+from casroa.certificates.polynomial_level import (
+    PolynomialProofSettings,
+    exact_polynomial,
+    prove_polynomial_level,
+)
 from casroa.cli import main
 from casroa.errors import ProblemFileError
-from casroa.estimators import certificate_matrix
+from casroa.estimators.loops import certificate_matrix
 from casroa.poly.polynomial import Polynomial
 from casroa.problems import build_problem, load_problem
 from casroa.roa.volume import estimate_volume
 from casroa.simulate.settings import Outcome
-from casroa.sos.lyapunov import LyapunovSettings, certify_lyapunov
-from casroa.sos.polynomial_v import PolynomialProofSettings, exact_polynomial, prove_polynomial_level
 
 ROOT = Path(__file__).resolve().parent.parent
 BENCH = ROOT / "problems" / "benchmarks"
@@ -40,17 +44,17 @@ def vdp_result(tmp_path_factory):
     v = p.main
     sim = v.simulator(p.spec.simulation)
     P, _ = certificate_matrix(p, v)
-    settings = LyapunovSettings(degree=4, n_samples=6000, time_budget_s=20, domain=p.spec.volume.domain,
+    settings = LyapunovSettings(degree=4, n_samples=6000, time_budget_s=20, domain=p.spec.estimator_settings["volume"].domain,
                                 n_check_points=20000)
     return p, v, sim, P, certify_lyapunov(v.closed_loop, v.equilibrium.x_star, P, sim, settings,
                                           slice_indices=v.slice.indices)
 
 
+@pytest.mark.slow
 def test_a_polynomial_v_is_proven_and_certifies_more_than_the_quadratic(vdp_result):
     p, v, sim, P, res = vdp_result
-    assert res.status == "proven" and 0 < res.level <= 1 and res.sampled_violations == 0
-    vol = estimate_volume(sim, v.slice, p.spec.volume,
-                          certificates=[res.certificate(p.plant.state_names), v.target.certificate(p.plant.state_names)])
+    assert res.status == "proven" and 0 < res.level <= 1 and res.check.violations == 0
+    vol = estimate_volume(sim, v.slice, p.spec.estimator_settings["volume"], certificates=[res, v.converged_set])
     s = vol.summary()["certificates"]
     assert s["lyapunov"]["samples_inside_not_converged"] == 0
     # The quadratic's best level (2.3045 at most, Drake's rho*) certifies 47 % of this ROA.
@@ -58,24 +62,26 @@ def test_a_polynomial_v_is_proven_and_certifies_more_than_the_quadratic(vdp_resu
     conv = vol.outcomes == Outcome.CONVERGED
     assert s["lyapunov"]["certified_fraction"] > np.sum(quad & conv) / np.sum(conv) + 0.1
     # The search's record: its iterations and what produced the kept V.
-    assert res.search.iterations[0].note == "quadratic V0" and res.search.path
-    assert res.proof.inner_level < res.level and all(b > 0 for b in res.proof.box)
+    assert res.details.search.iterations[0].note == "quadratic V0" and res.details.search.path
+    assert res.details.proof.inner_level < res.level and all(b > 0 for b in res.details.proof.box)
 
 
+@pytest.mark.slow
 def test_the_proof_does_not_reach_a_level_the_loop_does_not_have(vdp_result):
     """Half of V: its level 1 is V's level 2, which reaches past the limit cycle. The proof must stop
     at or below V's own proven set (level 0.5 of the halved V), whatever the search claimed."""
     p, v, sim, P, res = vdp_result
-    half = Polynomial(res.V.nvars, {e: float(c) / 2 for e, c in res.V.terms.items()})
+    V = res.V.p
+    half = Polynomial(V.nvars, {e: float(c) / 2 for e, c in V.terms.items()})
     box = np.full(2, 3.0)
-    _, proof = prove_polynomial_level(v.closed_loop, v.equilibrium.x_star, res.scale, half,
+    _, proof = prove_polynomial_level(v.closed_loop, v.equilibrium.x_star, res.V.scale, half,
                                       PolynomialProofSettings(order=3, multiplier_degree=4, min_fraction=0.3,
                                                               step=0.1, time_budget_s=60),
                                       search_box=box)
     # {half <= level} must lie in the ROA: check it on simulated points of the set.
     rng = np.random.default_rng(0)
     W = rng.uniform(-1.5, 1.5, size=(20000, 2))
-    X = v.equilibrium.x_star + W * res.scale
+    X = v.equilibrium.x_star + W * res.V.scale
     inside = half(W) <= proof.level
     out = sim.run(X[inside]).outcome
     assert np.all(out == Outcome.CONVERGED)
@@ -91,14 +97,16 @@ def test_exact_rounding_keeps_the_coefficients_to_the_bits_asked():
         assert q.terms[e].denominator <= 2 ** 30
 
 
+@pytest.mark.slow
 def test_the_certificate_in_summary_json_evaluates_to_the_same_set(vdp_result):
     p, v, sim, P, res = vdp_result
-    cert = res.certificate(p.plant.state_names)
-    d = json.loads(json.dumps(cert.describe()))
+    cert = res
+    d = json.loads(json.dumps(cert.export()))
+    assert d["V"]["state_order"] == list(p.plant.state_names)
     X = np.random.default_rng(2).uniform([-2.5, -3.5], [2.5, 3.5], size=(500, 2))
     W = (X - np.array(d["V"]["shift"])) / np.array(d["V"]["scale"])
     vals = sum(c * np.prod(W ** np.array(m), axis=1) for m, c in zip(d["V"]["monomials"], d["V"]["coefficients"]))
-    assert np.allclose(vals, cert.values(X), rtol=1e-12, atol=1e-12)
+    assert np.allclose(vals, cert.V.values(X), rtol=1e-12, atol=1e-12)
     exact = sum(Fraction(c) for c in d["V"]["coefficients_exact"])
     assert abs(float(exact) - sum(d["V"]["coefficients"])) < 1e-9
 
@@ -130,28 +138,29 @@ def test_lyapunov_without_a_domain_is_refused(tmp_path):
     assert "estimators.lyapunov.domain" in str(info.value)
 
 
+@pytest.mark.slow
 def test_certified_sets_as_the_converged_test_cut_the_steps_and_change_no_outcome(vdp_result):
     from casroa.engines import make_simulator
-    from casroa.simulate.target import CertifiedTarget
+    from casroa.simulate.stopping import UnionOfSets
 
     p, v, sim, P, res = vdp_result
-    cert = res.certificate(p.plant.state_names)
-    fast = make_simulator(v.closed_loop, CertifiedTarget(base=v.target, certificates=(cert,)), p.spec.simulation)
-    vol = estimate_volume(sim, v.slice, p.spec.volume, certificates=[cert], stopping=fast)
+    cert = res
+    fast = make_simulator(v.closed_loop, UnionOfSets(parts=(v.converged_set, cert)), p.spec.simulation)
+    vol = estimate_volume(sim, v.slice, p.spec.estimator_settings["volume"], certificates=[cert], stopping=fast)
     st = vol.summary()["certified_stopping"]
     assert st["outcomes_that_differ"] == 0 and st["certificates"] == ["lyapunov"]
     assert st["steps_after"]["mean"] < 0.5 * st["steps_before"]["mean"]
     # Points of the certified set outside the converged set stop at once with it, not without it.
-    pts = vol.points[cert.contains(vol.points) & ~v.target.contains(vol.points)][:50]
+    pts = vol.points[cert.contains(vol.points) & ~v.converged_set.contains(vol.points)][:50]
     assert len(pts) == 50
     assert np.all(fast.run(pts).steps == 0) and np.all(sim.run(pts).steps > 0)
 
 
 def test_the_fitted_search_model_keeps_the_jacobian_and_reproduces_a_polynomial():
-    from casroa.sos.lyapunov import _fitted_model
-    from casroa.systems import van_der_pol_reversed
+    from casroa.certificates.lyapunov.estimator import _fitted_model
     from casroa.control import close_loop
     from casroa.control.controllers import NoInput
+    from casroa.systems import van_der_pol_reversed
 
     cl = close_loop(van_der_pol_reversed(), NoInput())
     D = np.array([2.0, 3.0])

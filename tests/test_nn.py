@@ -8,7 +8,15 @@ import pytest
 import torch
 
 from casroa.errors import ModelError
-from casroa.nn import TrainingSettings, load_mlp, mlp_expression, mlp_from_torch, mlp_to_torch, save_mlp, train_mlp
+from casroa.nn import (
+    TrainingSettings,
+    load_mlp,
+    mlp_expression,
+    mlp_from_torch,
+    mlp_to_torch,
+    save_mlp,
+    train_mlp,
+)
 
 
 def make_net(seed=0):

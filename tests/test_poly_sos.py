@@ -4,13 +4,22 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from casroa.certificates.quadratic_sos.check import check_certificate
+from casroa.certificates.quadratic_sos.estimator import SosSettings, certify_roa
+from casroa.certificates.quadratic_sos.program import build_program
+from casroa.certificates.quadratic_sos.solve import solve_program
 from casroa.control import NoInput, close_loop
 from casroa.errors import NonPolynomialError
-from casroa.poly import Polynomial, check_polynomials, taylor_polynomials, to_polynomials
+from casroa.poly import (
+    Polynomial,
+    check_polynomials,
+    taylor_polynomials,
+    to_polynomials,
+)
+from casroa.poly.extract import loop_polynomials
 from casroa.problems import build_problem, load_problem
-from casroa.sos import SosSettings, build_program, certify_roa, check_certificate, solve_program
-from casroa.sos.certify import shifted_polynomials
-from casroa.sos.symmetry import sign_symmetries
+from casroa.roa.slice import Slice2D
+from casroa.sdp.symmetry import sign_symmetries
 from casroa.systems import ControlSystem, cubic_strip
 
 
@@ -38,7 +47,7 @@ def test_payload_and_exact_trig_are_refused_and_taylor_is_explicit():
     x = ca.SX.sym("x", 1)
     (t,) = taylor_polynomials(ca.sin(x[0]), x, [0.0], 5)
     assert t.terms == pytest.approx({(1,): 1.0, (3,): -1 / 6, (5,): 1 / 120})
-    _, _, approx, _ = shifted_polynomials(payload.closed_loop, payload.equilibrium.x_star, 3)
+    _, _, approx, _ = loop_polynomials(payload.closed_loop, payload.equilibrium.x_star, 3)
     assert approx.startswith("Taylor truncation of degree 3")
 
 
@@ -50,19 +59,20 @@ def one_d_cubic():
 
 def test_known_level_is_certified_to_1e_3():
     # x' = -x + x^3, V = x^2: Vdot = -2 x^2 (1 - x^2) >= 0 first at |x| = 1, so rho* = 1.
-    res = certify_roa(one_d_cubic(), [0.0], np.eye(1), SosSettings(lambda_degrees=(2,), n_starts=5))
+    res = certify_roa(one_d_cubic(), [0.0], np.eye(1), SosSettings(lambda_degrees=(2,), n_starts=5)).details
     assert res.verified and res.rho == pytest.approx(1.0, abs=1e-3) and res.rho <= 1.0
     assert res.rho_upper == pytest.approx(1.0, abs=1e-6)
     # 2-D: the strip system with V = x^2 + y^2 reaches the unstable point (1, 0) first: rho* = 1.
     cl = close_loop(cubic_strip(), NoInput())
-    res2 = certify_roa(cl, [0.0, 0.0], np.eye(2), SosSettings(lambda_degrees=(2,), n_starts=5), slice_indices=(0, 1))
-    assert res2.verified and res2.rho == pytest.approx(1.0, abs=1e-3)
-    assert res2.area == pytest.approx(np.pi * res2.rho)
+    cert = certify_roa(cl, [0.0, 0.0], np.eye(2), SosSettings(lambda_degrees=(2,), n_starts=5))
+    assert cert.details.verified and cert.details.rho == pytest.approx(1.0, abs=1e-3) and cert.proven
+    xy = Slice2D.through(("x", "y"), cl.state_names, [0.0, 0.0])
+    assert cert.area(xy) == pytest.approx(np.pi * cert.details.rho, rel=2e-6)  # the level is MARGIN below rho
 
 
 def test_a_tampered_certificate_fails_the_check():
     cl = one_d_cubic()
-    polys, _, _, _ = shifted_polynomials(cl, np.zeros(1), None)
+    polys, _, _, _ = loop_polynomials(cl, np.zeros(1), None)
     prog = build_program(polys, np.eye(1), lambda_degree=2)
     sol = solve_program(prog)
     good = check_certificate(polys, np.eye(1), prog, sol.rho, sol.lam, sol.grams)
@@ -78,7 +88,7 @@ def test_a_tampered_certificate_fails_the_check():
 
 def test_symmetry_is_detected_from_the_model():
     nominal = build_problem(load_problem("problems/planar_quadrotor_nominal.toml"))
-    polys, _, _, residual = shifted_polynomials(nominal.closed_loop, nominal.equilibrium.x_star, None)
+    polys, _, _, residual = loop_polynomials(nominal.closed_loop, nominal.equilibrium.x_star, None)
     assert residual < 1e-12
     gens = sign_symmetries(polys, nominal.lqr.S)
     assert [g.tolist() for g in gens] == [[-1, -1, 1, 1, -1, -1]]
@@ -96,14 +106,15 @@ def nominal_quadrotor():
     return build_problem(load_problem("problems/planar_quadrotor_nominal.toml"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("multiplier", ["scaled", "identity"])
 def test_quadrotor_degree_one_certificate(nominal_quadrotor, multiplier):
     import time
     p = nominal_quadrotor
     t0 = time.perf_counter()
-    res = certify_roa(p.closed_loop, p.equilibrium.x_star, p.lqr.S,
-                      SosSettings(lambda_degrees=(1,), multiplier=multiplier, n_check_points=20000, n_starts=10),
-                      slice_indices=(0, 2))
+    cert = certify_roa(p.closed_loop, p.equilibrium.x_star, p.lqr.S,
+                       SosSettings(lambda_degrees=(1,), multiplier=multiplier, n_check_points=20000, n_starts=10))
+    res = cert.details
     assert time.perf_counter() - t0 < 90  # build + solve + checks (the SDP alone: ~10 s here)
     (lv,) = res.levels
     assert res.verified and lv.check["unplaced_monomials"] == 0 and lv.sampled_violations == 0
@@ -123,17 +134,18 @@ def test_quadrotor_degree_one_certificate(nominal_quadrotor, multiplier):
         # The textbook (x^T x)^2 multiplier gives far less at degree 1.
         assert 20 < res.rho < 30 and res.rho < 0.2 * res.rho_upper
     S_xy = p.lqr.S[np.ix_([0, 2], [0, 2])]
-    assert res.area == pytest.approx(np.pi * res.rho / np.sqrt(np.linalg.det(S_xy)))
+    assert cert.area(p.slice) == pytest.approx(np.pi * res.rho / np.sqrt(np.linalg.det(S_xy)), rel=2e-6)
     # The paper's 12.715 m^2 is the slice of {V <= 100}.
     assert np.pi * 100 / np.sqrt(np.linalg.det(S_xy)) == pytest.approx(12.715, abs=5e-4)
 
 
+@pytest.mark.slow
 def test_second_formulation_agrees(nominal_quadrotor):
     """The same SDP without the symmetry reduction (one 83x83 Gram block, 7 multiplier
     terms) must reach the same optimum: the reduction is exact."""
     p = nominal_quadrotor
     scale = 1 / np.sqrt(np.diag(p.lqr.S))
-    polys, _, _, _ = shifted_polynomials(p.closed_loop, p.equilibrium.x_star, None, scale)
+    polys, _, _, _ = loop_polynomials(p.closed_loop, p.equilibrium.x_star, None, scale)
     Sw = p.lqr.S * np.outer(scale, scale)
     reduced = solve_program(build_program(polys, Sw, lambda_degree=1), backoff=0)
     full = solve_program(build_program(polys, Sw, lambda_degree=1, use_symmetry=False), backoff=0)
@@ -143,7 +155,7 @@ def test_second_formulation_agrees(nominal_quadrotor):
 def test_an_anti_stable_certificate_is_rejected_by_the_check_alone():
     """x' = x - x^3, y' = y - y^3 with V = |x|^2: the origin is a source, yet with a free lambda the
     SOS identity holds (lambda < 0 flips Vdot's sign).  The check must refuse it without sampling."""
-    from casroa.sos import CertificateStatus
+    from casroa.certificates.quadratic_sos.check import CheckStatus
 
     x = ca.SX.sym("x", 2)
     polys = to_polynomials(ca.vertcat(x[0] - x[0] ** 3, x[1] - x[1] ** 3), x)
@@ -151,22 +163,22 @@ def test_an_anti_stable_certificate_is_rejected_by_the_check_alone():
     sol = solve_program(prog)
     assert sol.rho > 0 and sol.lam[0] < 0  # the solver "certifies" a level
     chk = check_certificate(polys, np.eye(2), prog, sol.rho, sol.lam, sol.grams)
-    assert chk.status is CertificateStatus.NOT_LOCALLY_DECREASING and not chk.verified
+    assert chk.status is CheckStatus.NOT_LOCALLY_DECREASING and not chk.verified
     assert chk.local_rate < 0 and "does not decrease near x*" in chk.reason
     # The same program for the stable field x' = -x + x^3 passes the precondition and the identity.
     stable = to_polynomials(ca.vertcat(-x[0] + x[0] ** 3, -x[1] + x[1] ** 3), x)
     prog = build_program(stable, np.eye(2), lambda_degree=0)
     sol = solve_program(prog)
     chk = check_certificate(stable, np.eye(2), prog, sol.rho, sol.lam, sol.grams)
-    assert chk.status is CertificateStatus.VERIFIED and chk.local_rate > 0
+    assert chk.status is CheckStatus.VERIFIED and chk.local_rate > 0
     assert sol.rho == pytest.approx(1.0, rel=1e-2)  # {|x|^2 <= 1} is the largest disc inside the square ROA
 
 
 def test_a_program_too_large_for_the_memory_limit_is_refused_with_its_size():
+    from casroa.certificates.quadratic_sos.program import build_program
     from casroa.poly.polynomial import Polynomial
-    from casroa.sos.positivity import prove_nonnegative
-    from casroa.sos.program import build_program
-    from casroa.sos.size import SdpSize, SdpTooLarge
+    from casroa.sdp.positivity import prove_nonnegative
+    from casroa.sdp.size import SdpSize, SdpTooLarge
 
     size = SdpSize(n_vars=2, degree=4, blocks=(6, 3), n_equations=15)
     assert size.n_unknowns == 21 + 6 and size.memory_bytes == 24 * (27 + 15) ** 2

@@ -14,15 +14,16 @@ ROOT = Path(__file__).resolve().parent.parent
 DATA = Path(__file__).resolve().parent / "data"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["planar_quadrotor_nominal", "planar_quadrotor_payload", "van_der_pol_reversed"])
 def test_shipped_problems_build(name):
     p = build_problem(load_problem(ROOT / "problems" / f"{name}.toml"))
     assert p.equilibrium.stable
     # The converged set is proven, not sampled: another --seed gives the same one, to the bit.
     other = build_problem(load_problem(ROOT / "problems" / f"{name}.toml", seed=8))
-    assert other.spec.sampling.seeds != p.spec.sampling.seeds
-    assert other.target.describe() | {"proof_time_s": 0} == p.target.describe() | {"proof_time_s": 0}
-    assert p.target.method == "interval" and p.target.level > 0
+    assert other.spec.estimator_settings["sampling"].seeds != p.spec.estimator_settings["sampling"].seeds
+    assert other.converged_set.export() | {"proof_time_s": 0} == p.converged_set.export() | {"proof_time_s": 0}
+    assert p.converged_set.details.proof_method == "interval" and p.converged_set.level > 0
     if name == "planar_quadrotor_payload":
         assert p.plant.terms == ("payload_drag",) and p.plant.parameters["payload_drag.dm"] == 0.1
         assert p.equilibrium.offset[2] < -20
@@ -148,7 +149,7 @@ def test_unreadable_files(tmp_path, capsys):
 def test_seed_override_changes_sampling_seeds():
     a = load_problem(DATA / "small_strip.toml")
     b = load_problem(DATA / "small_strip.toml", seed=11)
-    assert a.sampling.seeds == (3, 4) and b.sampling.seeds == (11, 12)
+    assert a.estimator_settings["sampling"].seeds == (3, 4) and b.estimator_settings["sampling"].seeds == (11, 12)
 
 
 @pytest.mark.parametrize("name", ["planar_quadrotor_learned", "paper", "planar_quadrotor_sos"])
@@ -159,11 +160,11 @@ def test_chained_problems_load(name):
         assert spec.learning.training.hidden == (30, 15) and spec.learning.training.epochs == 100
         assert {"nominal", "compensated", "redesigned"} <= set(spec.controllers)
     if name == "paper":
-        assert spec.paper_table and spec.sos.model == "nominal" and spec.sos.controllers == ("nominal",)
+        assert spec.paper_table and spec.estimator_settings["sos"].model == "nominal" and spec.estimator_settings["sos"].controllers == ("nominal",)
         assert set(spec.estimators) == {"rays", "sampling", "grid", "sos", "interval", "robust"}
-        assert spec.robust.models == ("plant", "learned") and "nominal" in spec.robust.controllers
+        assert spec.estimator_settings["robust"].models == ("plant", "learned") and "nominal" in spec.estimator_settings["robust"].controllers
     if name == "planar_quadrotor_sos":
-        assert spec.estimators == ("sos",) and spec.sos.settings.lambda_degrees == (1, 3)
+        assert spec.estimators == ("sos",) and spec.estimator_settings["sos"].settings.lambda_degrees == (1, 3)
 
 
 def test_sos_table_errors(tmp_path):
@@ -180,20 +181,22 @@ def test_seed_override_leaves_the_training_alone(name):
     """--seed re-draws the estimators' random points; the network (part of the model) keeps the file's seed."""
     a = load_problem(ROOT / "problems" / f"{name}.toml")
     b = load_problem(ROOT / "problems" / f"{name}.toml", seed=8)
-    assert a.learning == b.learning and a.sampling.seeds != b.sampling.seeds
+    assert a.learning == b.learning and a.estimator_settings["sampling"].seeds != b.estimator_settings["sampling"].seeds
 
 
 def test_sos_target_for_a_polynomial_loop():
     """method = "sos": the SOS level of the same V, at least the interval one (it is the largest
     for this V), proven by the exact check (its verdict in ``how``)."""
-    from casroa.simulate import local_target
-    from casroa.simulate.target import TargetSettings
+    from casroa.certificates.converged_set import (
+        ConvergedSetSettings,
+        prove_converged_set,
+    )
 
     p = build_problem(load_problem(ROOT / "problems" / "van_der_pol_reversed.toml"))
-    sos = local_target(p.closed_loop, p.equilibrium, settings=TargetSettings(method="sos"))
-    assert sos.method == "sos" and "exact L D L^T" in sos.how and np.array_equal(sos.P, p.target.P)
-    assert sos.proven and sos.certificate(p.plant.state_names).proven
-    assert p.target.level <= sos.level < 2.31  # Drake's rho for this P is 2.3045 (higher lambda degree)
+    sos = prove_converged_set(p.closed_loop, p.equilibrium, settings=ConvergedSetSettings(method="sos"))
+    assert sos.details.proof_method == "sos" and "exact L D L^T" in sos.details.how
+    assert np.array_equal(sos.V.P, p.converged_set.V.P) and sos.proven
+    assert p.converged_set.level <= sos.level < 2.31  # Drake's rho for this P is 2.3045 (higher lambda degree)
 
 
 def run_cli_expecting_2(capsys, argv, *words):
@@ -246,7 +249,8 @@ def test_an_unknown_key_lists_every_key_of_its_table(tmp_path):
 
 def test_spec_literals_are_checked_at_construction():
     from casroa.errors import ModelError
-    from casroa.problems.spec import ControllerSpec, SosSpec
+    from casroa.estimators.sos import SosSpec
+    from casroa.problems.spec import ControllerSpec
 
     with pytest.raises(ModelError, match="kind must be one of 'lqr', 'none', got 'pid'"):
         ControllerSpec(kind="pid")

@@ -9,7 +9,12 @@ from scipy.spatial.transform import Rotation
 from casroa.control import close_loop, find_equilibrium
 from casroa.control.recipes import BUILTIN_RECIPES, DesignModels, design_controller
 from casroa.errors import ModelError
-from casroa.systems import PayloadDragDisturbance, PayloadDragDisturbance3D, planar_quadrotor, quadrotor3d
+from casroa.systems import (
+    PayloadDragDisturbance,
+    PayloadDragDisturbance3D,
+    planar_quadrotor,
+    quadrotor3d,
+)
 from casroa.systems.learned import SPATIAL, feature_map
 from casroa.systems.rotation import euler_rates_matrix, rotation_zyx
 
@@ -176,10 +181,11 @@ def test_hover_equilibrium_under_the_payload_is_found_and_stable(nominal_design)
 
 
 def test_dithered_data_probe_each_thrust_and_reduce_to_the_simulator_without_dither():
+    from pathlib import Path
+
     from casroa.learning.dataset import _dithered_period, _dithered_run
     from casroa.problems import build_problem, load_problem
     from casroa.simulate.trajectory import simulate_trajectory
-    from pathlib import Path
 
     problem = build_problem(load_problem(Path(__file__).resolve().parents[1] / "problems" /
                                          "planar_quadrotor_payload.toml"))
@@ -196,16 +202,18 @@ def test_dithered_data_probe_each_thrust_and_reduce_to_the_simulator_without_dit
     np.testing.assert_allclose(X[1], np.asarray(period(X[0], d[:, 0])).ravel(), rtol=1e-13)
     # Without dither it is the simulator's own trajectory, sampled every 10 steps.
     X0, U0 = _dithered_run(period, k, x0, 50, 0.0, 1e4, np.random.default_rng(0))
-    _, ref = simulate_trajectory(v.closed_loop, x0, sim, v.target)
+    _, ref = simulate_trajectory(v.closed_loop, x0, sim, v.converged_set)
     np.testing.assert_allclose(X0, ref[::10][:50], rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_a_network_on_the_3d_features_is_one_casadi_expression(tmp_path):
+    from pathlib import Path
+
     from casroa.learning.dataset import DatasetSettings, collect_dataset
     from casroa.nn.train import TrainingSettings, train_mlp
     from casroa.problems import build_problem, load_problem
     from casroa.systems.learned import LearnedDisturbance
-    from pathlib import Path
 
     problem = build_problem(load_problem(Path(__file__).resolve().parent / "data" / "small_quadrotor3d.toml"))
     v = problem.main
@@ -230,14 +238,16 @@ def test_a_network_on_the_3d_features_is_one_casadi_expression(tmp_path):
 
 
 def test_the_shipped_3d_problem_reads_and_a_bad_dither_names_its_key(tmp_path):
+    from pathlib import Path
+
     from casroa.errors import ProblemFileError
     from casroa.problems import load_problem
-    from pathlib import Path
 
     path = Path(__file__).resolve().parents[1] / "problems" / "quadrotor3d.toml"
     spec = load_problem(path)
     assert [s.states for s in spec.more_slices] == [("x", "z"), ("phi", "theta")]
-    assert spec.more_slices[1].rays.max_radius == 3.0 and spec.more_slices[0].rays.max_radius == 400.0
+    rays = [s.settings["rays"] for s in spec.more_slices]
+    assert rays[1].max_radius == 3.0 and rays[0].max_radius == 400.0
     assert spec.learning.data.input_dither_std > 0 and len(spec.learning.data.domain) == 12
     bad = tmp_path / "q.toml"
     bad.write_text(path.read_text().replace("input_dither_std = 0.3", "input_dither_std = -0.3"))

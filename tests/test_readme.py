@@ -14,9 +14,6 @@ DOCS = ROOT / "docs"
 
 # Pages the code redesign writes (a reference generated from the code, the package layout). Links to
 # them are checked once they exist; until then their absence is not an error.
-PAGES_WRITTEN_BY_THE_CODE_REDESIGN = {"docs/problem-files.md", "docs/architecture.md"}
-
-
 def _text(page: str) -> str:
     return (ROOT / page).read_text()
 
@@ -28,16 +25,33 @@ def _section(page: str, start: str, end: str = "\n## ") -> str:
     return text.split(start, 1)[1].split(end, 1)[0]
 
 
-def test_readme_python_example_runs(capsys):
+def test_readme_python_example_runs(capsys, tmp_path, monkeypatch):
     blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
     assert len(blocks) == 1
     code = blocks[0]
     assert len([line for line in code.splitlines() if line.strip()]) <= 14
+    monkeypatch.chdir(tmp_path)  # the example writes its folder in the working folder
+    (tmp_path / "problems").symlink_to(ROOT / "problems")
     namespace: dict = {}
     exec(compile(code, "README.md", "exec"), namespace)
-    assert np.isclose(namespace["eq"].offset[2], -21.936, atol=1e-3)
+    report = namespace["report"]
+    assert report.status == "complete" and report.out == Path("vdp")
+    for name in ("summary.json", "table.md", "roa.png"):
+        assert (tmp_path / "vdp" / name).is_file(), name
     rays = namespace["rays"]
-    assert 2.0e5 < rays.area < 3.5e5
+    assert 13.7 < rays["area"] < 13.75
+    printed = capsys.readouterr().out
+    assert printed.startswith("complete ROA area 13.7") and "interval proven V <= " in printed
+    assert [c.name for c in report.certificates["main"]] == ["converged_set", "interval"]
+
+
+def test_the_library_page_example_runs(capsys):
+    blocks = re.findall(r"```python\n(.*?)```", _text("docs/library.md"), flags=re.S)
+    code = next(b for b in blocks if "estimate_rays" in b)
+    namespace: dict = {}
+    exec(compile(code, "docs/library.md", "exec"), namespace)
+    assert np.isclose(namespace["eq"].offset[2], -21.936, atol=1e-3)
+    assert 2.0e5 < namespace["rays"].area < 3.5e5
     assert "21.936" in capsys.readouterr().out
 
 
@@ -90,9 +104,6 @@ def test_relative_links_lead_to_files_that_exist():
             dest = (page.parent / path).resolve() if path else page
             where = f"{page.relative_to(ROOT)} -> {target}"
             assert ROOT in dest.parents or dest == ROOT, where
-            rel = dest.relative_to(ROOT).as_posix()
-            if rel in PAGES_WRITTEN_BY_THE_CODE_REDESIGN and not dest.exists():
-                continue
             assert dest.exists(), where
             if anchor:
                 assert dest.suffix == ".md", where
@@ -103,7 +114,7 @@ def test_relative_links_lead_to_files_that_exist():
 
 def test_readme_links_every_docs_page():
     text = README.read_text()
-    pages = {p.relative_to(ROOT).as_posix() for p in DOCS.glob("*.md")} | PAGES_WRITTEN_BY_THE_CODE_REDESIGN
+    pages = {p.relative_to(ROOT).as_posix() for p in DOCS.glob("*.md")}
     for page in sorted(pages):
         assert f"]({page})" in text or f"]({page}#" in text, page
 

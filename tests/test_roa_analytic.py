@@ -5,17 +5,27 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from casroa.certificates.converged_set import prove_converged_set
 from casroa.control import NoInput, close_loop, find_equilibrium
-from casroa.roa import GridSettings, RaySettings, SamplingSettings, Slice2D, estimate_grid, estimate_rays, \
-    estimate_sampling, polygon_area, convex_hull
-from casroa.simulate import CasadiBatchSimulator, Outcome, SimulationSettings, local_target
+from casroa.roa import (
+    GridSettings,
+    RaySettings,
+    SamplingSettings,
+    Slice2D,
+    convex_hull,
+    estimate_grid,
+    estimate_rays,
+    estimate_sampling,
+    polygon_area,
+)
+from casroa.simulate import CasadiBatchSimulator, Outcome, SimulationSettings
 from casroa.systems import cubic_strip, van_der_pol_reversed
 
 
 def make_sim(system, horizon, jobs=2):
     cl = close_loop(system, NoInput())
     eq = find_equilibrium(cl, np.zeros(2))
-    sim = CasadiBatchSimulator(cl, local_target(cl, eq), SimulationSettings(dt=0.01, horizon=horizon), jobs=jobs)
+    sim = CasadiBatchSimulator(cl, prove_converged_set(cl, eq), SimulationSettings(dt=0.01, horizon=horizon), jobs=jobs)
     return sim, Slice2D.through(system.state_names, system.state_names, eq.x_star)
 
 
@@ -116,8 +126,8 @@ def two_attractors():
 def test_the_other_attractors_basin_is_outside():
     sim, sl = make_sim(two_attractors(), horizon=40.0)
     # The proven converged set stays inside the origin's basin (a < 1).
-    t = sim.target
-    assert np.sqrt(t.level / t.P[0, 0]) < 1
+    t = sim.stopping
+    assert np.sqrt(t.level / t.V.P[0, 0]) < 1
     R = 3.0
     # Area of the disc of radius R where a < 1.
     exact = np.pi * R ** 2 - (R ** 2 * np.arccos(1 / R) - np.sqrt(R ** 2 - 1))
@@ -179,19 +189,21 @@ def test_polygon_and_hull_areas():
 def test_an_estimate_cut_short_by_its_horizon_says_so():
     """Undecided points count as not converged: with a horizon far below the loop's time constant
     half the points are undecided, and the summary must say so rather than pass the area off as the ROA."""
-    from casroa.engines import make_simulator
-    from casroa.report.summary import consistency_warnings
     from test_interval import pendulum
+
+    from casroa.engines import make_simulator
+    from casroa.report.warnings import WarningKind, consistency_warnings
 
     cl, lqr = pendulum(3.0)
     eq = find_equilibrium(cl, [0, 0])
-    target = local_target(cl, eq, P=lqr.S)
+    target = prove_converged_set(cl, eq, P=lqr.S)
     sl = Slice2D.through(("theta", "omega"), cl.state_names, eq.x_star)
     sim = make_simulator(cl, target, SimulationSettings(horizon=0.3))
     short = estimate_sampling(sim, sl, SamplingSettings(box=((-2, 2), (-2, 2)), n_initial=40, n_boundary=10,
                                                         seeds=(1,))).summary()
     (warning,) = consistency_warnings({"sampling": short})
-    assert warning.startswith(f"sampling: {short['counts']['undecided']} of ") and "longer simulation.horizon" in warning
+    assert warning.kind is WarningKind.MANY_UNDECIDED
+    assert warning.text.startswith(f"sampling: {short['counts']['undecided']} of ") and "longer simulation.horizon" in warning.text
     # Below the threshold, no warning; rays (and grid) crowd their points at the boundary, where
     # undecided points are the rule, and are not judged by their fraction.
     counts = {**short["counts"], "undecided": 0}
@@ -204,27 +216,29 @@ def test_a_roa_that_is_not_star_shaped_is_reported():
     """The pendulum under LQR with |u| <= 3 (tests/test_interval.py): its slice ROA is not star-shaped
     from x*, so rays (first crossing) and grid (everything) disagree beyond their bounds, and the
     report says so."""
+    from test_interval import pendulum
+
+    from casroa.certificates.converged_set import describe_converged_set
     from casroa.engines import make_simulator
     from casroa.report import markdown_table
-    from casroa.report.summary import consistency_warnings
-    from test_interval import pendulum
+    from casroa.report.warnings import WarningKind, consistency_warnings
 
     cl, lqr = pendulum(3.0)
     eq = find_equilibrium(cl, [0, 0])
-    sim = make_simulator(cl, local_target(cl, eq, P=lqr.S), SimulationSettings(horizon=30.0))
+    sim = make_simulator(cl, prove_converged_set(cl, eq, P=lqr.S), SimulationSettings(horizon=30.0))
     sl = Slice2D.through(("theta", "omega"), cl.state_names, eq.x_star)
     rays = estimate_rays(sim, sl, RaySettings(n_rays=64, tolerance=1e-2, max_radius=10.0, n_scan=16))
     grid = estimate_grid(sim, sl, GridSettings(half_width=10.0, initial_cells=16, max_depth=4, clip_radius=10.0))
     assert rays.multiple_crossings.sum() > 32 and rays.area_upper < grid.area_lower
     (warning,) = consistency_warnings({"rays": rays.summary(), "grid": grid.summary()})
-    assert "not star-shaped" in warning
+    assert warning.kind is WarningKind.RAYS_AND_GRID_DISAGREE and "not star-shaped" in warning.text
     # Rays and grid that agree give no warning.
     assert consistency_warnings({"rays": rays.summary(), "grid": {**grid.summary(), "area_lower": 9.0}}) == []
-    summary = {"problem": {"name": "p", "description": ""}, "status": "complete", "warnings": [warning],
+    summary = {"problem": {"name": "p", "description": ""}, "status": "complete", "warnings": [warning.text],
                "equilibrium": {"state_names": ["theta", "omega"], "offset": [0.0, 0.0]},
                "settings": {"plant": "pendulum", "slice": {"states": ["theta", "omega"]},
                             "simulation": {"dt": 0.01, "horizon": 30.0, "method": "rk4"},
-                            "converged_set": sim.target.describe()},
+                            "converged_set": describe_converged_set(sim.stopping)},
                "estimates": {"rays": rays.summary(), "grid": grid.summary()}}
     table = markdown_table(summary)
     assert "**Warning**: rays [" in table and "level proven by interval" in table
@@ -243,11 +257,11 @@ def test_figure_trajectories_are_simulated_outside_the_plots(strip_sim):
     class Variant:  # what a figure needs of a problem's variant
         slice = sl
         closed_loop = close_loop(cubic_strip(), NoInput())
-        target = sim.target
+        converged_set = sim.stopping
 
     shown = figure_trajectories(Variant, [res], SimulationSettings(dt=0.01, horizon=30.0), 4)
     assert 1 <= len(shown) <= 4
     for t in shown:
         assert t.arrows_at.shape == t.velocity.shape == (12, 2)
         end = np.array([t.xy[-1][0], t.xy[-1][1]])
-        assert sim.target.contains(end[None, :])[0]  # each ends where it entered the converged set
+        assert sim.stopping.contains(end[None, :])[0]  # each ends where it entered the converged set

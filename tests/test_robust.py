@@ -7,14 +7,18 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from casroa.certificates.robust import (
+    RobustSosSettings,
+    certify_robust,
+    prove_robust_level,
+)
+from casroa.certificates.sampled_check import sample_check
+from casroa.certificates.upper_bound import level_upper_bound
 from casroa.control import close_loop
 from casroa.control.controllers import NoInput
 from casroa.poly.polynomial import Polynomial
 from casroa.poly.taylor_model import TaylorModelError, taylor_models
-from casroa.roa.certificate import sample_check
-from casroa.sos.certify import level_upper_bound
-from casroa.sos.positivity import prove_nonnegative
-from casroa.sos.robust import RobustSosSettings, certify_robust, prove_robust_level
+from casroa.sdp.positivity import prove_nonnegative
 from casroa.systems.equations import system_from_equations
 
 
@@ -100,23 +104,23 @@ def test_robust_sos_certifies_the_pendulum_with_exact_sine_below_the_true_limit(
     assert "exact" in cert.method and "remainder" in cert.method
 
 
+@pytest.mark.slow
 def test_robust_sos_covers_kinks_and_networks_and_the_result_is_a_plant_certificate():
     # A saturated feedback (fmin/fmax) and a tanh term: one region per side of each kink.
     sys = system_from_equations(name="kinked", states=["x1", "x2"], inputs=[],
                                 equations=["x2", "-fmin(fmax(2*x1 + x2, -1), 1) - 0.2*tanh(3*x2) - 0.3*x2*abs(x2)"])
     loop = close_loop(sys, NoInput())
     P = _lyapunov(loop, np.zeros(2))
-    res = certify_robust(loop, np.zeros(2), P, P_source="test", settings=RobustSosSettings(n_check_points=20000),
-                         slice_indices=(0, 1))
-    assert res.status == "proven" and res.level > res.proof.local_level
-    assert max(sh.regions for sh in res.proof.shells) > 1
+    res = certify_robust(loop, np.zeros(2), P, P_source="test", settings=RobustSosSettings(n_check_points=20000))
+    proof = res.details.proof
+    assert res.status == "proven" and res.level > proof.local_level
+    assert max(sh.regions for sh in proof.shells) > 1
     upper, _ = level_upper_bound(loop, np.zeros(2), P, guess_level=res.level, n_starts=20, seed=0)
     assert res.level <= upper
-    cert = res.certificate(["x1", "x2"])
-    assert cert.proven and cert.level == res.level and res.name == "robust"
+    assert res.proven and res.of_plant and res.name == "robust" and res.level == pytest.approx(proof.level, rel=2e-6)
     learned = certify_robust(loop, np.zeros(2), P, P_source="test", model="learned",
                              settings=RobustSosSettings(n_check_points=1000, time_budget_s=1.0))
-    assert learned.name == "robust_learned" and learned.certificate(["x1", "x2"]) is None  # not the plant
+    assert learned.name == "robust_learned" and not learned.of_plant  # not the plant: not measured against it
 
 
 def test_a_function_of_an_argument_whose_remainder_is_away_from_zero_is_still_enclosed():

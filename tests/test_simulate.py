@@ -1,13 +1,22 @@
 import numpy as np
 import pytest
 
-from casroa.errors import ModelError
-from casroa.problems import build_problem, load_problem
-from casroa.simulate import (
-    CasadiBatchSimulator, Outcome, SimulationSettings, classify_trajectory, local_target, simulate_cvodes,
-    simulate_trajectory,
+from casroa.certificates.converged_set import (
+    describe_converged_set,
+    prove_converged_set,
 )
 from casroa.control import NoInput, close_loop, find_equilibrium
+from casroa.errors import ModelError
+from casroa.problems import build_problem, load_problem
+from casroa.roa.slice import Slice2D
+from casroa.simulate import (
+    CasadiBatchSimulator,
+    Outcome,
+    SimulationSettings,
+    classify_trajectory,
+    simulate_cvodes,
+    simulate_trajectory,
+)
 from casroa.systems import cubic_strip
 
 
@@ -15,7 +24,7 @@ from casroa.systems import cubic_strip
 def strip():
     cl = close_loop(cubic_strip(), NoInput())
     eq = find_equilibrium(cl, [0, 0])
-    return cl, eq, local_target(cl, eq)
+    return cl, eq, prove_converged_set(cl, eq)
 
 
 def test_three_outcomes(strip):
@@ -48,10 +57,10 @@ def test_batch_matches_recorded_trajectory_and_cvodes():
     problem = build_problem(load_problem("problems/planar_quadrotor_payload.toml"))
     x0 = problem.slice.lift([[60.0, 40.0]])[0]
     settings = SimulationSettings(dt=0.01, horizon=150.0)
-    sim = CasadiBatchSimulator(problem.closed_loop, problem.target, settings)
+    sim = CasadiBatchSimulator(problem.closed_loop, problem.converged_set, settings)
     res = sim.run(x0[None, :])
     t, X = simulate_trajectory(problem.closed_loop, x0, settings)
-    outcome, k = classify_trajectory(X, problem.target, settings.divergence_bound)
+    outcome, k = classify_trajectory(X, problem.converged_set, settings.divergence_bound)
     assert outcome == res.outcome[0] == Outcome.CONVERGED and k == res.steps[0]
     assert np.allclose(res.final[0], X[res.steps[0]], rtol=1e-12, atol=1e-12)
     # RK4 at dt = 0.01 against an adaptive reference: the fixed step is accurate here.
@@ -68,24 +77,24 @@ def test_bad_initial_states_are_refused(strip):
 
 def test_target_set_is_proven_and_decreasing(payload_loop):
     cl, eq = payload_loop
-    target = local_target(cl, eq)
+    target = prove_converged_set(cl, eq)
     assert target.contains(eq.x_star[None, :])[0]
-    assert target.method == "interval" and "contraction" in target.how and target.proof_time_s > 0
-    assert target.describe()["level"] == target.level
+    assert target.details.proof_method == "interval" and "contraction" in target.details.how and target.details.proof_time_s > 0
+    assert describe_converged_set(target)["level"] == target.level
     # Its cut by the x-y plane (the slice the figures draw) lies on V = level.
-    B = target.slice_boundary((0, 2))
+    B = target.boundary(Slice2D.through(("x", "y"), cl.state_names, eq.x_star), n=200)
     X = np.repeat(eq.x_star[None, :], len(B), axis=0)
     X[:, [0, 2]] = B
     D = X - target.centre
-    assert np.allclose(np.einsum("ni,ij,nj->n", D, target.P, D), target.level, rtol=1e-9)
+    assert np.allclose(np.einsum("ni,ij,nj->n", D, target.V.P, D), target.level, rtol=1e-9)
     # Vdot < 0 on random points inside the target (the property the early exit relies on).
     rng = np.random.default_rng(3)
-    L = np.linalg.cholesky(target.P)
+    L = np.linalg.cholesky(target.V.P)
     d = rng.normal(size=(2000, 6))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     X = eq.x_star + np.sqrt(target.level) * rng.uniform(0.01, 1, (2000, 1)) * np.linalg.solve(L.T, d.T).T
     F = np.asarray(cl.function().map(2000)(X.T)).T
-    vdot = 2 * np.einsum("ni,ij,nj->n", X - eq.x_star, target.P, F)
+    vdot = 2 * np.einsum("ni,ij,nj->n", X - eq.x_star, target.V.P, F)
     assert np.all(vdot < 0)
 
 
@@ -93,6 +102,7 @@ def nan_ahead():
     """``a' = -a + a^2 / sqrt(3.5 - a)``, ``b' = -b``: stable at 0; from a = 2 the state climbs to
     a = 3.5 in finite time, bounded, and the right-hand side is NaN beyond it."""
     import casadi as ca
+
     from casroa.systems import ControlSystem
 
     x = ca.SX.sym("x", 2)
@@ -105,7 +115,7 @@ def test_a_cvodes_failure_is_its_own_outcome(caplog):
 
     cl = close_loop(nan_ahead(), NoInput())
     eq = find_equilibrium(cl, [0, 0])
-    sim = make_simulator(cl, local_target(cl, eq), SimulationSettings(method="cvodes", horizon=20.0))
+    sim = make_simulator(cl, prove_converged_set(cl, eq), SimulationSettings(method="cvodes", horizon=20.0))
     with caplog.at_level("WARNING", logger="casroa.simulate.cvodes"):
         res = sim.run([[0.5, 1.0], [2.0, 0.0]])
     assert res.outcome.tolist() == [Outcome.CONVERGED, Outcome.FAILED]
@@ -120,7 +130,7 @@ def test_nan_mid_trajectory_is_diverged_under_the_fast_math_kernel():
 
     cl = close_loop(nan_ahead(), NoInput())
     eq = find_equilibrium(cl, [0, 0])
-    target = local_target(cl, eq)
+    target = prove_converged_set(cl, eq)
     X0 = [[0.5, 1.0], [2.0, 0.0], [3.0, 0.5]]
     fast = make_simulator(cl, target, SimulationSettings(horizon=20.0, engine="compiled", fast_math=True)).run(X0)
     ref = make_simulator(cl, target, SimulationSettings(horizon=20.0, engine="casadi")).run(X0)

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from casroa import cli
+from casroa.certificates.certificate import QuadraticV
 from casroa.errors import ProblemFileError
 from casroa.problems import build_problem, load_problem
-from casroa.roa.certificate import ellipse_slice_area
 
 DATA = Path(__file__).resolve().parent / "data"
 STATES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r")
@@ -32,6 +32,7 @@ def three_slices(tmp_path_factory):
     return out, json.loads((out / "summary.json").read_text())
 
 
+@pytest.mark.slow
 def test_each_slice_has_its_own_estimates_and_figure(three_slices):
     out, summary = three_slices
     assert summary["status"] == "complete"
@@ -52,18 +53,21 @@ def test_each_slice_has_its_own_estimates_and_figure(three_slices):
         assert label in table
 
 
+@pytest.mark.slow
 def test_the_certificate_is_cut_by_every_slice_from_its_one_proof(three_slices):
     _, summary = three_slices
     sos = summary["estimates"]["sos"]
     assert sos["verified"] and sos["truncated"]
-    S = np.array(summary["lqr"]["S"])  # V of the nominal loop: the LQR's S
+    V = QuadraticV(centre=np.zeros(len(STATES)), P=np.array(summary["lqr"]["S"]))  # V of the nominal loop: the LQR's S
+    assert sos["level"] == pytest.approx(sos["rho"], rel=2e-6) and sos["level"] < sos["rho"]  # the margin, once
     for entry in summary["slices"]:
         idx = tuple(STATES.index(n) for n in entry["states"])
         area = entry["certificate_areas"]["main"]["sos"]
-        assert area == pytest.approx(ellipse_slice_area(S, sos["rho"], idx), rel=1e-12)
+        assert area == pytest.approx(V.slice_area(sos["level"], idx), rel=1e-12)
     assert summary["slices"][0]["certificate_areas"]["main"]["sos"] == pytest.approx(sos["area"], rel=1e-12)
 
 
+@pytest.mark.slow
 def test_the_sos_program_too_large_for_the_machine_is_refused_with_its_size(three_slices):
     _, summary = three_slices
     sos = summary["estimates"]["sos"]
@@ -72,6 +76,7 @@ def test_the_sos_program_too_large_for_the_machine_is_refused_with_its_size(thre
     assert "12 variables" in sos["message"] and "GiB" in sos["message"]
 
 
+@pytest.mark.slow
 def test_an_interrupt_on_a_later_slice_keeps_the_slices_done(tmp_path, monkeypatch, capsys):
     from casroa.estimators import ESTIMATORS
 
@@ -98,7 +103,7 @@ def test_an_interrupt_on_a_later_slice_keeps_the_slices_done(tmp_path, monkeypat
 def test_a_new_run_marks_every_older_slice_summary_superseded(tmp_path):
     """A run with other slices (or one interrupted before them) must not leave an older run's
     slice folders standing as 'complete'."""
-    from casroa.report.output_folder import mark_superseded
+    from casroa.report.results_folder import mark_superseded
 
     for folder in (tmp_path, tmp_path / "slices" / "x-z", tmp_path / "slices" / "phi-theta"):
         folder.mkdir(parents=True, exist_ok=True)
@@ -131,6 +136,7 @@ def test_a_slice_of_states_the_model_lacks_is_refused_before_any_work(tmp_path):
     assert info.value.key == "slice.also[1].states" and "omega" in str(info.value)
 
 
+@pytest.mark.slow
 def test_report_rewrites_the_table_with_every_slice(three_slices, tmp_path, capsys):
     import shutil
 

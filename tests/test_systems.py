@@ -3,7 +3,12 @@ import numpy as np
 import pytest
 
 from casroa.errors import ModelError
-from casroa.systems import AdditiveTerm, ControlSystem, PayloadDragDisturbance, planar_quadrotor
+from casroa.systems import (
+    AdditiveTerm,
+    ControlSystem,
+    PayloadDragDisturbance,
+    planar_quadrotor,
+)
 
 M, G = 0.486, 9.81
 

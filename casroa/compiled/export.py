@@ -40,7 +40,7 @@ def _function(signature: str, f: ca.Function, inputs, outputs, locals_: str = ""
 def _variant_code(prefix: str, variant, settings) -> tuple[str, str]:
     loop = variant.closed_loop
     nx = loop.nx
-    stepper = build_stepper(loop, variant.target, dataclasses.replace(settings, method="rk4"))
+    stepper = build_stepper(loop, variant.converged_set, dataclasses.replace(settings, method="rk4"))
     nz = stepper.nz
     P = prefix
     x = ca.SX.sym("x", nx)
@@ -49,7 +49,8 @@ def _variant_code(prefix: str, variant, settings) -> tuple[str, str]:
     rk4 = ca.Function("rk4", [x, dt], [rk4_step(f, x, dt)])
     xs = [[f"x[{i}]" for i in range(nx)]]
     U = P.upper()
-    t = variant.target
+    t = variant.converged_set
+    proof_method = t.details.proof_method
     eq = variant.equilibrium
     nu = loop.system.nu
     inputs = (f"static const char *const {U}_INPUT_NAMES[{nu}] = {{{_c_strings(loop.system.input_names)}}};\n"
@@ -67,8 +68,8 @@ static const char *const {U}_STATE_NAMES[{nx}] = {{{_c_strings(loop.state_names)
 static const double {U}_X_STAR[{nx}] = {{{_c_doubles(eq.x_star)}}};
 static const double {U}_X_DES[{nx}] = {{{_c_doubles(eq.x_des)}}};
 /* The converged set (x - x*)^T P (x - x*) <= LEVEL (P row-major), proven inside the region of
-   attraction ({_PROOF.get(t.method, t.method)}); a trajectory that enters it counts as converged. */
-static const double {U}_TARGET_P[{nx * nx}] = {{{_c_doubles(t.P.ravel())}}};
+   attraction ({_PROOF.get(proof_method, proof_method)}); a trajectory that enters it counts as converged. */
+static const double {U}_TARGET_P[{nx * nx}] = {{{_c_doubles(t.V.P.ravel())}}};
 #define {U}_TARGET_LEVEL {t.level!r}
 /* A trajectory diverges when some |x_i| exceeds this, or a state is not finite. */
 #define {U}_DIVERGENCE_BOUND {settings.divergence_bound!r}

@@ -14,7 +14,7 @@ from casroa.control.controllers import ClosedLoop
 from casroa.simulate.batch import BatchSimulator
 from casroa.simulate.settings import SimulationSettings
 from casroa.simulate.steppers import build_stepper
-from casroa.simulate.target import TargetSet
+from casroa.simulate.stopping import StoppingSet
 
 __all__ = ["CompiledBatchSimulator"]
 
@@ -34,11 +34,11 @@ class CompiledBatchSimulator(BatchSimulator):
 
     min_piece = LANES
 
-    def __init__(self, closed_loop: ClosedLoop, target: TargetSet, settings: SimulationSettings, *,
+    def __init__(self, closed_loop: ClosedLoop, stopping: StoppingSet, settings: SimulationSettings, *,
                  backend: Backend | None = None, flags: tuple[str, ...] = FAST_FLAGS):
-        stepper = build_stepper(closed_loop, target, settings)
+        stepper = build_stepper(closed_loop, stopping, settings)
         self.settings = settings
-        self.target = target
+        self.stopping = stopping
         self.nx = stepper.nx
         self.backend = backend or InProcess()
         self.flags = tuple(flags)

@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from casroa.errors import CasroaError, ModelError
+from casroa.errors import CasroaError, InvalidSetting
 from casroa.interval.arithmetic import Interval
 from casroa.interval.arithmetic import round_down, round_up
 from casroa.interval.evaluate import IntervalFunction, smoothness
@@ -59,12 +59,31 @@ class NoProvenLevel(CasroaError, ValueError):
 
 @dataclass(frozen=True, kw_only=True)
 class LevelProofSettings:
-    """``max_level``: the search stops there (a target set is a neighbourhood, not the ROA);
-    ``growth``: ratio of successive annuli; ``max_boxes``: boxes examined per annulus;
-    ``batch``: boxes evaluated at once; ``bnb_max_states``: step 2 runs only for closed loops
-    of at most this many states (on the 6-state quadrotor one annulus needed more than two
-    million boxes, 80 s, and was still open); ``linear_algebra_margin``: relative margin for the
-    floating-point n x n linear algebra."""
+    """How a level of a quadratic ``V`` is proven: contraction near x*, then branch and bound over
+    annuli (see the module docstring).
+
+    Parameters
+    ----------
+    max_level : float
+        The search stops there (a converged set is a neighbourhood, not the ROA).
+    growth : float
+        Ratio of the outer to the inner level of an annulus.
+    max_annuli : int
+        Annuli tried beyond the contraction level (0: contraction only).
+    max_boxes : int
+        Boxes examined per annulus (and for the contraction); past it the annulus fails.
+    bnb_max_states : int
+        The branch and bound runs only for closed loops of at most this many states (on the
+        6-state quadrotor one annulus needed more than two million boxes, 80 s, and was still open).
+    batch : int
+        Boxes evaluated at once.
+    linear_algebra_margin : float
+        Relative margin for the floating-point n x n linear algebra (Cholesky, eigenvalues, norms).
+    tolerance : float
+        > 0: a failed annulus is tried again thinner until its ratio is at most ``1 + tolerance``
+        (the level is then within that of what the method proves); 0: the fourth root of
+        ``growth`` is the thinnest.
+    """
 
     max_level: float = 1e6
     growth: float = 4.0
@@ -75,21 +94,17 @@ class LevelProofSettings:
     linear_algebra_margin: float = 1e-9
     tolerance: float = 0.0
 
-    # ``tolerance`` > 0: a failed annulus is tried again thinner until its ratio is at most
-    # ``1 + tolerance`` (the level is then within that of what the method can prove);
-    # 0: the fourth root of ``growth`` is the thinnest (a converged set needs no more).
-
     def __post_init__(self):
         if not (self.max_level > 0 and math.isfinite(self.max_level)):
-            raise ModelError(f"max_level must be a positive number, got {self.max_level!r}")
+            raise InvalidSetting("max_level", "a positive number", self.max_level)
         if not self.growth > 1:
-            raise ModelError(f"growth must be > 1, got {self.growth!r}")
+            raise InvalidSetting("growth", "> 1", self.growth)
         for name in ("max_annuli", "max_boxes", "batch", "bnb_max_states"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= (0 if name == "max_annuli" else 1)):
-                raise ModelError(f"{name} must be a positive integer, got {v!r}")
+                raise InvalidSetting(name, "a positive integer", v)
         if not 0 <= self.tolerance < 1:
-            raise ModelError(f"tolerance must be in [0, 1), got {self.tolerance!r}")
+            raise InvalidSetting("tolerance", "in [0, 1)", self.tolerance)
 
 
 @dataclass(frozen=True, kw_only=True)

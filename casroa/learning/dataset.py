@@ -29,7 +29,7 @@ import casadi as ca
 import numpy as np
 
 from casroa.control.controllers import ClosedLoop
-from casroa.errors import ModelError
+from casroa.errors import InvalidSetting, ModelError
 from casroa.atomic import write_atomic
 from casroa.roa.geometry import validated_box
 from casroa.roa.slice import Slice2D
@@ -44,13 +44,34 @@ __all__ = ["DatasetSettings", "DisturbanceDataset", "collect_dataset", "load_dat
 
 @dataclass(frozen=True, kw_only=True)
 class DatasetSettings:
+    """The ``[learning.data]`` table: stable closed-loop trajectories of the disturbed plant under
+    the nominal controller (see the module docstring).
+
+    Parameters
+    ----------
+    n_trajectories : int
+        Converging trajectories recorded (the paper's 50).
+    sample_period : float
+        Time between two recorded samples of a trajectory (s).
+    box : list
+        ``[[low, high], [low, high]]``: initial states drawn in the slice plane through x*.
+    label_noise_std : float
+        Standard deviation of noise added to the labels (a measured acceleration is noisy).
+    seed : int
+        Of the draws (the problem file's own seed).
+    domain : list
+        Initial states drawn in this box of the whole state space (one ``[low, high]`` per state)
+        instead of ``box``: what a model with more states than the slice shows needs (yaw, climb).
+    input_dither_std : float
+        Standard deviation of a probing thrust dither added to the recorded inputs (closed-loop
+        data alone make each input a function of the state).
+    """
+
     n_trajectories: int = 50
     sample_period: float = 0.1
     box: tuple[tuple[float, float], tuple[float, float]] = ((-250.0, 250.0), (-250.0, 250.0))
     label_noise_std: float = 0.0
     seed: int = 0
-    # Initial states drawn in this box of the whole state space (one [low, high] per state) instead
-    # of ``box`` in the slice: what a model with more states than the slice shows needs (yaw, climb).
     domain: tuple[tuple[float, float], ...] | None = None
     input_dither_std: float = 0.0
 
@@ -59,16 +80,16 @@ class DatasetSettings:
         if self.domain is not None:
             dom = tuple(tuple(float(v) for v in b) for b in self.domain)
             if not dom or any(len(b) != 2 or not b[0] < b[1] for b in dom):
-                raise ModelError(f"domain must be one [low, high] with low < high per state, got {self.domain!r}")
+                raise InvalidSetting("domain", "one [low, high] with low < high per state", self.domain)
             object.__setattr__(self, "domain", dom)
         if not (isinstance(self.n_trajectories, int) and self.n_trajectories >= 1):
-            raise ModelError(f"n_trajectories must be an integer >= 1, got {self.n_trajectories!r}")
+            raise InvalidSetting("n_trajectories", "an integer >= 1", self.n_trajectories)
         if not self.sample_period > 0:
-            raise ModelError(f"sample_period must be > 0, got {self.sample_period!r}")
+            raise InvalidSetting("sample_period", "> 0", self.sample_period)
         if not self.input_dither_std >= 0:
-            raise ModelError(f"input_dither_std must be >= 0, got {self.input_dither_std!r}")
+            raise InvalidSetting("input_dither_std", ">= 0", self.input_dither_std)
         if not self.label_noise_std >= 0:
-            raise ModelError(f"label_noise_std must be >= 0, got {self.label_noise_std!r}")
+            raise InvalidSetting("label_noise_std", ">= 0", self.label_noise_std)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -136,7 +157,7 @@ def collect_dataset(closed_loop: ClosedLoop, model: ControlSystem, simulator: Ba
     period = _dithered_period(closed_loop, sim.dt, every) if s.input_dither_std > 0 else None
     F, L, T, cut = [], [], [], 0
     for i, x0 in enumerate(starts):
-        _, X = simulate_trajectory(closed_loop, x0, sim, simulator.target)
+        _, X = simulate_trajectory(closed_loop, x0, sim, simulator.stopping)
         X = X[::every]
         if period is None:
             U = np.asarray(k_fn.map(X.shape[0])(X.T))

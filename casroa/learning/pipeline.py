@@ -22,7 +22,7 @@ from casroa.nn.io import load_mlp, save_mlp
 from casroa.nn.mlp import MLP
 from casroa.nn.train import train_mlp
 from casroa.atomic import write_text_atomic
-from casroa.report.summary import jsonable
+from casroa.jsonable import jsonable
 from casroa.systems.base import ControlSystem
 from casroa.systems.learned import LearnedDisturbance
 
@@ -69,8 +69,8 @@ def training_key(spec, model: ControlSystem, base_variant) -> str:
         "controller": base_variant.closed_loop.controller.describe(),
         "simulation": asdict(spec.simulation),
         # The trajectories end where they enter the converged set, so the data depend on all of it.
-        "target": {"level": base_variant.target.level, "P": base_variant.target.P,
-                   "centre": base_variant.target.centre},
+        "target": {"level": base_variant.converged_set.level, "P": base_variant.converged_set.V.P,
+                   "centre": base_variant.converged_set.V.centre},
         "slice": list(spec.slice_states),
         "data": asdict(spec.learning.data),
         "training": asdict(spec.learning.training),

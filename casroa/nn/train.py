@@ -10,7 +10,7 @@ from typing import Callable
 
 import numpy as np
 
-from casroa.errors import ModelError
+from casroa.errors import InvalidSetting, ModelError
 from casroa.nn.mlp import ACTIVATIONS, MLP
 from casroa.nn.torch_bridge import mlp_from_torch
 
@@ -26,6 +26,26 @@ class TrainingSettings:
     ``split = "fixed"`` draws the validation set once (seeded);
     ``"per_epoch"`` re-draws it every epoch, as the paper describes (the
     normalisation is then fitted on all samples, since no sample stays unseen).
+
+    Parameters
+    ----------
+    hidden : list
+        Widths of the hidden layers (the paper's ``[30, 15]``).
+    activation : str
+        Of the hidden layers (``tanh``, the paper's).
+    epochs : int
+        Passes over the training set.
+    batch_size : int
+        Samples per gradient step.
+    learning_rate : float
+        Adam's step size.
+    validation_fraction : float
+        Share of the samples held out for validation (the paper's 0.2).
+    split : {"fixed", "per_epoch"}
+        The validation set drawn once (seeded), or re-drawn every epoch as the paper describes.
+    seed : int
+        Of the initial weights, the split and the batches (the problem file's own seed: ``--seed``
+        does not retrain).
     """
 
     hidden: tuple[int, ...] = (30, 15)
@@ -40,19 +60,19 @@ class TrainingSettings:
     def __post_init__(self):
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         if not self.hidden or min(self.hidden) < 1:
-            raise ModelError(f"hidden must be a non-empty list of positive widths, got {self.hidden!r}")
+            raise InvalidSetting("hidden", "a non-empty list of positive widths", self.hidden)
         if self.activation not in ACTIVATIONS:
-            raise ModelError(f"activation must be one of {list(ACTIVATIONS)}, got {self.activation!r}")
+            raise InvalidSetting("activation", f"one of {list(ACTIVATIONS)}", self.activation)
         if not (isinstance(self.epochs, int) and self.epochs >= 1):
-            raise ModelError(f"epochs must be an integer >= 1, got {self.epochs!r}")
+            raise InvalidSetting("epochs", "an integer >= 1", self.epochs)
         if not (isinstance(self.batch_size, int) and self.batch_size >= 1):
-            raise ModelError(f"batch_size must be an integer >= 1, got {self.batch_size!r}")
+            raise InvalidSetting("batch_size", "an integer >= 1", self.batch_size)
         if not self.learning_rate > 0:
-            raise ModelError(f"learning_rate must be > 0, got {self.learning_rate!r}")
+            raise InvalidSetting("learning_rate", "> 0", self.learning_rate)
         if not 0 < self.validation_fraction < 1:
-            raise ModelError(f"validation_fraction must be in (0, 1), got {self.validation_fraction!r}")
+            raise InvalidSetting("validation_fraction", "in (0, 1)", self.validation_fraction)
         if self.split not in ("fixed", "per_epoch"):
-            raise ModelError(f"split must be 'fixed' or 'per_epoch', got {self.split!r}")
+            raise InvalidSetting("split", "'fixed' or 'per_epoch'", self.split)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

@@ -7,6 +7,8 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from casroa.atomic import write_atomic
+from casroa.certificates.certificate import Certificate, Certifies
+from casroa.estimators import estimator_of
 from casroa.roa.figure_trajectories import FigureTrajectory, figure_points
 from casroa.simulate.settings import Outcome
 
@@ -48,19 +50,38 @@ def offset_text(system, variant) -> str:
     return "x* = x_des" if not parts else "x* - x_des: " + ", ".join(parts)
 
 
-def _sos_inset(ax, sos, system, sl) -> None:
+def _inset(ax, cert: Certificate, style, system, sl) -> None:
     """A certificate is small on a slice hundreds of metres wide: it gets a zoomed inset, centred
     where it is (the equilibrium of the model it certifies, which may not be this panel's x*)."""
-    e = sos.boundary()
+    e = cert.boundary(sl)
     ins = ax.inset_axes([0.7, 0.04, 0.28, 0.28])  # the lower right corner: outside the regions drawn here
-    ins.plot(e[:, 0], e[:, 1], "-", color="tab:purple", lw=1.5)
-    ins.plot(*sos.centre[list(sl.indices)], "+", color="tab:purple", ms=8)
+    ins.plot(e[:, 0], e[:, 1], "-", color=style.colour, lw=1.5)
+    ins.plot(*cert.centre[list(sl.indices)], "+", color=style.colour, ms=8)
     ins.set_aspect("equal", adjustable="datalim")
     ins.tick_params(labelsize=6)
-    approx = " (Taylor model)" if sos.truncated else ""
-    ins.set_title(f"SOS{approx}: V <= {sos.rho:.4g}, {sos.area:,.4g} {_area_unit(system, sl)}\n"
+    approx = " (Taylor model)" if cert.certifies is Certifies.TRUNCATION else ""
+    ins.set_title(f"{style.title}{approx}: V <= {cert.level:.4g}, {cert.area(sl):,.4g} {_area_unit(system, sl)}\n"
                   f"(about its model's x*, +)", fontsize=7)
     ins.grid(alpha=0.3)
+
+
+def _draw_certificates(ax, certificates, system, sl, span: float, au: str) -> None:
+    """Every certified set's cut by the slice, in its estimator's style; one too small to see on the
+    panel in a zoomed inset where its estimator asks for one."""
+    for cert in certificates:
+        if not cert.certified:
+            continue
+        style = estimator_of(cert.name).figure
+        e = cert.boundary(sl)
+        whose = "" if cert.certifies is Certifies.PLANT else f", for the {cert.certifies.value}"
+        how = "proven" if cert.proven else cert.caveat or cert.status.value
+        if style.inset_when_small and not (span and np.ptp(e, axis=0).max() > 0.05 * span):
+            _inset(ax, cert, style, system, sl)
+            ax.plot([], [], style.linestyle, color=style.colour, label=f"{style.title}{whose}: inset ({how})")
+            continue
+        ax.plot(e[:, 0], e[:, 1], style.linestyle, color=style.colour, lw=style.width, alpha=style.alpha,
+                zorder=style.zorder,
+                label=f"{style.title}{whose}: V <= {cert.level:.5g} ({how}, {cert.area(sl):,.4g} {au})")
 
 
 def _area_unit(system, sl) -> str:
@@ -107,43 +128,16 @@ def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTra
     # The volume estimator's domain, cut by this slice (only a 2-state system's samples lie in it).
     vol_box = (np.array([vol.settings.domain[i] for i in sl.indices])
                if vol is not None and vol.points.shape[1] == 2 else None)
-    sos = by_name.get("sos")
-    if sos is not None and sos.verified and sos.slice_indices is not None:
-        e = sos.boundary()
-        span = np.ptp(shown[1], axis=0).max() if shown is not None else 0.0
-        approx = ", for a Taylor model" if sos.truncated else ""
-        if span and np.ptp(e, axis=0).max() > 0.05 * span:  # visible as it is: no inset needed
-            # Wide and pale: the interval certificate of the same V often lies on it, drawn over it.
-            ax.plot(e[:, 0], e[:, 1], "-", color="tab:purple", lw=3.0, alpha=0.5, zorder=5.4,
-                    label=f"SOS certified set: V <= {sos.rho:.5g}{approx}")
-        else:
-            _sos_inset(ax, sos, system, sl)
-            ax.plot([], [], "-", color="tab:purple", label=f"SOS certified set (inset{approx})")
-    interval = by_name.get("interval")
-    if interval is not None and interval.level > 0:
-        e = interval.boundary()
-        ax.plot(e[:, 0], e[:, 1], "-.", color="tab:orange", lw=1.4, zorder=5.5,
-                label=f"interval certificate: V <= {interval.level:.5g} (proven, {interval.area:,.4g} {au})")
-    robust = by_name.get("robust")
-    if robust is not None and robust.level > 0:
-        e = robust.boundary()
-        whose = "" if robust.certifies == "plant" else f" for the {robust.certifies}"
-        ax.plot(e[:, 0], e[:, 1], ":", color="tab:brown", lw=1.8, zorder=5.6,
-                label=f"robust SOS certificate{whose}: V <= {robust.level:.5g} (proven, {robust.area:,.4g} {au})")
-    lyap = by_name.get("lyapunov")
-    if lyap is not None and lyap.level > 0:
-        e = lyap.boundary()
-        ax.plot(e[:, 0], e[:, 1], "-", color="tab:red", lw=1.8, zorder=5.7,
-                label=f"polynomial V certificate (degree {lyap.search.degree}): V <= {lyap.level:.4g} "
-                      f"(proven, {lyap.area:,.4g} {au})")
+    span = np.ptp(shown[1], axis=0).max() if shown is not None else 0.0
+    _draw_certificates(ax, [r for r in results if isinstance(r, Certificate)], system, sl, span, au)
     if vol_box is not None:
         (x0, x1), (y0, y1) = vol_box
         ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ls="--", color="0.4", lw=0.8,
                                label=f"volume: domain ({100 * vol.fraction:.2f} % of its samples converge)"))
-    if variant.target is not None:
-        t = variant.target.slice_boundary(sl.indices)
+    if variant.converged_set is not None:
+        t = variant.converged_set.boundary(sl, n=200)
         ax.plot(t[:, 0], t[:, 1], "--", color="k", lw=1.0, zorder=6,
-                label=f"converged set (level proven by {variant.target.method})")
+                label=f"converged set (level proven by {variant.converged_set.details.proof_method})")
     samp = by_name.get("sampling")
     if samp is not None:
         (x0, x1), (y0, y1) = samp.settings.box
@@ -225,9 +219,9 @@ def plot_comparison(problem, results: Mapping[str, Sequence], path, *,
             # Per-panel numbers (areas, levels) stay in table.md: one legend entry per kind of line.
             if label.startswith(("rays:", "grid:", "sampling: hull")):
                 key = shown = label.split(" (")[0]
-            elif label.startswith(("interval certificate", "robust SOS certificate", "polynomial V certificate")):
+            elif ": V <= " in label or ": inset (" in label:  # a certificate
                 key = label.split(":")[0]
-                shown = f"{key} (proven; level per panel in table.md)"
+                shown = f"{key} (level per panel in table.md)"
             else:
                 key = shown = label
             handles.setdefault(key, (h, shown))

@@ -11,10 +11,10 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from casroa.errors import NonPolynomialError
+from casroa.errors import CasroaError, NonPolynomialError
 from casroa.poly.polynomial import Polynomial
 
-__all__ = ["to_polynomials", "check_polynomials", "taylor_polynomials"]
+__all__ = ["check_polynomials", "loop_polynomials", "taylor_polynomials", "to_polynomials"]
 
 _OP_NAMES = {getattr(ca, n): n[3:].lower() for n in dir(ca) if n.startswith("OP_")}
 
@@ -122,3 +122,28 @@ def taylor_polynomials(expr: ca.SX, variables: ca.SX, point, degree: int) -> lis
                     terms[tuple(e)] = val / np.prod([factorial(k) for k in e])
         polys.append(Polynomial(n, terms))
     return polys
+
+
+def loop_polynomials(closed_loop, x_star: np.ndarray, taylor_degree: int | None, scale=None, *,
+                     exact: bool = False):
+    """A closed loop (``rhs`` of its states ``x``) in ``w = D^-1 (x - x*)`` (``D = diag(scale)``, identity if None) as
+    polynomials, its extraction error, what was approximated, and ``|f(x*)|``.  ``exact``:
+    :class:`Fraction` coefficients (see :func:`to_polynomials`)."""
+    nx = closed_loop.nx
+    D = np.ones(nx) if scale is None else np.asarray(scale, dtype=float)
+    w = ca.SX.sym("w", nx)
+    rhs = ca.substitute(closed_loop.rhs, closed_loop.x, ca.DM(x_star) + ca.DM(D) * w) / ca.DM(D)
+    try:
+        polys = to_polynomials(rhs, w, exact=exact)
+        approx = "none: the closed loop is polynomial"
+    except CasroaError:
+        if taylor_degree is None:
+            raise
+        polys = taylor_polynomials(rhs, w, np.zeros(nx), taylor_degree)
+        approx = f"Taylor truncation of degree {taylor_degree} at x* (an approximation of the model)"
+    err = check_polynomials(polys, rhs, w, scale=1.0) if approx.startswith("none") and not exact else float("nan")
+    # f(x*) is zero up to the root-finder's rounding; the certificate is about the equilibrium itself.
+    residual = max((abs(float(p.terms.get((0,) * nx, 0))) for p in polys), default=0.0)
+    if not exact:  # the exact check drops (and reports) the constant itself, exactly
+        polys = [Polynomial(p.nvars, {e: c for e, c in p.terms.items() if sum(e) > 0}) for p in polys]
+    return polys, err, approx, residual

@@ -33,17 +33,21 @@ class Polynomial:
         return cls(nvars, {tuple(e): 1})  # an int: exact coefficients stay exact
 
     @classmethod
-    def quadratic_form(cls, P: np.ndarray) -> "Polynomial":
-        n = P.shape[0]
+    def quadratic_form(cls, P, nvars: int | None = None) -> "Polynomial":
+        """``x^T P x`` in the first ``len(P)`` of ``nvars`` variables (default: ``len(P)``); in floats
+        for a numpy array, exact for a list of rows of exact (:class:`~fractions.Fraction`) entries."""
+        rows = P.tolist() if isinstance(P, np.ndarray) else P
+        n = len(rows)
+        nv = n if nvars is None else nvars
         terms: dict = {}
         for i in range(n):
             for j in range(n):
-                if P[i, j] != 0:
-                    e = [0] * n
+                if rows[i][j] != 0:
+                    e = [0] * nv
                     e[i] += 1
                     e[j] += 1
-                    terms[tuple(e)] = terms.get(tuple(e), 0.0) + float(P[i, j])
-        return cls(n, {k: v for k, v in terms.items() if v != 0})
+                    terms[tuple(e)] = terms.get(tuple(e), 0) + rows[i][j]
+        return cls(nv, {k: v for k, v in terms.items() if v != 0})
 
     def is_constant(self) -> bool:
         return all(sum(e) == 0 for e in self.terms)

@@ -26,8 +26,10 @@ from casroa.problems.registry import BUILTIN_SYSTEMS, BUILTIN_TERMS, build_compo
 from casroa.problems.spec import ProblemSpec, SliceSpec
 from casroa.roa.slice import Slice2D
 from casroa.backends import Backend
+from casroa.certificates.certificate import Certificate
+from casroa.certificates.converged_set import prove_converged_set
 from casroa.engines import make_simulator
-from casroa.simulate import BatchSimulator, TargetSet, local_target
+from casroa.simulate import BatchSimulator
 from casroa.systems.base import AdditiveTerm, ControlSystem
 
 __all__ = ["Problem", "Variant", "build_problem", "build_variant", "on_slice"]
@@ -37,7 +39,8 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Variant:
-    """One controller closed around the plant, with its x*, converged set and slice."""
+    """One controller closed around the plant, with its x*, converged set (a proven
+    :class:`~casroa.certificates.Certificate`, where trajectories stop as converged) and slice."""
 
     name: str
     recipe: Recipe | None
@@ -45,13 +48,13 @@ class Variant:
     u_eq: np.ndarray | None
     closed_loop: ClosedLoop | None
     equilibrium: Equilibrium | None
-    target: TargetSet | None
+    converged_set: Certificate | None
     slice: Slice2D | None
     failure: str | None = None  # why this design has no ROA to estimate (e.g. unstable x*)
 
     def simulator(self, settings, *, jobs: int = 1, backend: Backend | None = None) -> BatchSimulator:
         """The batch simulator ``settings`` asks for (see :func:`casroa.engines.make_simulator`)."""
-        return make_simulator(self.closed_loop, self.target, settings, jobs=jobs, backend=backend)
+        return make_simulator(self.closed_loop, self.converged_set, settings, jobs=jobs, backend=backend)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -88,8 +91,8 @@ class Problem:
         return self.main.equilibrium
 
     @property
-    def target(self) -> TargetSet:
-        return self.main.target
+    def converged_set(self) -> Certificate:
+        return self.main.converged_set
 
     @property
     def slice(self) -> Slice2D:
@@ -136,14 +139,14 @@ def design_models(spec: ProblemSpec, model: ControlSystem, plant: ControlSystem,
 def _finish_variant(spec: ProblemSpec, name: str, plant: ControlSystem, controller: Controller, x_des,
                     recipe=None, lqr=None, u_eq=None) -> Variant:
     cl = close_loop(plant, controller)
-    eq, target, failure = None, None, None
+    eq, converged_set, failure = None, None, None
     key, expected = "controller", f"a closed loop ('{name}') with a stable equilibrium near x_des"
     try:
         eq = find_equilibrium(cl, x_des)
         if eq.stable:
             key, expected = "target.method", f"a method that proves a converged set for '{name}'"
-        target = local_target(cl, eq, P=None if lqr is None else lqr.S, P_source="the LQR's S",
-                              settings=spec.target)
+        converged_set = prove_converged_set(cl, eq, P=None if lqr is None else lqr.S, P_source="the LQR's S",
+                                            settings=spec.target)
     except CasroaError as exc:
         failure = str(exc)
     if failure is not None and len(spec.controllers) == 1:
@@ -152,14 +155,14 @@ def _finish_variant(spec: ProblemSpec, name: str, plant: ControlSystem, controll
     if failure is not None:
         # In a comparison an unstable design is a result, not an error: it is reported as such.
         log.warning("controller '%s' has no stable equilibrium near x_des: %s", name, failure)
-        return Variant(name=name, recipe=recipe, lqr=lqr, u_eq=u_eq, closed_loop=cl, equilibrium=eq, target=None,
+        return Variant(name=name, recipe=recipe, lqr=lqr, u_eq=u_eq, closed_loop=cl, equilibrium=eq, converged_set=None,
                        slice=None, failure=failure)
     try:
         slice_ = Slice2D.through(spec.slice_states, plant.state_names, eq.x_star)
     except CasroaError:
         raise ProblemFileError(spec.path, "slice.states", f"two of {list(plant.state_names)}",
                                list(spec.slice_states)) from None
-    return Variant(name=name, recipe=recipe, lqr=lqr, u_eq=u_eq, closed_loop=cl, equilibrium=eq, target=target,
+    return Variant(name=name, recipe=recipe, lqr=lqr, u_eq=u_eq, closed_loop=cl, equilibrium=eq, converged_set=converged_set,
                    slice=slice_)
 
 
@@ -193,7 +196,7 @@ def build_variant(spec: ProblemSpec, name: str, models: DesignModels | None, pla
                                    detail=str(exc)) from None
         log.warning("controller '%s' could not be designed: %s", name, exc)
         return Variant(name=name, recipe=recipe, lqr=None, u_eq=None, closed_loop=None, equilibrium=None,
-                       target=None, slice=None, failure=f"design failed: {exc}")
+                       converged_set=None, slice=None, failure=f"design failed: {exc}")
     return _finish_variant(spec, name, plant, design.controller, models.x_des, recipe=design.recipe,
                            lqr=design.lqr, u_eq=design.u_eq)
 
@@ -211,9 +214,10 @@ def build_problem(spec: ProblemSpec, *, cache_dir: Path | None = None, retrain: 
             raise ProblemFileError(spec.path, spec.disturbance.key, "a term that fits the model",
                                    detail=str(exc)) from None
     names = list(plant.state_names)
-    if spec.volume.domain is not None and len(spec.volume.domain) != plant.nx:
+    domain = spec.estimator_settings["volume"].domain
+    if domain is not None and len(domain) != plant.nx:
         raise ProblemFileError(spec.path, "estimators.volume.domain", f"one [low, high] per state {names}",
-                               [list(s) for s in spec.volume.domain])
+                               [list(s) for s in domain])
     if spec.certificate_P is not None and len(spec.certificate_P) != plant.nx:
         raise ProblemFileError(spec.path, "certificate.P", f"a {plant.nx} x {plant.nx} matrix (states {names})",
                                [list(r) for r in spec.certificate_P])
@@ -257,6 +261,6 @@ def on_slice(problem: Problem, index: int) -> Problem:
     except CasroaError:
         raise ProblemFileError(problem.spec.path, f"slice.also[{index}].states", f"two of {list(names)}",
                                list(extra.states)) from None
-    spec = dataclasses.replace(problem.spec, slice_states=extra.states, rays=extra.rays, sampling=extra.sampling,
-                               grid=extra.grid, more_slices=())
+    spec = dataclasses.replace(problem.spec, slice_states=extra.states, more_slices=(),
+                               estimator_settings={**problem.spec.estimator_settings, **extra.settings})
     return dataclasses.replace(problem, spec=spec, variants=variants)

@@ -16,26 +16,18 @@ else:  # pragma: no cover
 
 import numpy as np
 
+from casroa.certificates.converged_set import ConvergedSetSettings
 from casroa.control.recipes import BUILTIN_RECIPES
 from casroa.errors import ProblemFileError
-from casroa.interval.certificate import IntervalCertificateSettings
-from casroa.interval.level import LevelProofSettings
+from casroa.estimators import ESTIMATORS, FileContext, read_settings
 from casroa.learning.dataset import DatasetSettings
 from casroa.nn.train import TrainingSettings
 from casroa.problems.spec import (
-    ESTIMATORS, BenchmarkSpec, ComponentSpec, ControllerSpec, LearningSpec, PeerNumber, ProblemSpec, ROBUST_MODELS,
-    RobustSpec, SliceSpec, SosSpec,
+    BenchmarkSpec, ComponentSpec, ControllerSpec, LearningSpec, PeerNumber, PlotTable, ProblemSpec, ProblemTable,
+    SliceSpec,
 )
-from casroa.problems.toml_fields import TableReader, settings_from_table
-from casroa.roa.grid import GridSettings
-from casroa.roa.rays import RaySettings
-from casroa.roa.sampling import SamplingSettings
-from casroa.roa.volume import VolumeSettings
 from casroa.simulate.settings import SimulationSettings
-from casroa.simulate.target import TARGET_METHODS, TargetSettings
-from casroa.sos.certify import SosSettings
-from casroa.sos.lyapunov import LyapunovSettings
-from casroa.sos.robust import RobustSosSettings
+from casroa.toml_tables import TableReader, settings_from_table
 
 __all__ = ["load_problem"]
 
@@ -145,18 +137,11 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
         raise ProblemFileError(path, "", "valid TOML", detail=str(exc)) from None
     top = TableReader(path, "", data, None)
 
-    problem = top.subtable("problem", required=True)
-    name = problem.string("name", path.stem)
-    description = problem.string("description", "")
-    file_seed = problem.number("seed", 0, integer=True)
-    if file_seed < 0:
-        raise problem.fail("seed", "an integer >= 0 (numpy's generators take no negative seed)", file_seed)
+    problem = settings_from_table(ProblemTable, top.subtable("problem", required=True))
+    name = problem.name if problem.name is not None else path.stem
+    description, file_seed, paper = problem.description, problem.seed, problem.paper_table
     if seed is not None and (not isinstance(seed, int) or seed < 0):
         raise ProblemFileError(path, "--seed", "an integer >= 0 (numpy's generators take no negative seed)", seed)
-    paper = problem.raw("paper_table", False)
-    if not isinstance(paper, bool):
-        raise problem.fail("paper_table", "true or false", paper)
-    problem.finish()
 
     model = _component(top.subtable("model", required=True), "system", title=name)
     dist_reader = top.subtable("disturbance")
@@ -166,9 +151,7 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     sim_reader = top.subtable("simulation") or TableReader(path, "simulation", {})
     simulation = settings_from_table(SimulationSettings, sim_reader)
 
-    target_reader = top.subtable("target") or TableReader(path, "target", {})
-    target_method = target_reader.string("method", "interval", choices=TARGET_METHODS)
-    target = TargetSettings(method=target_method, proof=settings_from_table(LevelProofSettings, target_reader))
+    target = settings_from_table(ConvergedSetSettings, top.subtable("target") or TableReader(path, "target", {}))
 
     slice_reader = top.subtable("slice", required=True)
     states = slice_reader.strings("states", length=2)
@@ -179,57 +162,18 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
         raise slice_reader.fail("also", "an array of tables [[slice.also]]", also)
     slice_reader.finish()
 
+    base_seed = file_seed if seed is None else seed
     est = top.subtable("estimators") or TableReader(path, "estimators", {})
     run = est.strings("run")
     bad = [e for e in run or () if e not in ESTIMATORS]
     if bad or run == []:
         raise est.fail("run", f"a non-empty list drawn from {list(ESTIMATORS)}", run)
-    rays = settings_from_table(RaySettings, est.subtable("rays") or TableReader(path, "estimators.rays", {}))
-    samp_reader = est.subtable("sampling") or TableReader(path, "estimators.sampling", {})
-    n_seeds = samp_reader.number("n_seeds", 5, integer=True)
-    if n_seeds < 1:
-        raise samp_reader.fail("n_seeds", "an integer >= 1", n_seeds)
-    base_seed = file_seed if seed is None else seed
-    sampling = settings_from_table(SamplingSettings, samp_reader,
-                                   fixed={"seeds": tuple(range(base_seed, base_seed + n_seeds))})
-    grid = settings_from_table(GridSettings, est.subtable("grid") or TableReader(path, "estimators.grid", {}))
-    more_slices = _more_slices(path, also, tuple(states), data.get("estimators", {}), sampling.seeds)
-    sos_reader = est.subtable("sos") or TableReader(path, "estimators.sos", {})
-    sos_model = sos_reader.string("model", "plant", choices=("plant", "nominal"))
-    sos_controllers = tuple(sos_reader.strings("controllers", []))
-    sos_bool = sos_reader.raw("use_symmetry", True)
-    if not isinstance(sos_bool, bool):
-        raise sos_reader.fail("use_symmetry", "true or false", sos_bool)
-    sos_fixed = {"seed": base_seed, "use_symmetry": sos_bool}
-    if sos_reader.raw("lambda_degrees") == "auto":
-        sos_fixed["lambda_degrees"] = ()
-    sos_settings = settings_from_table(SosSettings, sos_reader, fixed=sos_fixed)
-    sos = SosSpec(settings=sos_settings, model=sos_model, controllers=sos_controllers)
-    interval = settings_from_table(IntervalCertificateSettings,
-                                   est.subtable("interval") or TableReader(path, "estimators.interval", {}),
-                                   fixed={"seed": base_seed})
-    robust_reader = est.subtable("robust") or TableReader(path, "estimators.robust", {})
-    robust_models = tuple(robust_reader.strings("models", ["plant"]))
-    if not robust_models or any(m not in ROBUST_MODELS for m in robust_models):
-        raise robust_reader.fail("models", f"a non-empty list drawn from {list(ROBUST_MODELS)}", list(robust_models))
-    robust_controllers = tuple(robust_reader.strings("controllers", []))
-    robust = RobustSpec(settings=settings_from_table(RobustSosSettings, robust_reader, fixed={"seed": base_seed}),
-                        models=robust_models, controllers=robust_controllers)
-    lyapunov = settings_from_table(LyapunovSettings,
-                                   est.subtable("lyapunov") or TableReader(path, "estimators.lyapunov", {}),
-                                   fixed={"seed": base_seed})
-    volume = settings_from_table(VolumeSettings, est.subtable("volume") or TableReader(path, "estimators.volume", {}),
-                                 fixed={"seed": base_seed})
-    if run is None:  # every estimator but robust and lyapunov (minutes in 6 states: asked for by name); volume
-        # given a domain
-        run = [e for e in ESTIMATORS if e not in ("robust", "lyapunov") and (e != "volume" or volume.domain is not None)]
-    if "volume" in run and volume.domain is None:
-        raise ProblemFileError(path, "estimators.volume.domain", "one [low, high] per state (the box sampled)",
-                               detail="the key is missing")
-    if "lyapunov" in run and lyapunov.domain is None and volume.domain is None:
-        raise ProblemFileError(path, "estimators.lyapunov.domain", "one [low, high] per state (where the search "
-                               "simulates), or an [estimators.volume] domain", detail="the key is missing")
+    settings = {name: read_settings(E, est.subtable(name) or TableReader(path, f"estimators.{name}", {}), base_seed)
+                for name, E in ESTIMATORS.items()}
     est.finish()
+    if run is None:  # the estimators that run by default (not robust or lyapunov: minutes in 6 states)
+        run = [name for name, E in ESTIMATORS.items() if E.by_default(settings[name])]
+    more_slices = _more_slices(path, also, tuple(states), data.get("estimators", {}), base_seed)
     certificate_P = _certificate_matrix(top.subtable("certificate"))
     benchmark = _benchmark(top.subtable("benchmark"), name)
 
@@ -237,31 +181,26 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     # --seed re-draws only the random parts of the estimators (sampling, the SOS checks).
     learning = _learning(top.subtable("learning"), file_seed)
     controllers, custom = _compare(top.subtable("compare"), learning is not None)
-    for key, wanted in (("sos", sos.controllers), ("robust", robust.controllers)):
-        unknown = [c for c in wanted if c not in controllers]
-        if unknown:
-            raise ProblemFileError(path, f"estimators.{key}.controllers", f"names from {list(controllers)}", unknown)
-    if "learned" in robust.models and learning is None:
-        raise ProblemFileError(path, "estimators.robust.models", "'plant' or 'nominal' (no [learning] table: there "
-                               "is no learned model)", list(robust.models))
+    context = FileContext(path=path, run=tuple(run), settings=settings, controllers=controllers,
+                          learning=learning is not None)
+    for E in ESTIMATORS.values():
+        if E.validate is not None:
+            E.validate(context)
 
-    plot = top.subtable("plot") or TableReader(path, "plot", {})
-    n_traj = plot.number("trajectories", 6, integer=True)
-    plot.finish()
+    n_traj = settings_from_table(PlotTable, top.subtable("plot") or TableReader(path, "plot", {})).trajectories
     top.finish()
     return ProblemSpec(
         path=path, name=name, description=description, seed=base_seed, model=model, disturbance=disturbance,
         controller=controller, simulation=simulation, target=target, slice_states=tuple(states),
-        estimators=tuple(run), rays=rays, sampling=sampling, n_sampling_seeds=n_seeds, grid=grid,
-        plot_trajectories=n_traj, sos=sos, paper_table=paper, learning=learning, controllers=controllers, custom_recipes=custom,
-        interval=interval, robust=robust, lyapunov=lyapunov, volume=volume, certificate_P=certificate_P, benchmark=benchmark,
-        more_slices=more_slices,
+        estimators=tuple(n for n in ESTIMATORS if n in run), estimator_settings=settings, plot_trajectories=n_traj,
+        paper_table=paper, learning=learning, controllers=controllers, custom_recipes=custom,
+        certificate_P=certificate_P, benchmark=benchmark, more_slices=more_slices,
     )
 
 
-def _more_slices(path: Path, entries: list, first: tuple[str, str], estimators: dict, seeds) -> tuple[SliceSpec, ...]:
-    """``[[slice.also]]``: each entry's rays/sampling/grid tables override the file's estimator tables
-    key by key (read as the same settings, so an error names the entry's key)."""
+def _more_slices(path: Path, entries: list, first: tuple[str, str], estimators: dict, seed: int) -> tuple[SliceSpec, ...]:
+    """``[[slice.also]]``: each entry's tables of the estimators that run on every slice override the
+    file's estimator tables key by key (read as the same settings, so an error names the entry's key)."""
     out, seen = [], {first}
     for i, entry in enumerate(entries):
         reader = TableReader(path, f"slice.also[{i}]", entry)
@@ -272,15 +211,15 @@ def _more_slices(path: Path, entries: list, first: tuple[str, str], estimators: 
             raise reader.fail("states", "a slice not measured already", states)
         seen.add(tuple(states))
         settings = {}
-        for name, cls in (("rays", RaySettings), ("sampling", SamplingSettings), ("grid", GridSettings)):
+        for name, E in ESTIMATORS.items():
+            if not E.per_slice:
+                continue
             own = reader.subtable(name)
             base = dict(estimators.get(name, {})) if isinstance(estimators.get(name, {}), dict) else {}
-            base.pop("n_seeds", None)
             merged = {**base, **(own.accept_all() if own else {})}
-            fixed = {"seeds": seeds} if name == "sampling" else None
-            settings[name] = settings_from_table(cls, TableReader(path, reader.key(name), merged), fixed=fixed)
+            settings[name] = read_settings(E, TableReader(path, reader.key(name), merged), seed)
         reader.finish()
-        out.append(SliceSpec(states=tuple(states), **settings))
+        out.append(SliceSpec(states=tuple(states), settings=settings))
     return tuple(out)
 
 

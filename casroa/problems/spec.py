@@ -6,34 +6,68 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from casroa.errors import ModelError
-from casroa.estimators import ESTIMATORS as _REGISTRY
+from casroa.certificates.converged_set import ConvergedSetSettings
+from casroa.errors import InvalidSetting
 from casroa.learning.dataset import DatasetSettings
-from casroa.interval.certificate import IntervalCertificateSettings
-from casroa.sos.lyapunov import LyapunovSettings
-from casroa.sos.robust import RobustSosSettings
 from casroa.nn.train import TrainingSettings
-from casroa.roa.grid import GridSettings
-from casroa.roa.rays import RaySettings
-from casroa.roa.sampling import SamplingSettings
-from casroa.roa.volume import VolumeSettings
-from casroa.sos.certify import SosSettings
 from casroa.simulate.settings import SimulationSettings
-from casroa.simulate.target import TargetSettings
 
-__all__ = ["BenchmarkSpec", "ComponentSpec", "ControllerSpec", "LearningSpec", "PEER_QUANTITIES", "PEER_STEPS", "PeerNumber",
-           "ProblemSpec", "SliceSpec", "SosSpec", "ESTIMATORS"]
+__all__ = ["BenchmarkSpec", "ComponentSpec", "ControllerSpec", "LearningSpec", "PEER_QUANTITIES", "PEER_STEPS",
+           "PeerNumber", "PlotTable", "ProblemSpec", "ProblemTable", "SliceSpec"]
 
 PEER_QUANTITIES = ("quadratic_level", "certified_fraction", "time_s")
 PEER_STEPS = ("ground_truth", "verification", "training")  # what a time_s measures, beside which of ours
-
-ESTIMATORS = tuple(_REGISTRY)  # names, in the order a run does them
 
 
 def _literal(obj, name: str, choices: tuple[str, ...]) -> None:
     value = getattr(obj, name)
     if value not in choices:
-        raise ModelError(f"{name} must be one of {', '.join(repr(c) for c in choices)}, got {value!r}")
+        raise InvalidSetting(name, f"one of {', '.join(repr(c) for c in choices)}", value)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ProblemTable:
+    """The ``[problem]`` table.
+
+    Parameters
+    ----------
+    name : str
+        The problem's name; its results go to ``results/<name>/`` (default: the file's name without
+        ``.toml``).
+    description : str
+        One line, shown by ``casroa list`` and at the top of ``table.md``.
+    seed : int
+        Base seed of every random draw (sampling, the certificates' sampled checks, the volume samples,
+        training); ``--seed`` overrides it for the estimators, not for training.
+    paper_table : bool
+        Append the paper's Table I beside casroa's numbers to ``table.md``.
+    """
+
+    name: str | None = None
+    description: str = ""
+    seed: int = 0
+    paper_table: bool = False
+
+    def __post_init__(self):
+        if self.seed < 0:
+            raise InvalidSetting("seed", "an integer >= 0 (numpy's generators take no negative seed)", self.seed)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlotTable:
+    """The ``[plot]`` table.
+
+    Parameters
+    ----------
+    trajectories : int
+        Trajectories drawn on ``roa.png`` from converged initial states (0: none).
+    """
+
+    trajectories: int = 6
+
+    def __post_init__(self):
+        if self.trajectories < 0:
+            raise InvalidSetting("trajectories", "an integer >= 0", self.trajectories)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -57,9 +91,31 @@ class ComponentSpec:
 
 @dataclass(frozen=True, kw_only=True)
 class ControllerSpec:
-    """``kind = "lqr"``: ``u = u_eq - K (x - x_des)`` with K from the CARE on
-    ``design_model``'s linearisation at ``(x_des, u_eq)``; ``kind = "none"`` for
-    autonomous systems."""
+    """The ``[controller]`` table: ``kind = "lqr"``: ``u = u_eq - K (x - x_des)`` with K from the
+    CARE on ``design_model``'s linearisation at ``(x_des, u_eq)``; ``kind = "none"`` for autonomous
+    systems.
+
+    Parameters
+    ----------
+    kind : {"lqr", "none"}
+        An LQR, or no input (a system without inputs).
+    Q : list
+        The diagonal of the state weight (every entry >= 0), one per state.
+    R : list
+        The diagonal of the input weight (every entry > 0), one per input.
+    x_des : list
+        The set point, one per state (default: the origin); x* is the closed loop's equilibrium nearest it.
+    u_eq : list or "trim"
+        The input at the set point, or ``"trim"`` (the default): solved from ``trim_rows``.
+    trim_rows : list
+        State names whose rows of ``f(x_des, u) = 0`` fix the trim input (one per input).
+    trim_guess : list
+        Newton's initial guess of the trim input.
+    design_model : {"nominal", "plant"}
+        The model linearised for K: without the disturbance (the paper's), or the plant itself.
+    u_min, u_max : list
+        Saturation of each input (optional).
+    """
 
     kind: str = "lqr"
     Q: tuple[float, ...] | None = None
@@ -86,42 +142,6 @@ class LearningSpec:
 
 
 @dataclass(frozen=True, kw_only=True)
-class SosSpec:
-    """The SOS estimator: ``model = "plant"`` certifies the variant's own closed loop;
-    ``"nominal"`` closes the variant's controller around the model without the
-    disturbance (the paper's Lyapunov row).  ``controllers``: the variants to certify
-    (empty: all)."""
-
-    settings: SosSettings = field(default_factory=SosSettings)
-    model: str = "plant"
-    controllers: tuple[str, ...] = ()
-
-    def __post_init__(self):
-        _literal(self, "model", ("plant", "nominal"))
-
-
-ROBUST_MODELS = ("plant", "learned", "nominal")
-
-
-@dataclass(frozen=True, kw_only=True)
-class RobustSpec:
-    """The robust SOS estimator, one certificate per model in ``models``: ``"plant"`` certifies the
-    variant's own closed loop (result ``robust``); ``"learned"`` closes its controller around the
-    learned model (nominal model + network, the model the learned designs rest on; result
-    ``robust_learned``); ``"nominal"`` around the model without the disturbance
-    (``robust_nominal``).  ``controllers``: the variants to certify (empty: all)."""
-
-    settings: RobustSosSettings = field(default_factory=RobustSosSettings)
-    models: tuple[str, ...] = ("plant",)
-    controllers: tuple[str, ...] = ()
-
-    def __post_init__(self):
-        bad = [m for m in self.models if m not in ROBUST_MODELS]
-        if bad or not self.models:
-            raise ModelError(f"models must be a non-empty list drawn from {list(ROBUST_MODELS)}, got {list(self.models)}")
-
-
-@dataclass(frozen=True, kw_only=True)
 class PeerNumber:
     """A published number of another tool on this benchmark, with where it comes from.
 
@@ -129,7 +149,25 @@ class PeerNumber:
     ``"certified_fraction"`` (of the simulated ROA, for the certificate ``V``: "quadratic",
     "neural", "SOS, degree 6", ...), or ``"time_s"`` of a ``step`` (``ground_truth``: the
     simulated ROA; ``verification``: proving the certificate; ``training``: finding a neural
-    ``V``), described in ``what``."""
+    ``V``), described in ``what``.
+
+    Parameters
+    ----------
+    tool : str
+        The peer tool (``Drake 1.51``, ``LyZNet``, ...).
+    quantity : {"quadratic_level", "certified_fraction", "time_s"}
+        What the number is.
+    value : float
+        The number (a fraction in [0, 1], or seconds).
+    V : str
+        The peer's certificate for a certified fraction: ``quadratic``, ``neural``, ``SOS, degree 6``, ...
+    step : {"ground_truth", "verification", "training"}
+        What a ``time_s`` measures, shown beside the matching time of ours.
+    what : str
+        The number in words.
+    source : str
+        Where it is published.
+    """
 
     tool: str
     quantity: str
@@ -155,14 +193,12 @@ class BenchmarkSpec:
 
 @dataclass(frozen=True, kw_only=True)
 class SliceSpec:
-    """One more slice a run measures (``[[slice.also]]``): its two states and the simulation
-    estimators' settings there (the file's, with what the entry overrides: an angle plane needs
-    radii in rad, not m)."""
+    """One more slice a run measures (``[[slice.also]]``): its two states and the settings of the
+    estimators that run on every slice there (the file's, with what the entry overrides: an angle
+    plane needs radii in rad, not m)."""
 
     states: tuple[str, str]
-    rays: RaySettings
-    sampling: SamplingSettings
-    grid: GridSettings
+    settings: Mapping[str, Any]
 
     @property
     def label(self) -> str:
@@ -171,6 +207,10 @@ class SliceSpec:
 
 @dataclass(frozen=True, kw_only=True)
 class ProblemSpec:
+    """What a problem file says, parsed and checked.  ``estimators``: the estimators to run, in run
+    order; ``estimator_settings``: every estimator's settings by name (the file's tables, else the
+    defaults), so ``--estimators`` can run any of them."""
+
     path: Path
     name: str
     description: str
@@ -179,24 +219,16 @@ class ProblemSpec:
     disturbance: ComponentSpec | None
     controller: ControllerSpec
     simulation: SimulationSettings
-    target: TargetSettings
+    target: ConvergedSetSettings
     slice_states: tuple[str, str]
     estimators: tuple[str, ...]
-    rays: RaySettings
-    sampling: SamplingSettings
-    n_sampling_seeds: int
-    grid: GridSettings
+    estimator_settings: Mapping[str, Any]
     plot_trajectories: int
-    sos: SosSpec = field(default_factory=SosSpec)
     paper_table: bool = False  # append the paper's Table I beside ours to table.md
     learning: LearningSpec | None = None
     # Controller designs to compare, by recipe name (built-in or from custom_recipes).
     controllers: tuple[str, ...] = ("main",)
     custom_recipes: Mapping[str, ComponentSpec] = field(default_factory=dict)
-    interval: IntervalCertificateSettings = field(default_factory=IntervalCertificateSettings)
-    robust: RobustSpec = field(default_factory=RobustSpec)
-    lyapunov: LyapunovSettings = field(default_factory=LyapunovSettings)
-    volume: VolumeSettings = field(default_factory=VolumeSettings)
     # [certificate] P: the V of the sos and interval certificates (None: the LQR's S, else -I's P).
     certificate_P: tuple[tuple[float, ...], ...] | None = None
     benchmark: BenchmarkSpec | None = None

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from typing import Mapping, Sequence
 
+from casroa.certificates.certificate import CertificateStatus
 from casroa.problems.spec import BenchmarkSpec
 
 __all__ = ["bench_rows", "bench_table", "compare"]
@@ -36,12 +37,12 @@ def _best_level(summary: Mapping) -> tuple[float | None, str, bool]:
     its cap (the level is then a lower bound of what holds)."""
     e = summary["estimates"]
     found = []
-    if e.get("interval", {}).get("status") == "proven":
+    if e.get("interval", {}).get("status") == CertificateStatus.PROVEN:
         found.append((e["interval"]["level"], "interval; its search stopped at max_level"
                       if e["interval"].get("reached_max_level") else "interval",
                       bool(e["interval"].get("reached_max_level"))))
     rob = e.get("robust", {})
-    if rob.get("status") == "proven" and rob.get("certifies", "plant") == "plant":
+    if rob.get("status") == CertificateStatus.PROVEN and rob.get("certifies", "plant") == "plant":
         found.append((rob["level"], "robust SOS; its search stopped at max_level" if rob.get("reached_max_level")
                       else "robust SOS", bool(rob.get("reached_max_level"))))
     sos = e.get("sos")
@@ -150,7 +151,7 @@ def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machin
         sos = r["sos"]
         if sos is None:
             sos_cell = "-"
-        elif sos["status"] in ("verified", "unverified"):
+        elif sos["status"] in (CertificateStatus.PROVEN, CertificateStatus.VERIFIED, CertificateStatus.UNVERIFIED):
             how = ("exact" if sos.get("proven") else "Taylor model" if sos.get("truncated") else
                    "exact but for the dropped f(x*)" if sos.get("verified") and sos.get("not_covered") else
                    "verified" if sos.get("verified") else "unverified")

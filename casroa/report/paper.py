@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from typing import Mapping
 
+from casroa.certificates.certificate import CertificateStatus
+
 __all__ = ["PAPER_AREAS", "ordering_verdict", "paper_table"]
 
 # m^2, from the paper's Table I (one random draw of 150 points, settings not given).
@@ -90,7 +92,7 @@ def paper_table(summary: Mapping) -> str:
         if iv is None:
             continue
         cell = (f"certified area {iv['area']:.4g} m^2 (level {iv['level']:.4g} of V with P from {iv['P_source']}, "
-                f"proven in {iv['wall_time_s']:.1f} s)" if iv["status"] == "proven" else f"no level: {iv['message']}")
+                f"proven in {iv['wall_time_s']:.1f} s)" if iv["status"] == CertificateStatus.PROVEN else f"no level: {iv['message']}")
         lines.append(f"| Lyapunov analysis (interval arithmetic, the plant itself) | - | {name} | {cell} | - | - |")
     for label, key in (("the plant itself", "robust"), ("the learned model", "robust_learned"),
                        ("the nominal model", "robust_nominal")):
@@ -98,7 +100,7 @@ def paper_table(summary: Mapping) -> str:
             rb = _est(b, key)
             if rb is None:
                 continue
-            if rb["status"] == "proven":
+            if rb["status"] == CertificateStatus.PROVEN:
                 p = rb["proof"]
                 rem = {}
                 for sh in p["shells"]:

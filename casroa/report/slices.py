@@ -8,35 +8,38 @@ its cut by each slice through x* is computed here from its ``V``, never re-prove
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Mapping, Sequence
 
 
-from casroa.report.summary import _area_cell, _fmt, _scale, area_unit, consistency_warnings
-from casroa.roa.certificate import ellipse_slice_area
+from casroa.estimators import ESTIMATORS
+from casroa.formatting import area
+from casroa.report.comparison import _area_cell
+from casroa.report.scale import table_scale
+from casroa.report.summary import area_unit
+from casroa.report.warnings import rays_and_grid_disagree
 
 __all__ = ["certificate_slice_areas", "slices_from_folder", "slices_section"]
 
-SIMULATED = ("rays", "grid", "sampling")
+SIMULATED = tuple(name for name, e in ESTIMATORS.items() if e.per_slice)  # rays, sampling, grid
 
 
-def certificate_slice_areas(results: Sequence, indices: tuple[int, int]) -> dict[str, float]:
-    """The area of each quadratic certificate among ``results`` in the plane ``indices`` through its
-    centre: ``{V <= level}`` of the interval and robust proofs, ``{V <= rho}`` of the SOS program."""
-    out = {}
-    for r in results:
-        if hasattr(r, "rho") and hasattr(r, "S"):  # the SOS estimator
-            out[r.name] = ellipse_slice_area(r.S, r.rho, indices) if r.verified else float("nan")
-        elif hasattr(r, "level") and hasattr(r, "P") and getattr(r, "proof", None) is not None:
-            out[r.name] = ellipse_slice_area(r.P, r.level, indices)
-    return out
+def certificate_slice_areas(certificates: Sequence, slice_) -> dict[str, float]:
+    """The area of each certificate's cut by the plane of ``slice_`` (through the set's centre);
+    NaN for a certificate that certifies nothing."""
+    return {c.name: c.area(slice_) if c.certified else float("nan") for c in certificates}
+
+
+def _cut(v) -> str:
+    return area(v) if v is not None and math.isfinite(v) else "-"
 
 
 def _agree(estimates: Mapping) -> str:
     r, g = estimates.get("rays"), estimates.get("grid")
     if r is None or g is None:
         return "-"
-    return "no" if any("disagree beyond their bounds" in w for w in consistency_warnings(estimates)) else "yes"
+    return "no" if rays_and_grid_disagree(estimates) else "yes"
 
 
 def slices_section(slices: Sequence[Mapping], certificate_areas: Sequence[Mapping[str, Mapping[str, float]]]) -> str:
@@ -56,9 +59,9 @@ def slices_section(slices: Sequence[Mapping], certificate_areas: Sequence[Mappin
         blocks = summary.get("controllers") or {summary["settings"].get("variant", "main"): summary}
         for name, block in blocks.items():
             est = block.get("estimates", {})
-            scale = _scale(est.values())
-            cells = [f"{states[0]}-{states[1]} ({unit})", name, *[_area_cell(est.get(n), scale) for n in SIMULATED],
-                     _agree(est), *[_fmt(areas.get(name, {}).get(c, float("nan"))) if c in areas.get(name, {})
+            scale = table_scale(est.values())
+            cells = [f"{states[0]}-{states[1]} ({unit})", name, *[_area_cell(n, est.get(n), scale) for n in SIMULATED],
+                     _agree(est), *[_cut(areas.get(name, {}).get(c)) if c in areas.get(name, {})
                                     else "-" for c in certs]]
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

@@ -68,7 +68,7 @@ def figure_trajectories(variant, results: Sequence, settings: SimulationSettings
     f_cl = variant.closed_loop.function()
     out = []
     for start in _pick_starts(P, O, n):
-        _, X = simulate_trajectory(variant.closed_loop, sl.lift(start)[0], settings, variant.target)
+        _, X = simulate_trajectory(variant.closed_loop, sl.lift(start)[0], settings, variant.converged_set)
         k = np.linspace(0, len(X) - 1, 12).astype(int)
         V = np.asarray(f_cl(X[k].T)).T
         idx = list(sl.indices)

@@ -15,9 +15,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from casroa.errors import ModelError
+from casroa.errors import InvalidSetting
 from casroa.roa.checkpoint import PointCheckpoint
-from casroa.roa.progress import ProgressHook, advance_fn
+from casroa.progress import ProgressHook, advance_fn
 from casroa.roa.slice import Slice2D
 from casroa.simulate.batch import BatchSimulator
 from casroa.simulate.settings import Outcome, count_outcomes, step_summary
@@ -32,7 +32,21 @@ class GridSettings:
     """A square of half-width ``half_width`` around x*, ``initial_cells`` per side,
     refined ``max_depth`` times where corners disagree; points farther than
     ``clip_radius`` from x* (if set) count as outside, so the result can be compared
-    with ``rays`` of the same max radius."""
+    with ``rays`` of the same max radius.
+
+    Parameters
+    ----------
+    half_width : float
+        Half the side of the square, around x*, in the slice's units.
+    initial_cells : int
+        Cells per side before any refinement.
+    max_depth : int
+        Times a cell whose corners disagree is split in four (the finest cell is
+        ``2 half_width / (initial_cells 2^max_depth)``).
+    clip_radius : float
+        Points farther than this from x* count as outside (to compare with rays of the same
+        max radius); absent: none.
+    """
 
     half_width: float = 400.0
     initial_cells: int = 16
@@ -41,13 +55,13 @@ class GridSettings:
 
     def __post_init__(self):
         if not self.half_width > 0:
-            raise ModelError(f"half_width must be > 0, got {self.half_width!r}")
+            raise InvalidSetting("half_width", "> 0", self.half_width)
         if not (isinstance(self.initial_cells, int) and self.initial_cells >= 1):
-            raise ModelError(f"initial_cells must be an integer >= 1, got {self.initial_cells!r}")
+            raise InvalidSetting("initial_cells", "an integer >= 1", self.initial_cells)
         if not (isinstance(self.max_depth, int) and 0 <= self.max_depth <= 16):
-            raise ModelError(f"max_depth must be an integer in [0, 16], got {self.max_depth!r}")
+            raise InvalidSetting("max_depth", "an integer in [0, 16]", self.max_depth)
         if self.clip_radius is not None and not self.clip_radius > 0:
-            raise ModelError(f"clip_radius must be > 0 or absent, got {self.clip_radius!r}")
+            raise InvalidSetting("clip_radius", "> 0 or absent", self.clip_radius)
 
     @property
     def finest_cell(self) -> float:

@@ -7,9 +7,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from casroa.errors import ModelError
+from casroa.errors import InvalidSetting
 from casroa.roa.geometry import polygon_area
-from casroa.roa.progress import ProgressHook, advance_fn
+from casroa.progress import ProgressHook, advance_fn
 from casroa.roa.slice import Slice2D
 from casroa.simulate.batch import BatchSimulator
 from casroa.simulate.settings import Outcome, count_outcomes, step_summary
@@ -30,6 +30,20 @@ class RaySettings:
     scan showed: it is bisected again between its last converged point and that one.
     A ray with a non-converged point followed by a converged one (in the scan or the
     check) has more than one crossing and is flagged; it keeps its *first* crossing.
+
+    Parameters
+    ----------
+    n_rays : int
+        Rays from x*, equally spaced in angle (at least 3).
+    tolerance : float
+        Width of the bracket each ray's bisection stops at, in the slice's units.
+    max_radius : float
+        How far a ray is followed; a ray that never fails stops there (the area is then of the
+        ROA inside that disk, and the fraction of such rays is reported).
+    n_scan : int
+        Equally spaced radii simulated on every ray before the bisection.
+    verify_spacing : float
+        Spacing of the check of each ray's inner segment (default: ``max_radius / (8 n_scan)``).
     """
 
     n_rays: int = 256
@@ -40,15 +54,15 @@ class RaySettings:
 
     def __post_init__(self):
         if not (isinstance(self.n_rays, int) and self.n_rays >= 3):
-            raise ModelError(f"n_rays must be an integer >= 3, got {self.n_rays!r}")
+            raise InvalidSetting("n_rays", "an integer >= 3", self.n_rays)
         if not (isinstance(self.n_scan, int) and self.n_scan >= 1):
-            raise ModelError(f"n_scan must be an integer >= 1, got {self.n_scan!r}")
+            raise InvalidSetting("n_scan", "an integer >= 1", self.n_scan)
         if not self.max_radius > 0:
-            raise ModelError(f"max_radius must be > 0, got {self.max_radius!r}")
+            raise InvalidSetting("max_radius", "> 0", self.max_radius)
         if not 0 < self.tolerance < self.max_radius:
-            raise ModelError(f"tolerance must be in (0, max_radius), got {self.tolerance!r}")
+            raise InvalidSetting("tolerance", "in (0, max_radius)", self.tolerance)
         if self.verify_spacing is not None and not 0 < self.verify_spacing <= self.max_radius:
-            raise ModelError(f"verify_spacing must be in (0, max_radius] or absent, got {self.verify_spacing!r}")
+            raise InvalidSetting("verify_spacing", "in (0, max_radius] or absent", self.verify_spacing)
 
     @property
     def spacing(self) -> float:

@@ -7,9 +7,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from casroa.errors import ModelError
+from casroa.errors import InvalidSetting
 from casroa.roa.geometry import convex_hull, validated_box
-from casroa.roa.progress import ProgressHook, advance_fn
+from casroa.progress import ProgressHook, advance_fn
 from casroa.roa.slice import Slice2D
 from casroa.simulate.batch import BatchSimulator
 from casroa.simulate.settings import Outcome, count_outcomes, step_summary
@@ -26,6 +26,20 @@ class SamplingSettings:
     rule) draws points uniformly along the first hull's perimeter and moves each
     radially from the slice centre by a factor drawn uniformly from
     ``[1 - boundary_spread, 1 + boundary_spread]``, clipped to the box.
+
+    Parameters
+    ----------
+    box : list
+        ``[[low, high], [low, high]]``: where the first points are drawn, in absolute slice
+        coordinates (the paper's ``[-250, 250]^2``).
+    n_initial : int
+        Uniform points of the first round, per seed (the paper's 100).
+    n_boundary : int
+        Points of the second round near the first hull's boundary, per seed (the paper's 50).
+    boundary_spread : float
+        The second round's radial factor is drawn from ``[1 - spread, 1 + spread]``.
+    seeds : list
+        The seeds, one draw each (from the problem's seed and ``n_seeds``).
     """
 
     box: tuple[tuple[float, float], tuple[float, float]] = ((-250.0, 250.0), (-250.0, 250.0))
@@ -38,13 +52,13 @@ class SamplingSettings:
         object.__setattr__(self, "box", validated_box(self.box))
         object.__setattr__(self, "seeds", tuple(int(v) for v in self.seeds))
         if not self.seeds:
-            raise ModelError("seeds must hold at least one seed")
+            raise InvalidSetting("seeds", "at least one seed", self.seeds)
         if not (isinstance(self.n_initial, int) and self.n_initial >= 3):
-            raise ModelError(f"n_initial must be an integer >= 3, got {self.n_initial!r}")
+            raise InvalidSetting("n_initial", "an integer >= 3", self.n_initial)
         if not (isinstance(self.n_boundary, int) and self.n_boundary >= 0):
-            raise ModelError(f"n_boundary must be an integer >= 0, got {self.n_boundary!r}")
+            raise InvalidSetting("n_boundary", "an integer >= 0", self.n_boundary)
         if not 0 <= self.boundary_spread < 1:
-            raise ModelError(f"boundary_spread must be in [0, 1), got {self.boundary_spread!r}")
+            raise InvalidSetting("boundary_spread", "in [0, 1)", self.boundary_spread)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

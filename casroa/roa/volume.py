@@ -14,9 +14,8 @@ from typing import Sequence
 
 import numpy as np
 
-from casroa.errors import ModelError
-from casroa.roa.certificate import QuadraticCertificate
-from casroa.roa.progress import ProgressHook, advance_fn
+from casroa.errors import InvalidSetting, ModelError
+from casroa.progress import ProgressHook, advance_fn
 from casroa.simulate.batch import BatchSimulator
 from casroa.simulate.settings import Outcome, count_outcomes, step_summary
 
@@ -31,7 +30,21 @@ class VolumeSettings:
     ``sequence = "random"`` draws them pseudo-randomly (numpy's PCG64, ``seed``), so the 95 %
     Clopper-Pearson intervals are exact binomial intervals; ``"sobol"`` and ``"halton"`` are
     scrambled quasi-random points (scipy.stats.qmc): the same intervals are then reported, but
-    they are not derived for such points (whose errors are usually smaller)."""
+    they are not derived for such points (whose errors are usually smaller).
+
+    Parameters
+    ----------
+    domain : list
+        One ``[low, high]`` per state, absolute coordinates: the box sampled (required to run it).
+    n_samples : int
+        Points drawn, each simulated to its outcome.
+    sequence : {"random", "sobol", "halton"}
+        Pseudo-random points, or scrambled quasi-random ones.
+    confidence : float
+        Of the Clopper-Pearson intervals of every fraction.
+    seed : int
+        Of the draw (the problem's seed).
+    """
 
     domain: tuple[tuple[float, float], ...] | None = None
     n_samples: int = 90_000
@@ -43,14 +56,14 @@ class VolumeSettings:
         if self.domain is not None:
             box = tuple(tuple(float(v) for v in side) for side in self.domain)
             if not box or any(len(side) != 2 or not (np.isfinite(side).all() and side[0] < side[1]) for side in box):
-                raise ModelError(f"domain must be one [low, high] per state with low < high, got {self.domain!r}")
+                raise InvalidSetting("domain", "one [low, high] per state with low < high", self.domain)
             object.__setattr__(self, "domain", box)
         if not (isinstance(self.n_samples, int) and self.n_samples >= 1):
-            raise ModelError(f"n_samples must be an integer >= 1, got {self.n_samples!r}")
+            raise InvalidSetting("n_samples", "an integer >= 1", self.n_samples)
         if self.sequence not in SEQUENCES:
-            raise ModelError(f"sequence must be one of {', '.join(SEQUENCES)}, got {self.sequence!r}")
+            raise InvalidSetting("sequence", f"one of {', '.join(SEQUENCES)}", self.sequence)
         if not 0 < self.confidence < 1:
-            raise ModelError(f"confidence must be in (0, 1), got {self.confidence!r}")
+            raise InvalidSetting("confidence", "in (0, 1)", self.confidence)
 
 
 def binomial_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
@@ -93,7 +106,7 @@ class VolumeResult:
     points: np.ndarray
     outcomes: np.ndarray
     steps: np.ndarray
-    certificates: tuple[QuadraticCertificate, ...]
+    certificates: tuple
     slice_indices: tuple[int, int] | None
     wall_time: float
     # The same samples simulated again with the proven certificates joining the converged set
@@ -123,14 +136,14 @@ class VolumeResult:
         """For a 2-state system the volume is the area of its (only) slice; otherwise not an area."""
         return self.volume if self.points.shape[1] == 2 else float("nan")
 
-    def certified(self, cert: QuadraticCertificate) -> dict:
+    def certified(self, cert) -> dict:
         inside = cert.contains(self.points)
         converged = self.outcomes == Outcome.CONVERGED
         k, n = int(np.sum(inside & converged)), int(np.sum(converged))
         lo, hi = binomial_interval(k, n, self.settings.confidence)
         bad = inside & ~converged
         return {
-            **cert.describe(),
+            **cert.export(),
             "certified_fraction": k / n if n else float("nan"),
             "certified_fraction_interval": [lo, hi],
             "samples_inside": int(np.sum(inside)),
@@ -168,14 +181,14 @@ class VolumeResult:
 
 def estimate_volume(simulator: BatchSimulator, slice_, settings: VolumeSettings, *,
                     progress: ProgressHook | None = None,
-                    certificates: Sequence[QuadraticCertificate] = (),
+                    certificates: Sequence = (),
                     stopping: BatchSimulator | None = None) -> VolumeResult:
     """Simulate every sample of ``settings.domain``; ``certificates`` are measured against them.
 
     The ground truth stops a trajectory only in the converged set, so a certificate's count of
     samples inside it that do not converge is a check independent of it.  ``stopping``: a
     simulator whose converged test is the converged set joined by the proven certificates
-    (:class:`casroa.simulate.target.CertifiedTarget`); the samples are simulated again with it,
+    (:class:`casroa.simulate.stopping.UnionOfSets`, the converged set first); the samples are simulated again with it,
     and the steps per trajectory before and after, the times and any outcome that differs
     (there must be none) are reported."""
     t0 = time.perf_counter()
@@ -192,7 +205,7 @@ def estimate_volume(simulator: BatchSimulator, slice_, settings: VolumeSettings,
     if stopping is not None:
         fast = stopping.run(X)
         t2 = time.perf_counter()
-        stop = {"certificates": [c.name for c in getattr(stopping.target, "certificates", ())],
+        stop = {"certificates": [c.name for c in stopping.stopping.parts[1:]],
                 "steps_before": step_summary(res.steps), "steps_after": step_summary(fast.steps),
                 # None: every sample starts inside a certified set (no step is taken at all).
                 "mean_steps_ratio": float(np.mean(res.steps) / np.mean(fast.steps)) if np.mean(fast.steps) else None,

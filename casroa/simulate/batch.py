@@ -24,7 +24,7 @@ from casroa.control.controllers import ClosedLoop
 from casroa.errors import ModelError
 from casroa.simulate.steppers import build_stepper
 from casroa.simulate.settings import Outcome, SimulationSettings, count_outcomes
-from casroa.simulate.target import TargetSet
+from casroa.simulate.stopping import StoppingSet
 
 __all__ = ["BatchResult", "BatchSimulator", "CasadiBatchSimulator", "run_piece"]
 
@@ -63,7 +63,7 @@ class BatchSimulator(abc.ABC):
     """
 
     settings: SimulationSettings
-    target: TargetSet
+    stopping: StoppingSet
     nx: int
     backend: Backend
     max_piece: int = 1024
@@ -120,17 +120,17 @@ class CasadiBatchSimulator(BatchSimulator):
     The reference engine, and the fallback where no C compiler works.
     """
 
-    def __init__(self, closed_loop: ClosedLoop, target: TargetSet, settings: SimulationSettings, *,
+    def __init__(self, closed_loop: ClosedLoop, stopping: StoppingSet, settings: SimulationSettings, *,
                  jobs: int = 1, batch_size: int = 256, backend: Backend | None = None):
         if jobs < 1 or batch_size < 1:
             raise ModelError(f"jobs and batch_size must be >= 1, got {jobs}, {batch_size}")
-        self.target = target
+        self.stopping = stopping
         self.settings = settings
         self.nx = closed_loop.nx
         self.jobs = jobs
         self.batch_size = batch_size
         self.backend = backend or InProcess()
-        self.stepper = build_stepper(closed_loop, target, settings)
+        self.stepper = build_stepper(closed_loop, stopping, settings)
         self._chunk = self._build_chunk()
         self._mapped: dict[int, ca.Function] = {}
         self.max_piece = max(self.max_piece, batch_size * jobs)

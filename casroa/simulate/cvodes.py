@@ -26,7 +26,7 @@ from casroa.backends import Backend, InProcess, ThreadPool
 from casroa.control.controllers import ClosedLoop
 from casroa.simulate.batch import BatchSimulator
 from casroa.simulate.settings import Outcome, SimulationSettings
-from casroa.simulate.target import TargetSet
+from casroa.simulate.stopping import StoppingSet
 from casroa.simulate.trajectory import classify_trajectory
 
 __all__ = ["CvodesBatchSimulator"]
@@ -41,14 +41,14 @@ _QUIET = {"disable_internal_warnings": True, "show_eval_warnings": False}
 class CvodesBatchSimulator(BatchSimulator):
     """Augmented state ``[x; t; solver steps]``; outcome decided on the ``dt`` grid."""
 
-    def __init__(self, closed_loop: ClosedLoop, target: TargetSet, settings: SimulationSettings, *,
+    def __init__(self, closed_loop: ClosedLoop, stopping: StoppingSet, settings: SimulationSettings, *,
                  backend: Backend | None = None):
         if isinstance(backend, ThreadPool):
             log.warning("CVODES is not run in threads: the thread pool is replaced by in-process runs")
             backend = None
         self.backend = backend or InProcess()
         self.settings = settings
-        self.target = target
+        self.stopping = stopping
         self.nx = closed_loop.nx
         self._dae = {"x": closed_loop.x, "ode": closed_loop.rhs}
         self._integrator = None
@@ -118,7 +118,7 @@ class CvodesBatchSimulator(BatchSimulator):
             steps += int(F.stats()["nsteps"])
             x, t = xn, t + span
             h = min(2 * h, s.dt)  # back towards dt once past the hard stretch
-            code, _ = classify_trajectory(x[None, :], self.target, s.divergence_bound)
+            code, _ = classify_trajectory(x[None, :], self.stopping, s.divergence_bound)
             if code != Outcome.UNDECIDED:
                 return x, int(code), steps, int(t / s.dt + 1e-9)
         else:
@@ -132,7 +132,7 @@ class CvodesBatchSimulator(BatchSimulator):
         s = self.settings
         F = self._chunk()
         x, k, steps = x0.copy(), 0, 0
-        code, _ = classify_trajectory(x[None, :], self.target, s.divergence_bound)
+        code, _ = classify_trajectory(x[None, :], self.stopping, s.divergence_bound)
         while code == Outcome.UNDECIDED and k < s.n_steps:
             try:
                 X = np.asarray(F(x0=x)["xf"]).T
@@ -141,7 +141,7 @@ class CvodesBatchSimulator(BatchSimulator):
                 x, code, steps, k = self._fine(x, k, steps, x0, failures)
                 continue
             X = X[:s.n_steps - k]
-            code, last = classify_trajectory(X, self.target, s.divergence_bound)
+            code, last = classify_trajectory(X, self.stopping, s.divergence_bound)
             x, k = X[last], k + last + 1
         return x, int(code), steps, k
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from casroa.errors import ModelError
+from casroa.errors import InvalidSetting
 
 __all__ = ["ENGINES", "METHODS", "Outcome", "SimulationSettings", "count_outcomes", "step_summary"]
 
@@ -19,7 +19,7 @@ ENGINES = ("auto", "compiled", "casadi")
 class Outcome(enum.IntEnum):
     """How a trajectory ended (SPEC.md, "What converged means")."""
 
-    UNDECIDED = 0  # still outside the target and inside the bound at the horizon
+    UNDECIDED = 0  # still outside the stopping set and inside the bound at the horizon
     CONVERGED = 1  # entered the known-inside neighbourhood of x*
     DIVERGED = 2  # left the bound or became non-finite
     FAILED = 3  # the integrator gave up (CVODES); never merged into DIVERGED
@@ -88,22 +88,22 @@ class SimulationSettings:
 
     def __post_init__(self):
         if not (self.dt > 0 and math.isfinite(self.dt)):
-            raise ModelError(f"dt must be a positive number, got {self.dt!r}")
+            raise InvalidSetting("dt", "a positive number", self.dt)
         if not (self.horizon >= self.dt):
-            raise ModelError(f"horizon must be >= dt ({self.dt}), got {self.horizon!r}")
+            raise InvalidSetting("horizon", f">= dt ({self.dt})", self.horizon)
         if not self.divergence_bound > 0:
-            raise ModelError(f"divergence_bound must be > 0, got {self.divergence_bound!r}")
+            raise InvalidSetting("divergence_bound", "> 0", self.divergence_bound)
         if self.method not in METHODS:
-            raise ModelError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+            raise InvalidSetting("method", f"one of {', '.join(METHODS)}", self.method)
         if self.engine not in ENGINES:
-            raise ModelError(f"engine must be one of {', '.join(ENGINES)}, got {self.engine!r}")
+            raise InvalidSetting("engine", f"one of {', '.join(ENGINES)}", self.engine)
         for name in ("rtol", "atol", "max_dt"):
             if not getattr(self, name) > 0:
-                raise ModelError(f"{name} must be > 0, got {getattr(self, name)!r}")
+                raise InvalidSetting(name, "> 0", getattr(self, name))
         if self.max_steps is not None and not (isinstance(self.max_steps, int) and self.max_steps >= 1):
-            raise ModelError(f"max_steps must be a positive integer or absent, got {self.max_steps!r}")
+            raise InvalidSetting("max_steps", "a positive integer or absent", self.max_steps)
         if not (isinstance(self.chunk_steps, int) and self.chunk_steps >= 1):
-            raise ModelError(f"chunk_steps must be a positive integer, got {self.chunk_steps!r}")
+            raise InvalidSetting("chunk_steps", "a positive integer", self.chunk_steps)
 
     @property
     def n_steps(self) -> int:

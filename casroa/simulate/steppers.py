@@ -4,7 +4,7 @@ Every batch engine (CasADi's VM, the compiled C kernel, the exported C) runs the
 same two functions, so they agree to rounding:
 
 * ``step(z) -> (z_next, running)``: one step of the integrator that leaves
-  ``z`` unchanged (*frozen*) once the trajectory has entered the target, left the
+  ``z`` unchanged (*frozen*) once the trajectory has entered the stopping set, left the
   bound, gone non-finite or used up the horizon; so an outcome is decided at the
   exact step it happens whenever the engine looks.  ``running`` is that of ``z``
   (0: ``z_next`` is ``z``), so the stopping rule is evaluated once per step.
@@ -26,7 +26,7 @@ from casroa.control.controllers import ClosedLoop
 from casroa.errors import ModelError
 from casroa.simulate.rk4 import rk4_step
 from casroa.simulate.settings import Outcome, SimulationSettings
-from casroa.simulate.target import TargetSet
+from casroa.simulate.stopping import StoppingSet
 
 __all__ = ["StateLayout", "Stepper", "build_stepper"]
 
@@ -67,7 +67,7 @@ class StateLayout:
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Stepper(StateLayout):
-    """The step and status functions of one closed loop, target and settings."""
+    """The step and status functions of one closed loop, stopping set and settings."""
 
     step: ca.Function
     status: ca.Function
@@ -85,28 +85,28 @@ def _finite_and_bounded(x: ca.SX, bound: float) -> ca.SX:
     return ok
 
 
-def _status(x, target: TargetSet, bound: float, more_time):
+def _status(x, stopping: StoppingSet, bound: float, more_time):
     inside = _finite_and_bounded(x, bound)
-    conv = inside * (target.expression(x) <= target.level)
+    conv = inside * (stopping.expression(x) <= stopping.level)
     code = ca.if_else(conv, float(Outcome.CONVERGED), ca.if_else(inside, float(Outcome.UNDECIDED),
                                                                    float(Outcome.DIVERGED)))
     running = inside * (1 - conv) * more_time
     return code, running
 
 
-def _rk4(closed_loop: ClosedLoop, target: TargetSet, s: SimulationSettings) -> Stepper:
+def _rk4(closed_loop: ClosedLoop, stopping: StoppingSet, s: SimulationSettings) -> Stepper:
     nx = closed_loop.nx
     f = closed_loop.function()
     z = ca.SX.sym("z", nx + 1)
     x, k = z[:nx], z[nx]
-    code, running = _status(x, target, s.divergence_bound, k < s.n_steps)
+    code, running = _status(x, stopping, s.divergence_bound, k < s.n_steps)
     z_next = ca.if_else(running, ca.vertcat(rk4_step(f, x, s.dt), k + 1), z)
     step = ca.Function("casroa_step", [z], [z_next, running], ["z"], ["z_next", "running"])
     status = ca.Function("casroa_status", [z], [code, running], ["z"], ["code", "running"])
     return Stepper(step=step, status=status, nx=nx, nz=nx + 1, steps_index=nx, method="rk4", initial_h=s.dt)
 
 
-def _dopri5(closed_loop: ClosedLoop, target: TargetSet, s: SimulationSettings) -> Stepper:
+def _dopri5(closed_loop: ClosedLoop, stopping: StoppingSet, s: SimulationSettings) -> Stepper:
     nx = closed_loop.nx
     f = closed_loop.function()
     z = ca.SX.sym("z", nx + 3)
@@ -114,7 +114,7 @@ def _dopri5(closed_loop: ClosedLoop, target: TargetSet, s: SimulationSettings) -
     T = float(s.horizon)
     # A step that would end within a millionth of dt of the horizon ends on it.
     more_time = (T - t > 1e-6 * s.dt) * (k < s.step_limit)
-    code, running = _status(x, target, s.divergence_bound, more_time)
+    code, running = _status(x, stopping, s.divergence_bound, more_time)
     hs = ca.fmin(h, T - t)
     ks = []
     for a in _DP_A:
@@ -142,10 +142,10 @@ def _dopri5(closed_loop: ClosedLoop, target: TargetSet, s: SimulationSettings) -
                    initial_h=s.dt)
 
 
-def build_stepper(closed_loop: ClosedLoop, target: TargetSet, settings: SimulationSettings) -> Stepper:
+def build_stepper(closed_loop: ClosedLoop, stopping: StoppingSet, settings: SimulationSettings) -> Stepper:
     """The stepper for ``settings.method`` (``rk4`` or ``dopri5``)."""
     if settings.method == "rk4":
-        return _rk4(closed_loop, target, settings)
+        return _rk4(closed_loop, stopping, settings)
     if settings.method == "dopri5":
-        return _dopri5(closed_loop, target, settings)
+        return _dopri5(closed_loop, stopping, settings)
     raise ModelError(f"method '{settings.method}' has no batch stepper (expected 'rk4' or 'dopri5')")

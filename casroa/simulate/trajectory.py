@@ -8,17 +8,17 @@ import numpy as np
 from casroa.control.controllers import ClosedLoop
 from casroa.simulate.rk4 import rk4_step
 from casroa.simulate.settings import Outcome, SimulationSettings
-from casroa.simulate.target import TargetSet
+from casroa.simulate.stopping import StoppingSet
 
 __all__ = ["simulate_trajectory", "simulate_cvodes", "classify_trajectory"]
 
 
-def classify_trajectory(X: np.ndarray, target: TargetSet, bound: float) -> tuple[Outcome, int]:
+def classify_trajectory(X: np.ndarray, stopping: StoppingSet, bound: float) -> tuple[Outcome, int]:
     """Outcome of a recorded trajectory (rows are states) and the index where it was decided."""
     finite = np.all(np.isfinite(X), axis=1)
     out = ~finite | (np.max(np.abs(np.where(np.isfinite(X), X, np.inf)), axis=1) > bound)
     inside = np.zeros(len(X), bool)
-    inside[finite] = target.contains(X[finite])
+    inside[finite] = stopping.contains(X[finite])
     first_in = int(np.argmax(inside)) if inside.any() else len(X)
     first_out = int(np.argmax(out)) if out.any() else len(X)
     if first_in < first_out:
@@ -28,17 +28,17 @@ def classify_trajectory(X: np.ndarray, target: TargetSet, bound: float) -> tuple
     return Outcome.UNDECIDED, len(X) - 1
 
 
-def simulate_trajectory(closed_loop: ClosedLoop, x0, settings: SimulationSettings, target: TargetSet | None = None,
+def simulate_trajectory(closed_loop: ClosedLoop, x0, settings: SimulationSettings, stopping: StoppingSet | None = None,
                         *, steps: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """RK4 trajectory from ``x0``; returns ``(t, X)`` with ``X`` of shape ``(n+1, nx)``,
-    cut where it enters ``target`` or leaves the bound."""
+    cut where it enters ``stopping`` or leaves the bound."""
     n = settings.n_steps if steps is None else steps
     x = ca.SX.sym("x", closed_loop.nx)
     step = ca.Function("rk4_step", [x], [rk4_step(closed_loop.function(), x, settings.dt)])
     Xs = np.asarray(step.mapaccum("rk4_record", n)(np.asarray(x0, float)))
     X = np.vstack([np.asarray(x0, float)[None, :], Xs.T])
-    if target is not None:
-        _, k = classify_trajectory(X, target, settings.divergence_bound)
+    if stopping is not None:
+        _, k = classify_trajectory(X, stopping, settings.divergence_bound)
         X = X[:k + 1]
     return settings.dt * np.arange(X.shape[0]), X
 

@@ -1,0 +1,1 @@
+"""Polynomial Lyapunov functions: searched with casroa's own simulations, then proven."""

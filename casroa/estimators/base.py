@@ -1,0 +1,112 @@
+"""What an estimator is to casroa: one :class:`Estimator` entry holds its settings class, how its
+problem-file table is read and checked, how it runs, and how its row of a table is written.
+
+A run calls ``estimator.run(context)`` with an :class:`EstimationContext`; it returns one result
+(a simulation estimate with ``name``, ``area``, ``counts``, ``wall_time`` and ``summary()``, or a
+:class:`~casroa.certificates.Certificate`) or a list of them (one per model certified).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping
+
+from casroa.certificates.certificate import Certificate
+from casroa.progress import ProgressHook
+
+__all__ = ["EstimationContext", "Estimator", "FigureStyle", "no_notes"]
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class EstimationContext:
+    """Everything one estimator needs for one controller variant of a problem.
+
+    ``certificates``: the certified sets found before it for this variant (the converged set
+    first); ``stopping_simulator(sets)``: a simulator of the variant's closed loop that stops a
+    trajectory in the first of ``sets`` (the converged set) or any other; ``checkpoint``: where a
+    resumable estimator saves finished work (None: it keeps none)."""
+
+    problem: Any
+    variant: Any
+    settings: Any
+    simulator: Any
+    progress: ProgressHook | None = None
+    certificates: tuple[Certificate, ...] = ()
+    stopping_simulator: Callable | None = None
+    checkpoint: Any = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class FigureStyle:
+    """How a certificate estimator's sets are drawn on ``roa.png``: ``title`` names the set in the
+    legend; a set smaller than 5 % of the panel gets a zoomed inset when ``inset_when_small``."""
+
+    title: str
+    colour: str
+    linestyle: str
+    width: float
+    zorder: float
+    alpha: float = 1.0
+    inset_when_small: bool = False
+
+
+def no_notes(estimate: Mapping, summary: Mapping) -> list[str]:
+    return []
+
+
+@dataclass(frozen=True, kw_only=True)
+class Estimator:
+    """One estimator, whole.
+
+    Parameters
+    ----------
+    name : str
+        Its name in ``[estimators] run``, ``--estimators`` and ``summary.json``.
+    settings : type
+        The frozen settings dataclass read from ``[estimators.<name>]``.
+    run : callable
+        ``run(context) -> result or list of results``.
+    proves : bool
+        Its results are certificates (proofs or checked sets), not simulation estimates.
+    cell : callable
+        ``cell(estimate, scale) -> str``: the "bounds / spread" cell of its row in ``table.md``
+        (``estimate`` is its ``summary.json`` entry; ``scale`` the table's largest simulated area).
+    area_cell : callable
+        ``area_cell(estimate, scale) -> str``: its cell in the table comparing controllers.
+    notes : callable
+        ``notes(estimate, summary) -> list of str``: lines below the table.
+    read : callable or None
+        ``read(reader, seed) -> settings`` for a table that is not read field by field; None: the
+        settings' own fields, with the problem's seed where the class has a ``seed`` field.
+    validate : callable or None
+        ``validate(settings_by_name, path)``: raises a ProblemFileError when the run cannot work
+        (a required key that another table may give).
+    by_default : callable
+        ``by_default(settings) -> bool``: run when the file's ``[estimators] run`` is absent.
+    per_slice : bool
+        Re-run on each ``[[slice.also]]`` entry, whose tables may override its keys.
+    checkpoints : bool
+        It saves finished work to ``context.checkpoint`` (``--resume``).
+    figure : FigureStyle or None
+        How its certificates are drawn (estimators that prove).
+    in_comparison : bool
+        It has a column in the table comparing controllers (the SOS certificate has a section of its own).
+    comparison_heading : str
+        That column's heading, when it is not "<name> area".
+    """
+
+    name: str
+    settings: type
+    run: Callable
+    proves: bool
+    cell: Callable[[Mapping, float | None], str]
+    area_cell: Callable[[Mapping, float | None], str]
+    notes: Callable[[Mapping, Mapping], list[str]] = no_notes
+    read: Callable | None = None
+    validate: Callable | None = None
+    by_default: Callable[[Any], bool] = field(default=lambda settings: True)
+    per_slice: bool = False
+    checkpoints: bool = False
+    figure: FigureStyle | None = None
+    in_comparison: bool = True
+    comparison_heading: str = ""

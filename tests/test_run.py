@@ -1,0 +1,84 @@
+"""The library run: ``casroa.run_problem`` does what ``casroa run`` does, in one call."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import casroa
+from casroa import cli
+from casroa.certificates import Certificate, CertificateStatus
+
+ROOT = Path(__file__).resolve().parent.parent
+VDP = ROOT / "problems" / "van_der_pol_reversed.toml"
+
+
+def _numbers(summary: dict) -> dict:
+    """The summary without what differs between two runs of the same problem (times, status text)."""
+    out = json.loads(json.dumps(summary))
+    out.pop("machine")
+    for block in [out, *out.get("controllers", {}).values()]:
+        for e in block.get("estimates", {}).values():
+            e.pop("wall_time_s", None)
+        if block.get("converged_set"):
+            block["converged_set"].pop("proof_time_s", None)
+    out["settings"]["converged_set"].pop("proof_time_s", None)
+    return out
+
+
+def test_run_problem_writes_the_three_files_the_cli_writes(tmp_path, capsys):
+    report = casroa.run_problem(VDP, out=tmp_path / "lib", estimators=["rays", "grid", "interval"])
+    assert cli.main(["run", str(VDP), "--out", str(tmp_path / "cli"), "--estimators", "rays,grid,interval"]) == 0
+    for name in ("summary.json", "table.md", "roa.png"):
+        assert (tmp_path / "lib" / name).is_file() and (tmp_path / "cli" / name).is_file(), name
+    lib = json.loads((tmp_path / "lib" / "summary.json").read_text())
+    assert _numbers(lib) == _numbers(json.loads((tmp_path / "cli" / "summary.json").read_text()))
+    assert report.status == "complete" and _numbers(report.summary) == _numbers(lib)
+    assert (tmp_path / "lib" / "table.md").read_text() == report.table
+    assert (tmp_path / "cli" / "table.md").read_text() in capsys.readouterr().out  # the CLI prints its table
+    assert not list((tmp_path / "lib").glob(".*"))  # no lock, no temporary file left
+
+
+def test_run_problem_without_a_folder_writes_nothing_and_returns_certificates(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    report = casroa.run_problem(VDP, estimators=["rays", "interval"])
+    assert list(tmp_path.iterdir()) == [] and report.out is None
+    (converged, interval) = report.certificates["main"]
+    assert isinstance(interval, Certificate) and interval.name == "interval"
+    assert converged.name == "converged_set" and converged.status is CertificateStatus.PROVEN
+    assert interval.proven and interval.level > converged.level
+    area = report.summary["estimates"]["interval"]["area"]
+    assert area == pytest.approx(interval.area(report.problem.main.slice), rel=1e-12)
+    # The exported certificate re-evaluated from its JSON alone: the same set.
+    V = json.loads(json.dumps(interval.export()))["V"]
+    assert V["state_order"] == ["x1", "x2"]
+    X = np.random.default_rng(0).uniform(-3, 3, size=(500, 2))
+    d = X - np.array(V["shift"])
+    vals = sum(c * np.prod(d ** np.array(m), axis=1) for m, c in zip(V["monomials"], V["coefficients"]))
+    assert np.array_equal(vals <= interval.level, interval.contains(X))
+
+
+def test_bad_arguments_are_refused_before_any_work(tmp_path):
+    with pytest.raises(casroa.ProblemFileError, match="--estimators"):
+        casroa.run_problem(VDP, out=tmp_path / "o", estimators=["rays", "bogus"])
+    with pytest.raises(casroa.ProblemFileError, match="--jobs"):
+        casroa.run_problem(VDP, out=tmp_path / "o", jobs=0)
+    assert not (tmp_path / "o").exists()
+
+
+def test_an_interrupt_saves_what_finished_and_raises_with_the_report(tmp_path, monkeypatch):
+    import dataclasses
+
+    from casroa.estimators import ESTIMATORS
+
+    def interrupted(ctx):
+        raise KeyboardInterrupt
+
+    monkeypatch.setitem(ESTIMATORS, "grid", dataclasses.replace(ESTIMATORS["grid"], run=interrupted))
+    with pytest.raises(casroa.RunInterrupted) as info:
+        casroa.run_problem(VDP, out=tmp_path / "o", estimators=["rays", "grid"])
+    assert isinstance(info.value, KeyboardInterrupt) and isinstance(info.value.__cause__, KeyboardInterrupt)
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["status"] == "interrupted: 1 of 2 estimates done" and set(summary["estimates"]) == {"rays"}
+    assert info.value.report.status == summary["status"] and "saved in" in info.value.message
