@@ -48,6 +48,7 @@ class FigureStyle:
     zorder: float
     alpha: float = 1.0
     inset_when_small: bool = False
+    short: str = ""  # the title of its zoomed inset (default: ``title``)
 
 
 def no_notes(estimate: Mapping, summary: Mapping) -> list[str]:

@@ -60,7 +60,8 @@ def _inset(ax, cert: Certificate, style, system, sl) -> None:
     ins.set_aspect("equal", adjustable="datalim")
     ins.tick_params(labelsize=6)
     approx = " (Taylor model)" if cert.certifies is Certifies.TRUNCATION else ""
-    ins.set_title(f"{style.title}{approx}: V <= {cert.level:.4g}, {cert.area(sl):,.4g} {_area_unit(system, sl)}\n"
+    ins.set_title(f"{style.short or style.title}{approx}: V <= {cert.level:.4g}, {cert.area(sl):,.4g} "
+                  f"{_area_unit(system, sl)}\n"
                   f"(about its model's x*, +)", fontsize=7)
     ins.grid(alpha=0.3)
 
@@ -221,7 +222,7 @@ def plot_comparison(problem, results: Mapping[str, Sequence], path, *,
                 key = shown = label.split(" (")[0]
             elif ": V <= " in label or ": inset (" in label:  # a certificate
                 key = label.split(":")[0]
-                shown = f"{key} (level per panel in table.md)"
+                shown = f"{key} (levels: table.md)"
             else:
                 key = shown = label
             handles.setdefault(key, (h, shown))
