@@ -168,11 +168,11 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     bad = [e for e in run or () if e not in ESTIMATORS]
     if bad or run == []:
         raise est.fail("run", f"a non-empty list drawn from {list(ESTIMATORS)}", run)
-    settings = {name: read_settings(E, est.subtable(name) or TableReader(path, f"estimators.{name}", {}), base_seed)
-                for name, E in ESTIMATORS.items()}
+    settings = {n: read_settings(E, est.subtable(n) or TableReader(path, f"estimators.{n}", {}), base_seed)
+                for n, E in ESTIMATORS.items()}
     est.finish()
     if run is None:  # the estimators that run by default (not robust or lyapunov: minutes in 6 states)
-        run = [name for name, E in ESTIMATORS.items() if E.by_default(settings[name])]
+        run = [n for n, E in ESTIMATORS.items() if E.by_default(settings[n])]
     more_slices = _more_slices(path, also, tuple(states), data.get("estimators", {}), base_seed)
     certificate_P = _certificate_matrix(top.subtable("certificate"))
     benchmark = _benchmark(top.subtable("benchmark"), name)
