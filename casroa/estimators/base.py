@@ -12,9 +12,10 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
 from casroa.certificates.certificate import Certificate
+from casroa.errors import ProblemFileError
 from casroa.progress import ProgressHook
 
-__all__ = ["EstimationContext", "Estimator", "FigureStyle", "no_notes"]
+__all__ = ["EstimationContext", "Estimator", "FigureStyle", "check_controllers", "for_variant", "no_notes"]
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -53,6 +54,19 @@ class FigureStyle:
 
 def no_notes(estimate: Mapping, summary: Mapping) -> list[str]:
     return []
+
+
+def check_controllers(file_context, name: str) -> None:
+    """The ``controllers`` key of ``[estimators.<name>]`` names only controllers the file compares."""
+    unknown = [c for c in file_context.settings[name].controllers if c not in file_context.controllers]
+    if unknown:
+        raise ProblemFileError(file_context.path, f"estimators.{name}.controllers",
+                               f"names from {list(file_context.controllers)}", unknown)
+
+
+def for_variant(settings, variant) -> bool:
+    """Whether an estimator limited to some ``controllers`` (empty: all) runs on ``variant``."""
+    return not settings.controllers or variant.name in settings.controllers
 
 
 @dataclass(frozen=True, kw_only=True)

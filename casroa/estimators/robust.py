@@ -12,7 +12,12 @@ from casroa.certificates.certificate import CertificateStatus
 from casroa.certificates.converged_set import certificate_candidate
 from casroa.certificates.robust import RobustSosSettings, certify_robust
 from casroa.errors import InvalidSetting, ProblemFileError
-from casroa.estimators.base import Estimator, FigureStyle
+from casroa.estimators.base import (
+    Estimator,
+    FigureStyle,
+    check_controllers,
+    for_variant,
+)
 from casroa.estimators.loops import certificate_matrix, model_loop
 from casroa.formatting import area
 
@@ -51,11 +56,8 @@ class RobustSpec:
 
 
 def _validate(ctx) -> None:
+    check_controllers(ctx, "robust")
     spec = ctx.settings["robust"]
-    unknown = [c for c in spec.controllers if c not in ctx.controllers]
-    if unknown:
-        raise ProblemFileError(ctx.path, "estimators.robust.controllers", f"names from {list(ctx.controllers)}",
-                               unknown)
     if "learned" in spec.models and not ctx.learning:
         raise ProblemFileError(ctx.path, "estimators.robust.models", "'plant' or 'nominal' (no [learning] table: "
                                "there is no learned model)", list(spec.models))
@@ -67,7 +69,7 @@ def _run(ctx):
     ``[certificate] P``, else the LQR's ``S`` where it is a Lyapunov matrix of that loop (else the
     shifted one, as for the converged set)."""
     spec, problem, variant = ctx.settings, ctx.problem, ctx.variant
-    if spec.controllers and variant.name not in spec.controllers:
+    if not for_variant(spec, variant):
         return []
     out = []
     for model in spec.models:

@@ -17,9 +17,13 @@ from casroa.errors import (
     CasroaError,
     InvalidSetting,
     NonPolynomialError,
-    ProblemFileError,
 )
-from casroa.estimators.base import Estimator, FigureStyle
+from casroa.estimators.base import (
+    Estimator,
+    FigureStyle,
+    check_controllers,
+    for_variant,
+)
 from casroa.estimators.loops import certificate_matrix, model_loop
 from casroa.formatting import area
 from casroa.toml_tables import settings_from_table
@@ -62,15 +66,9 @@ def _read(reader, seed: int) -> SosSpec:
     return settings_from_table(SosSpec, reader, fixed=fixed)
 
 
-def _validate(ctx) -> None:
-    unknown = [c for c in ctx.settings["sos"].controllers if c not in ctx.controllers]
-    if unknown:
-        raise ProblemFileError(ctx.path, "estimators.sos.controllers", f"names from {list(ctx.controllers)}", unknown)
-
-
 def _run(ctx):
     spec = ctx.settings
-    if spec.controllers and ctx.variant.name not in spec.controllers:
+    if not for_variant(spec, ctx.variant):
         return []
     loop, eq = model_loop(ctx.problem, ctx.variant, spec.model)
     S, _ = certificate_matrix(ctx.problem, ctx.variant)
@@ -135,7 +133,8 @@ def sos_levels_note(e) -> str:
 
 ESTIMATOR = Estimator(
     name="sos", settings=SosSpec, run=_run, proves=True, cell=lambda e, sc: sos_cell(e), area_cell=sos_area_cell,
-    notes=lambda e, summary: [sos_levels_note(e)], read=_read, validate=_validate, in_comparison=False,
+    notes=lambda e, summary: [sos_levels_note(e)], read=_read,
+    validate=lambda ctx: check_controllers(ctx, "sos"), in_comparison=False,
     figure=FigureStyle(title="SOS certified set", colour="tab:purple", linestyle="-", width=3.0, zorder=5.4, alpha=0.5,
                        inset_when_small=True, short="SOS"),
 )
