@@ -16,7 +16,7 @@ from pathlib import Path
 
 from casroa._version import __version__
 from casroa.backends import BACKENDS
-from casroa.errors import CasroaError, ProblemFileError
+from casroa.errors import CasroaError
 from casroa.estimators import ESTIMATORS
 from casroa.problems import build_problem, load_problem
 from casroa.run import RunInterrupted
@@ -146,12 +146,7 @@ def _cmd_run(args) -> int:
 
     path = resolve_problem(args.problem)
     spec = load_problem(path, seed=args.seed)
-    names = None
-    if args.estimators is not None:
-        names = tuple(n.strip() for n in args.estimators.split(",") if n.strip())
-        if not names or any(n not in ESTIMATORS for n in names):
-            raise ProblemFileError(path, "--estimators", f"a comma-separated list drawn from {list(ESTIMATORS)}",
-                                   args.estimators)
+    names = None if args.estimators is None else [n.strip() for n in args.estimators.split(",") if n.strip()]
     out = Path(args.out) if args.out else Path("results") / spec.name
     bar = ProgressBar()
     try:
@@ -284,10 +279,7 @@ def main(argv=None) -> int:
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         return args.func(args)
-    except ProblemFileError as exc:
-        print(f"casroa: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except CasroaError as exc:
+    except CasroaError as exc:  # a ProblemFileError names the file and the key
         print(f"casroa: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     finally:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["area", "percent"]
+__all__ = ["area", "area_unit", "percent"]
 
 
 def area(v: float, scale: float | None = None) -> str:
@@ -20,3 +20,11 @@ def area(v: float, scale: float | None = None) -> str:
 
 def percent(v: float) -> str:
     return f"{100 * v:.2f} %"
+
+
+def area_unit(units) -> str:
+    """``m^2`` for two states in metres, ``m rad`` for mixed ones, ``""`` when the model gives none."""
+    a, b = (list(units) + ["", ""])[:2]
+    if a and a == b:
+        return f"{a}^2"
+    return f"{a} {b}".strip()

@@ -30,6 +30,7 @@ from casroa.errors import ProblemFileError
 from casroa.estimators import ESTIMATORS, EstimationContext
 from casroa.problems import build_problem, load_problem
 from casroa.problems.build import Problem, Variant, on_slice
+from casroa.problems.loader import check_estimators
 from casroa.problems.spec import ProblemSpec
 from casroa.progress import ProgressFactory
 from casroa.report.bench import bench_rows, bench_table
@@ -342,6 +343,7 @@ def _names(spec: ProblemSpec, estimators) -> tuple[str, ...]:
     if bad or not names:
         raise ProblemFileError(spec.path, "--estimators", f"a comma-separated list drawn from {list(ESTIMATORS)}",
                                ",".join(names))
+    check_estimators(spec, names)
     return names
 
 

@@ -57,13 +57,28 @@ def test_run_problem_without_a_folder_writes_nothing_and_returns_certificates(tm
     d = X - np.array(V["shift"])
     vals = sum(c * np.prod(d ** np.array(m), axis=1) for m, c in zip(V["monomials"], V["coefficients"]))
     assert np.array_equal(vals <= interval.level, interval.contains(X))
+    # The converged set is exported the same way, beside the fields that say how it was proven.
+    block = json.loads(json.dumps(report.summary))["settings"]["converged_set"]
+    exported = block["certificate"]
+    assert exported["status"] == "proven" and exported["level"] == block["level"] == converged.level
+    d = X - np.array(exported["V"]["shift"])
+    vals = sum(c * np.prod(d ** np.array(m), axis=1) for m, c in zip(exported["V"]["monomials"],
+                                                                    exported["V"]["coefficients"]))
+    assert np.array_equal(vals <= exported["level"], converged.contains(X))
 
 
-def test_bad_arguments_are_refused_before_any_work(tmp_path):
+def test_bad_arguments_are_refused_before_any_work(tmp_path, capsys):
     with pytest.raises(casroa.ProblemFileError, match="--estimators"):
         casroa.run_problem(VDP, out=tmp_path / "o", estimators=["rays", "bogus"])
     with pytest.raises(casroa.ProblemFileError, match="--jobs"):
         casroa.run_problem(VDP, out=tmp_path / "o", jobs=0)
+    # An estimator chosen on the command line meets the checks the file's own list meets.
+    with pytest.raises(casroa.ProblemFileError) as info:
+        casroa.run_problem(VDP, out=tmp_path / "o", estimators=["volume"])
+    assert info.value.key == "estimators.volume.domain"
+    assert cli.main(["run", str(VDP), "--out", str(tmp_path / "o"), "--estimators", "volume"]) == 2
+    err = capsys.readouterr().err
+    assert "van_der_pol_reversed.toml: key 'estimators.volume.domain'" in err and "Traceback" not in err
     assert not (tmp_path / "o").exists()
 
 

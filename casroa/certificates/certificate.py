@@ -6,9 +6,9 @@ robust and polynomial-V estimators) and every consumer reads only it (the volume
 figures, the report, the compiled stopping test):
 
 - ``V`` behind a small protocol, :class:`LevelFunction`: a quadratic form
-  (:class:`QuadraticV`), a polynomial in scaled coordinates (:class:`PolynomialV`), and, for
-  validated simulation, any set that can say whether points lie in it and write itself as a
-  CasADi expression (a union of proven cells is ``min_k`` of box norms at level 1);
+  (:class:`QuadraticV`) and a polynomial in scaled coordinates (:class:`PolynomialV`); any set
+  that can evaluate a function of points and write it as a CasADi expression fits it (a union of
+  proven cells would be ``min_k`` of box norms at level 1: not written yet);
 - ``level``, with the floating-point margin :data:`MARGIN` applied once, here, by
   :func:`certified_level`: what is certified is ``{V <= level}``;
 - what it certifies (:class:`Certifies`) and its :class:`CertificateStatus`;
@@ -281,7 +281,7 @@ class Certificate:
 
     def contains(self, X) -> np.ndarray:
         X = np.atleast_2d(np.asarray(X, dtype=float))
-        if self.V is None or not self.level > 0:
+        if self.V is None or not self.certified:
             return np.zeros(X.shape[0], dtype=bool)
         return self.V.values(X) <= self.level
 
@@ -310,8 +310,8 @@ class Certificate:
 
     def export(self) -> dict:
         """The JSON form: enough to re-evaluate the set without casroa."""
-        return {"name": self.name, "proven": self.proven, "caveat": self.caveat, "method": self.method,
-                "level": self.level, "certifies": self.certifies.value,
+        return {"name": self.name, "status": self.status.value, "proven": self.proven, "caveat": self.caveat,
+                "method": self.method, "level": self.level, "certifies": self.certifies.value,
                 "V": None if self.V is None else self.V.export(self.state_names)}
 
     def summary(self, slice_=None) -> dict:

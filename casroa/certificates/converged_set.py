@@ -88,7 +88,7 @@ def describe_converged_set(converged_set: Certificate) -> dict:
     d: ConvergedSetProof = converged_set.details
     return {"centre": converged_set.V.centre.tolist(), "P": converged_set.V.P.tolist(), "P_source": d.P_source,
             "level": converged_set.level, "proof_method": d.proof_method, "how": d.how,
-            "proof_time_s": d.proof_time_s, "proven": converged_set.proven}
+            "proof_time_s": d.proof_time_s, "proven": converged_set.proven, "certificate": converged_set.export()}
 
 
 def lyapunov_matrix(J: np.ndarray, Q: np.ndarray | None = None) -> np.ndarray:

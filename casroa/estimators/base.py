@@ -94,8 +94,10 @@ class Estimator:
         ``read(reader, seed) -> settings`` for a table that is not read field by field; None: the
         settings' own fields, with the problem's seed where the class has a ``seed`` field.
     validate : callable or None
-        ``validate(settings_by_name, path)``: raises a ProblemFileError when the run cannot work
-        (a required key that another table may give).
+        ``validate(file_context)``: raises a ProblemFileError when the run cannot work (a required
+        key that another table may give); ``file_context`` is an
+        :class:`~casroa.estimators.FileContext` (the estimators to run, every one's settings, the
+        controllers compared).
     by_default : callable
         ``by_default(settings) -> bool``: run when the file's ``[estimators] run`` is absent.
     per_slice : bool

@@ -9,6 +9,7 @@ import numpy as np
 from casroa.atomic import write_atomic
 from casroa.certificates.certificate import Certificate, Certifies
 from casroa.estimators import estimator_of
+from casroa.formatting import area_unit
 from casroa.roa.figure_trajectories import FigureTrajectory, figure_points
 from casroa.simulate.settings import Outcome
 
@@ -30,7 +31,8 @@ def _pyplot():
 def _save(fig, path):
     plt = _pyplot()
     try:
-        return write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+        # "tight": the legend below the axes is part of the figure, not cut at its edge.
+        return write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png", bbox_inches="tight"))
     finally:
         plt.close(fig)
 
@@ -86,10 +88,7 @@ def _draw_certificates(ax, certificates, system, sl, span: float, au: str) -> No
 
 
 def _area_unit(system, sl) -> str:
-    a, b = (system.unit(n) for n in sl.state_names)
-    if a and a == b:
-        return f"{a}^2"
-    return f"{a} {b}".strip() or "(area)"
+    return area_unit([system.unit(n) for n in sl.state_names]) or "(area)"
 
 
 def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTrajectory] = (),

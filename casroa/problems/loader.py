@@ -23,13 +23,20 @@ from casroa.estimators import ESTIMATORS, FileContext, read_settings
 from casroa.learning.dataset import DatasetSettings
 from casroa.nn.train import TrainingSettings
 from casroa.problems.spec import (
-    BenchmarkSpec, ComponentSpec, ControllerSpec, LearningSpec, PeerNumber, PlotTable, ProblemSpec, ProblemTable,
+    BenchmarkSpec,
+    ComponentSpec,
+    ControllerSpec,
+    LearningSpec,
+    PeerNumber,
+    PlotTable,
+    ProblemSpec,
+    ProblemTable,
     SliceSpec,
 )
 from casroa.simulate.settings import SimulationSettings
 from casroa.toml_tables import TableReader, settings_from_table
 
-__all__ = ["load_problem"]
+__all__ = ["check_estimators", "load_problem"]
 
 
 def _equations(reader: TableReader, title: str) -> ComponentSpec:
@@ -120,6 +127,20 @@ def _controller(reader: TableReader) -> ControllerSpec:
     return spec
 
 
+def _check_run(path, run: tuple[str, ...], settings, controllers, learning: bool) -> None:
+    """Every estimator's own check of the file, for the estimators ``run`` asks for."""
+    context = FileContext(path=path, run=run, settings=settings, controllers=controllers, learning=learning)
+    for E in ESTIMATORS.values():
+        if E.validate is not None:
+            E.validate(context)
+
+
+def check_estimators(spec: ProblemSpec, names) -> None:
+    """The checks :func:`load_problem` makes of the file's ``[estimators] run``, for other ``names``
+    (``--estimators``): a volume estimator without a domain is refused before any work."""
+    _check_run(spec.path, tuple(names), spec.estimator_settings, spec.controllers, spec.learning is not None)
+
+
 def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     """Read and validate a problem file; ``seed`` overrides ``problem.seed`` for the estimators'
     random draws (sampling, the SOS estimator's checks), not for the training of a learned model."""
@@ -181,11 +202,7 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     # --seed re-draws only the random parts of the estimators (sampling, the SOS checks).
     learning = _learning(top.subtable("learning"), file_seed)
     controllers, custom = _compare(top.subtable("compare"), learning is not None)
-    context = FileContext(path=path, run=tuple(run), settings=settings, controllers=controllers,
-                          learning=learning is not None)
-    for E in ESTIMATORS.values():
-        if E.validate is not None:
-            E.validate(context)
+    _check_run(path, tuple(run), settings, controllers, learning is not None)
 
     n_traj = settings_from_table(PlotTable, top.subtable("plot") or TableReader(path, "plot", {})).trajectories
     top.finish()

@@ -192,7 +192,8 @@ def problem_file_reference() -> str:
     for table, what, cls in TABLES:
         lines += [f"## `[{table}]`", "", what, "", "| key | type | default | meaning |", "|---|---|---|---|"]
         for key, typ, default, doc in _rows(table, cls):
-            lines.append(f"| `{key}` | {typ} | {default.replace('|', '/') or '-'} | {doc.replace('|', '/')} |")
+            lines.append(f"| `{key}` | {typ} | {default.replace('|', chr(92) + '|') or '-'} | "
+                         f"{doc.replace('|', chr(92) + '|')} |")
         lines.append("")
     return "\n".join(lines)
 

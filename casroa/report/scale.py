@@ -17,4 +17,4 @@ def table_scale(estimates) -> float | None:
 def area_heading(summary: Mapping) -> str:
     """`` (m^2)`` after "area" in a heading, or nothing when the slice has no unit of area."""
     u = summary["settings"].get("area_units", "")
-    return f" ({u})" if u and "product" not in u else ""
+    return f" ({u})" if u else ""

@@ -12,12 +12,10 @@ import math
 from pathlib import Path
 from typing import Mapping, Sequence
 
-
 from casroa.estimators import ESTIMATORS
-from casroa.formatting import area
+from casroa.formatting import area, area_unit
 from casroa.report.comparison import _area_cell
 from casroa.report.scale import table_scale
-from casroa.report.summary import area_unit
 from casroa.report.warnings import rays_and_grid_disagree
 
 __all__ = ["certificate_slice_areas", "slices_from_folder", "slices_section"]

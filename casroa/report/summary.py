@@ -10,10 +10,11 @@ from typing import Mapping
 
 from casroa._version import __version__
 from casroa.certificates.converged_set import describe_converged_set
+from casroa.formatting import area_unit
 from casroa.jsonable import jsonable
 from casroa.report.warnings import consistency_warnings
 
-__all__ = ["area_unit", "problem_summary", "to_json"]
+__all__ = ["problem_summary", "to_json"]
 
 
 def to_json(summary: Mapping) -> str:
@@ -83,10 +84,3 @@ def problem_summary(problem, *, estimates: Mapping[str, Mapping[str, dict]], job
         out["learning"] = problem.learning.summary()
     return jsonable(out)
 
-
-def area_unit(units) -> str:
-    """``m^2`` for two states in metres, ``m rad`` for mixed ones, ``""`` when the model gives none."""
-    a, b = (list(units) + ["", ""])[:2]
-    if a and a == b:
-        return f"{a}^2"
-    return f"{a} {b}".strip()

@@ -28,7 +28,7 @@ def markdown_table(summary: Mapping) -> str:
         f"- plant: `{summary['settings']['plant']}`",
         f"- equilibrium x* offset from x_des: {off}",
         f"- slice: {' - '.join(summary['settings']['slice']['states'])} through x*; "
-        f"RK4 dt = {summary['settings']['simulation']['dt']} s, horizon {summary['settings']['simulation']['horizon']} s",
+        f"{summary['settings']['simulation'].get('method', 'rk4').upper()} dt = {summary['settings']['simulation']['dt']} s, horizon {summary['settings']['simulation']['horizon']} s",
         f"- status: {summary['status']}",
         _converged_set_line(summary["settings"]["converged_set"]),
         "",
