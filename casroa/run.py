@@ -28,6 +28,7 @@ from casroa.compiled.emit import UnsupportedExpression
 from casroa.engines import make_simulator
 from casroa.errors import ProblemFileError
 from casroa.estimators import ESTIMATORS, EstimationContext
+from casroa.jsonable import loads
 from casroa.problems import build_problem, load_problem
 from casroa.problems.build import Problem, Variant, on_slice
 from casroa.problems.loader import check_estimators
@@ -470,7 +471,7 @@ def run_benchmarks(folder: str | os.PathLike, out: str | os.PathLike, *, jobs: i
             status = f"interrupted during {spec.name}: {len(entries)} of {len(specs)} problems"
             stopped = (exc, f"interrupted during {spec.name}; the table has the {len(entries)} problems that finished")
             break
-        entries.append((spec.benchmark, json.loads(json.dumps(report.summary))))
+        entries.append((spec.benchmark, loads(to_json(report.summary))))  # as the summary.json file reads
         if on_problem is not None:
             on_problem(k, len(specs), spec.name, time.perf_counter() - t1)
     rows = bench_rows(entries)
@@ -493,19 +494,25 @@ def run_benchmarks(folder: str | os.PathLike, out: str | os.PathLike, *, jobs: i
 
 
 def rewrite_table(folder: str | os.PathLike) -> str:
-    """Rewrite ``folder/table.md`` from its ``summary.json`` (no simulation); returns the text."""
+    """Rewrite ``folder/table.md`` from its ``summary.json`` (no simulation), and the summaries (its
+    own and its slices') as strict JSON, the same content; returns the table's text."""
     folder = Path(folder)
     try:
-        summary = json.loads((folder / "summary.json").read_text())
+        summary = loads((folder / "summary.json").read_text())
     except (OSError, ValueError) as exc:
         raise ProblemFileError(folder / "summary.json", "", "a summary.json written by casroa run",
                                detail=str(exc)) from None
     text = markdown_table(summary)
+    results = ResultsFolder(folder)
     if summary.get("slices"):
         try:
-            text += "\n" + slices_section(*slices_from_folder(summary, folder))
+            subs, areas = slices_from_folder(summary, folder)
         except (OSError, ValueError, KeyError) as exc:
             raise ProblemFileError(folder / "summary.json", "slices", "the slices' summaries beside it",
                                    detail=str(exc)) from None
-    ResultsFolder(folder).write_table(text)
+        text += "\n" + slices_section(subs, areas)
+        for entry, sub in zip(summary["slices"][1:], subs[1:]):
+            results.sub(entry["folder"]).write_summary(sub)
+    results.write_summary(summary)
+    results.write_table(text)
     return text

@@ -17,12 +17,12 @@ from typing import Callable
 import numpy as np
 
 from casroa._version import __version__
+from casroa.atomic import write_text_atomic
+from casroa.jsonable import dumps, jsonable, loads
 from casroa.learning.dataset import DisturbanceDataset, collect_dataset, load_dataset
 from casroa.nn.io import load_mlp, save_mlp
 from casroa.nn.mlp import MLP
 from casroa.nn.train import train_mlp
-from casroa.atomic import write_text_atomic
-from casroa.jsonable import jsonable
 from casroa.systems.base import ControlSystem
 from casroa.systems.learned import LearnedDisturbance
 
@@ -91,7 +91,7 @@ def learn_disturbance(spec, model: ControlSystem, base_variant, *, cache_dir: Pa
         log.info("reusing the trained network from %s", folder)
         mlp = load_mlp(folder / "network")
         dataset = load_dataset(folder / "dataset.npz")
-        training = json.loads((folder / "training.json").read_text())
+        training = loads((folder / "training.json").read_text())
     else:
         if folder is not None and not retrain and (folder / "dataset.npz").is_file():
             dataset = load_dataset(folder / "dataset.npz")  # an earlier run was stopped while training
@@ -118,7 +118,7 @@ def learn_disturbance(spec, model: ControlSystem, base_variant, *, cache_dir: Pa
         training = jsonable({**result.summary(), "train_loss": result.train_loss, "val_loss": result.val_loss})
         if folder is not None:
             save_mlp(mlp, folder / "network")
-            write_text_atomic(folder / "training.json", json.dumps(training, indent=2) + "\n")
+            write_text_atomic(folder / "training.json", dumps(training, indent=2) + "\n")
     learned = model.add(LearnedDisturbance(mlp=mlp))
     return LearnedDisturbanceModel(model=learned, mlp=mlp, dataset=dataset, training=training, key=key,
                                    cached=cached, cache_path=folder)

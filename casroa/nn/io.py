@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 import io
-import json
 from pathlib import Path
 
 import numpy as np
 
-from casroa.errors import ModelError
-from casroa.nn.mlp import MLP, Layer
 from casroa.atomic import write_atomic, write_text_atomic
+from casroa.errors import ModelError
+from casroa.jsonable import dumps, loads
+from casroa.nn.mlp import MLP, Layer
 
 __all__ = ["save_mlp", "load_mlp"]
 
@@ -30,7 +30,7 @@ def save_mlp(mlp: MLP, stem) -> tuple[Path, Path]:
     npz = write_atomic(stem.with_suffix(".npz"), lambda tmp: Path(tmp).write_bytes(buf.getvalue()))
     meta = {"format": FORMAT, "architecture": mlp.architecture(), "input_names": list(mlp.input_names),
             "output_names": list(mlp.output_names), "meta": mlp.meta}
-    js = write_text_atomic(stem.with_suffix(".json"), json.dumps(meta, indent=2) + "\n")
+    js = write_text_atomic(stem.with_suffix(".json"), dumps(meta, indent=2) + "\n")
     return npz, js
 
 
@@ -39,7 +39,7 @@ def load_mlp(stem) -> MLP:
     stem = Path(stem)
     js, npz = stem.with_suffix(".json"), stem.with_suffix(".npz")
     try:
-        meta = json.loads(js.read_text())
+        meta = loads(js.read_text())
         data = np.load(npz, allow_pickle=False)
     except (OSError, ValueError) as exc:
         raise ModelError(f"cannot read network '{stem}': {exc}") from None

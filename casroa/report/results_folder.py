@@ -4,13 +4,13 @@ every file written whole (to a temporary name, then renamed)."""
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import time
 from pathlib import Path
 
 from casroa.atomic import write_text_atomic
 from casroa.errors import CasroaError, ProblemFileError
+from casroa.jsonable import dumps, loads
 
 __all__ = ["OutputFolderBusy", "ResultsFolder", "locked_output", "mark_superseded"]
 
@@ -75,14 +75,14 @@ def mark_superseded(out: Path, problem_name: str) -> None:
 
 def _mark(path: Path, problem_name: str) -> None:
     try:
-        summary = json.loads(path.read_text())
+        summary = loads(path.read_text())
     except (OSError, ValueError):
         return
     if not isinstance(summary, dict):
         return
     summary["status"] = (f"superseded: a run of '{problem_name}' started at "
                          f"{time.strftime('%Y-%m-%d %H:%M:%S')} and has not finished")
-    write_text_atomic(path, json.dumps(summary, indent=2) + "\n")
+    write_text_atomic(path, dumps(summary, indent=2) + "\n")
 
 
 class ResultsFolder:

@@ -7,13 +7,13 @@ its cut by each slice through x* is computed here from its ``V``, never re-prove
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Mapping, Sequence
 
 from casroa.estimators import ESTIMATORS
 from casroa.formatting import area, area_unit
+from casroa.jsonable import loads
 from casroa.report.comparison import _area_cell
 from casroa.report.scale import table_scale
 from casroa.report.warnings import rays_and_grid_disagree
@@ -68,6 +68,6 @@ def slices_section(slices: Sequence[Mapping], certificate_areas: Sequence[Mappin
 def slices_from_folder(summary: Mapping, folder: Path) -> tuple[list, list]:
     """Every slice's summary and certificate areas of a results folder (``casroa report``): the
     first is ``summary`` itself, the others are read from their ``slices/<a>-<b>/``."""
-    subs = [summary if e["folder"] == "." else json.loads((Path(folder) / e["folder"] / "summary.json").read_text())
+    subs = [summary if e["folder"] == "." else loads((Path(folder) / e["folder"] / "summary.json").read_text())
             for e in summary["slices"]]
     return subs, [e["certificate_areas"] for e in summary["slices"]]

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 from typing import Mapping
@@ -11,14 +10,15 @@ from typing import Mapping
 from casroa._version import __version__
 from casroa.certificates.converged_set import describe_converged_set
 from casroa.formatting import area_unit
-from casroa.jsonable import jsonable
+from casroa.jsonable import dumps, jsonable
 from casroa.report.warnings import consistency_warnings
 
 __all__ = ["problem_summary", "to_json"]
 
 
 def to_json(summary: Mapping) -> str:
-    return json.dumps(jsonable(summary), indent=2) + "\n"
+    """Strict JSON text (non-finite numbers as the strings of :mod:`casroa.jsonable`)."""
+    return dumps(summary, indent=2) + "\n"
 
 
 def _variant_block(variant, estimates: Mapping[str, dict]) -> dict:
