@@ -21,7 +21,7 @@ from casroa.cli import main
 from casroa.control import close_loop, find_equilibrium
 from casroa.control.controllers import NoInput
 from casroa.problems import build_problem, load_problem
-from casroa.report.bench import compare
+from casroa.report.bench import ABOVE_LIMIT, compare
 from casroa.roa.rays import estimate_rays
 from casroa.roa.volume import (
     VolumeSettings,
@@ -193,7 +193,9 @@ def test_every_benchmark_problem_loads_with_a_domain_and_builds(path):
     spec = load_problem(path)
     assert "volume" in spec.estimators and spec.estimator_settings["volume"].n_samples == 90000 and spec.benchmark is not None
     p = build_problem(spec)
-    assert len(spec.estimator_settings["volume"].domain) == p.plant.nx and p.equilibrium.stable
+    eq = p.equilibrium
+    assert len(spec.estimator_settings["volume"].domain) == p.plant.nx and (eq.stable or eq.non_hyperbolic)
+    assert p.main.converged_set.proven
     lo, hi = np.array(spec.estimator_settings["volume"].domain).T
     assert (lo < p.equilibrium.x_star).all() and (p.equilibrium.x_star < hi).all()
 
@@ -253,3 +255,62 @@ def test_an_interval_proof_the_samples_contradict_certifies_nothing(monkeypatch)
     (cert,) = estimate(p, "interval")
     assert cert.status == "contradicted" and cert.check.violations > 0 and cert.level == 0
     assert not cert.certified and not cert.proven
+
+
+def test_drakes_star_runs_from_its_file_its_non_hyperbolic_equilibrium_proven_by_sos(tmp_path):
+    """Drake issue 12876: the linearisation at 0 is zero. The converged set is the SOS proof of
+    V = x^T x, below the true limit 0.05; the interval proof says why it cannot help; Drake's
+    0.067 is marked as above the limit."""
+    out = tmp_path / "out"
+    path = small("drake_star", tmp_path, n_samples=4000)
+    assert main(["run", str(path), "--out", str(out), "--estimators", "sos,interval"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    cs = s["settings"]["converged_set"]
+    assert cs["proven"] and cs["proof_method"] == "sos" and 0.045 <= cs["level"] < 0.05
+    assert "non-hyperbolic" in cs["how"] and cs["P_source"] == "the problem file ([certificate] P)"
+    sos, interval = s["estimates"]["sos"], s["estimates"]["interval"]
+    assert sos["proven"] and 0.045 <= sos["rho"] < 0.05 <= sos["rho_upper"] * (1 + 1e-6)
+    assert interval["status"] == "no_level" and "does not decrease V" in interval["message"]
+    rows = compare_rows(s)
+    assert rows == [("Drake (CSDP)", ABOVE_LIMIT)]
+
+
+def compare_rows(summary):
+    from casroa.report.bench import bench_rows
+
+    (row,) = bench_rows([(load_problem(BENCH / "drake_star.toml").benchmark, summary)])
+    return [(p["tool"], p["ahead"]) for p in row["peers"]]
+
+
+@pytest.mark.parametrize("equations, key, words", [
+    (["x1 - x1**3", "-x2"], "controller", "not locally stable"),
+    (["-sin(x1)**3", "-x2"], "controller", "needs a polynomial loop"),
+])
+def test_an_equilibrium_no_proof_can_handle_is_refused_naming_the_key(tmp_path, capsys, equations, key, words):
+    path = tmp_path / "p.toml"
+    path.write_text(f'[problem]\nname = "p"\n[model]\nstates = ["x1", "x2"]\nequations = {json.dumps(equations)}\n'
+                    '[controller]\nkind = "none"\n[slice]\nstates = ["x1", "x2"]\n')
+    assert main(["run", str(path), "--out", str(tmp_path / "out"), "--estimators", "sos"]) == 2
+    err = capsys.readouterr().err
+    assert f"key '{key}'" in err and words in err and "Traceback" not in err
+
+
+def test_a_loop_whose_v_decreases_everywhere_gets_a_capped_proven_level():
+    """x1' = -x1^3, x2' = -x2: V = |x|^2 decreases on every level, so the SOS program is unbounded;
+    with max_level it is proven at the cap, and no point with Vdot >= 0 exists to bound it."""
+    from casroa.certificates.converged_set import ConvergedSetSettings, prove_converged_set
+    from casroa.interval.level import LevelProofSettings
+    from casroa.systems.equations import system_from_equations
+
+    cl = close_loop(system_from_equations(name="cubed", states=["x1", "x2"], inputs=[], equations=["-x1**3", "-x2"]),
+                    NoInput())
+    eq = find_equilibrium(cl, np.zeros(2))
+    assert eq.non_hyperbolic and not eq.stable
+    cs = prove_converged_set(cl, eq, settings=ConvergedSetSettings(proof=LevelProofSettings(max_level=50.0)))
+    assert cs.proven and 49 <= cs.level <= 50 and "capped" in cs.method
+    with pytest.raises(Exception, match="unbounded.*max_level"):
+        certify_roa(cl, eq.x_star, np.eye(2), SosSettings(n_starts=5))
+    capped = certify_roa(cl, eq.x_star, np.eye(2), SosSettings(n_starts=5, max_level=10.0))
+    assert capped.proven and 9.9 <= capped.details.rho <= 10 and capped.details.rho_upper == np.inf
+    with pytest.raises(Exception, match="max_level"):
+        SosSettings(max_level=0.0)

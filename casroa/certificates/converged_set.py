@@ -17,6 +17,12 @@ region of attraction, never sampled:
 Lyapunov matrix of the linearisation at ``x*`` (else the solution of
 ``(J + aI)^T P + P (J + aI) = -S``, ``a`` half the slowest decay rate); without
 an LQR, the solution of ``J^T P + P J = -I``.  Nothing here depends on a seed.
+
+An equilibrium whose linearisation is not Hurwitz but has no pole in the right half plane (non-
+hyperbolic: Drake's star, whose linearisation is zero) is not refused: contraction cannot hold
+there, so the level is the largest the SOS program of ``V = (x-x*)^T P (x-x*)`` proves with the
+exact check (multiplier degrees raised until ``rho*``, ``P`` the problem's ``[certificate] P``, else
+the identity), for polynomial loops; otherwise no converged set can be proven and it says why.
 The result is a :class:`~casroa.certificates.certificate.Certificate` named
 ``converged_set``; the simulators stop a trajectory in it.
 """
@@ -36,7 +42,7 @@ from casroa.certificates.certificate import (
     QuadraticV,
     certified_level,
 )
-from casroa.errors import CasroaError, InvalidSetting, ModelError
+from casroa.errors import CasroaError, InvalidSetting, ModelError, NonPolynomialError
 from casroa.interval.level import LevelProofSettings, NoProvenLevel, prove_level
 
 __all__ = ["CONVERGED_SET_METHODS", "ConvergedSetProof", "ConvergedSetSettings", "certificate_candidate",
@@ -153,14 +159,48 @@ def certificate_candidate(equilibrium, P: np.ndarray | None, P_source: str = "")
     return P, P_source
 
 
+def _non_hyperbolic_set(closed_loop, equilibrium, P, P_source: str, max_level: float) -> Certificate:
+    """The converged set of a non-hyperbolic equilibrium: the SOS certificate of ``V``, proven
+    exactly (see the module docstring)."""
+    from casroa.certificates.quadratic_sos.estimator import SosSettings, certify_roa
+
+    t0 = time.perf_counter()
+    if P is None:
+        P, P_source = np.eye(len(equilibrium.x_star)), "the identity (the linearisation at x* gives no P)"
+    P = 0.5 * (np.asarray(P, dtype=float) + np.asarray(P, dtype=float).T)
+    try:
+        sos = certify_roa(closed_loop, equilibrium.x_star, P, SosSettings(n_starts=20, max_level=max_level))
+    except NonPolynomialError as exc:
+        raise NoProvenLevel(f"the linearisation at x* has poles {equilibrium.poles.tolist()} on the imaginary axis "
+                            f"(non-hyperbolic): contraction cannot hold there, and the SOS proof needs a polynomial "
+                            f"loop ({str(exc).split(', so')[0]}); no converged set can be proven for it") from None
+    except CasroaError as exc:
+        raise NoProvenLevel(f"the linearisation at x* has poles {equilibrium.poles.tolist()} on the imaginary axis "
+                            f"(non-hyperbolic), so only an SOS proof can show it stable, and there is none: {exc}") from None
+    if not sos.proven:
+        raise NoProvenLevel(f"the linearisation at x* has poles {equilibrium.poles.tolist()} on the imaginary axis "
+                            f"(non-hyperbolic), and the SOS program proves no level of V ({sos.status.value}: "
+                            f"{sos.message or sos.caveat})")
+    capped = sos.level >= 0.99 * max_level
+    how = (f"{sos.method} (non-hyperbolic equilibrium: contraction cannot hold, the SOS proof is exact"
+           + (f"; the level is capped at [target] max_level = {max_level:g}" if capped else "") + ")")
+    details = ConvergedSetProof(proof_method="sos", how=how, P_source=P_source, proof_time_s=time.perf_counter() - t0)
+    return Certificate(name="converged_set", V=QuadraticV(centre=equilibrium.x_star.copy(), P=P), level=sos.level,
+                       status=CertificateStatus.PROVEN, method=f"sos: {how}", wall_time=details.proof_time_s,
+                       state_names=tuple(closed_loop.state_names), details=details)
+
+
 def prove_converged_set(closed_loop, equilibrium, *, P: np.ndarray | None = None, P_source: str = "",
                         settings: ConvergedSetSettings = ConvergedSetSettings()) -> Certificate:
     """The converged neighbourhood of ``equilibrium`` (see the module docstring).
 
     ``P``: a candidate matrix (the LQR's ``S``); it is used only if it is a strict Lyapunov
-    matrix of the linearisation at ``x*``.  Raises :class:`ModelError` if ``x*`` is not
-    locally stable and :class:`NoProvenLevel` if no level can be proven.
+    matrix of the linearisation at ``x*`` (and as it is for a non-hyperbolic one).  Raises
+    :class:`ModelError` if ``x*`` is unstable (a pole in the right half plane) and
+    :class:`NoProvenLevel` if no level can be proven.
     """
+    if equilibrium.non_hyperbolic:
+        return _non_hyperbolic_set(closed_loop, equilibrium, P, P_source, settings.proof.max_level)
     if not equilibrium.stable:
         raise ModelError(f"the equilibrium {equilibrium.x_star.tolist()} is not locally stable "
                          f"(poles {equilibrium.poles.tolist()}): it has no region of attraction")

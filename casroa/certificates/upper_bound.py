@@ -42,9 +42,12 @@ def level_upper_bound(closed_loop, x_star, S, *, guess_level: float, n_starts: i
         xs = np.asarray(sol["x"]).ravel()
         zs = xs[-1] * np.linalg.solve(L.T, xs[:-1])
         # Accept only what re-evaluates as feasible on the model itself, to IPOPT's tolerance
-        # (relative 1e-7 of V: the bound is then exact to that tolerance).
+        # (relative 1e-7 of V: the bound is then exact to that tolerance), and not x* itself:
+        # where Vdot vanishes faster than V towards x* in some direction (x' = -x^3), IPOPT runs
+        # to s's lower bound, where that tolerance holds though no point has Vdot >= 0.
         F = np.asarray(closed_loop.function()(x_star + zs)).ravel()
-        if solver.stats()["success"] and 2 * zs @ S @ F >= -1e-7 * float(zs @ S @ zs):
+        V = float(zs @ S @ zs)
+        if solver.stats()["success"] and 2 * zs @ S @ F >= -1e-7 * V and V > 1e-9 * guess_level:
             val = float(zs @ S @ zs)
             if val < best:
                 best, best_z = val, zs

@@ -31,7 +31,17 @@ class Equilibrium:
 
     @property
     def stable(self) -> bool:
+        """Locally exponentially stable: every pole of the linearisation in the open left half plane."""
         return bool(self.poles.real.max() < 0)
+
+    @property
+    def non_hyperbolic(self) -> bool:
+        """No pole in the right half plane and some on the imaginary axis (to rounding): the
+        linearisation decides nothing, and only a Lyapunov proof of the loop itself can say whether
+        the equilibrium is stable (Drake's star: the linearisation is zero)."""
+        top = float(self.poles.real.max()) if self.poles.size else 0.0
+        scale = max(1.0, float(np.abs(self.poles).max())) if self.poles.size else 1.0
+        return not self.stable and top <= 1e-9 * scale
 
 
 def _newton(name: str, unknown: ca.SX, residual: ca.SX, guess: np.ndarray, tol: float) -> np.ndarray:

@@ -103,7 +103,8 @@ def sos_cell(e) -> str:
     above = (" **rho > rho*: a point of the model with Vdot >= 0 lies inside, so this set certifies the "
              "truncation only**" if e["verified"] and math.isfinite(up) and e["rho"] > up else "")
     return (f"rho = {e['rho']:.5g} ({how}{approx}); "
-            f"rho* <= {up:.5g}" + (f", rho/rho* >= {ratio:.4f}" if ratio and not above else "") + above)
+            + (f"rho* <= {up:.5g}" if math.isfinite(up) else "rho*: no point with Vdot >= 0 found")
+            + (f", rho/rho* >= {ratio:.4f}" if ratio and not above else "") + above)
 
 
 def sos_area_cell(e, sc=None) -> str:

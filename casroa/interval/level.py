@@ -285,9 +285,11 @@ def _local_level(model: _Model, settings: LevelProofSettings) -> tuple[float, fl
     jlo, jhi = model.jacobian_enclosure(x_star, x_star)
     A0 = model.L.T @ (0.5 * (jlo + jhi)) @ model.Lit
     lam0 = float(np.linalg.eigvalsh(A0 + A0.T).max())
-    if not lam0 < 0:
+    # A decay rate at rounding level (a zero linearisation, Drake's star) is none: no contraction can hold.
+    if not lam0 < -1e-12 * max(1.0, float(np.abs(A0).max())):
         raise NoProvenLevel(f"the linearisation at x* does not decrease V = (x-x*)^T P (x-x*) "
-                            f"(largest eigenvalue of L^T J L^-T + its transpose: {lam0:.3g})")
+                            f"(largest eigenvalue of L^T J L^-T + its transpose: {lam0:.3g}), so no level can be "
+                            "proven by contraction")
     total = 0
 
     def proven(c: float) -> float:

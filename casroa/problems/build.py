@@ -145,8 +145,12 @@ def _finish_variant(spec: ProblemSpec, name: str, plant: ControlSystem, controll
         eq = find_equilibrium(cl, x_des)
         if eq.stable:
             key, expected = "target.method", f"a method that proves a converged set for '{name}'"
-        converged_set = prove_converged_set(cl, eq, P=None if lqr is None else lqr.S, P_source="the LQR's S",
-                                            settings=spec.target)
+        elif eq.non_hyperbolic:  # the method plays no part: only the SOS proof of V can succeed
+            expected = f"a closed loop ('{name}') whose equilibrium near x_des can be proven stable"
+        P, source = (lqr.S, "the LQR's S") if lqr is not None else (None, "")
+        if eq.non_hyperbolic and spec.certificate_P is not None:  # no Lyapunov equation to solve there
+            P, source = np.array(spec.certificate_P, dtype=float), "the problem file ([certificate] P)"
+        converged_set = prove_converged_set(cl, eq, P=P, P_source=source, settings=spec.target)
     except CasroaError as exc:
         failure = str(exc)
     if failure is not None and len(spec.controllers) == 1:

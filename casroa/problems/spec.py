@@ -167,6 +167,10 @@ class PeerNumber:
         The number in words.
     source : str
         Where it is published.
+    above_limit : bool
+        The peer's level is above the system's true limit (a sublevel set that reaches an
+        orbit, a second equilibrium or an escaping trajectory), so it is not a certificate:
+        the report says so instead of comparing it as one.
     """
 
     tool: str
@@ -176,6 +180,7 @@ class PeerNumber:
     step: str = ""
     what: str = ""
     source: str = ""
+    above_limit: bool = False
 
     def __post_init__(self):
         _literal(self, "quantity", PEER_QUANTITIES)

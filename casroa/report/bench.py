@@ -13,6 +13,8 @@ __all__ = ["bench_rows", "bench_table", "compare"]
 
 # Two levels or fractions closer than this (relative) are a tie: the peers publish 3 to 4 digits.
 TIE = 1e-3
+# What the table says of a peer's number above the system's true limit (``above_limit``).
+ABOVE_LIMIT = "peer's number is above the true limit: not a certificate"
 
 
 def compare(ours: float | None, theirs: float, *, larger_is_better: bool = True) -> str:
@@ -83,7 +85,10 @@ def bench_rows(entries: Sequence[tuple[BenchmarkSpec | None, Mapping]]) -> list[
             peers.append({"tool": p.tool, "quantity": p.quantity, "V": p.V, "step": p.step, "what": p.what,
                           "ours_V": ours["verification_V"],
                           "value": p.value, "source": p.source, "ours": mine,
-                          "ahead": compare(mine, p.value, larger_is_better=p.quantity != "time_s")})
+                          "above_limit": p.above_limit,
+                          # A level above the true limit is no certificate: nothing to be ahead of.
+                          "ahead": (ABOVE_LIMIT if p.above_limit else
+                                    compare(mine, p.value, larger_is_better=p.quantity != "time_s"))})
         rows.append({
             "system": bench.system if bench else s["problem"]["name"],
             "problem": s["problem"]["name"],

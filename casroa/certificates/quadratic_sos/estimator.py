@@ -4,6 +4,7 @@ with an upper bound on what any certificate for this ``V`` could reach."""
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import asdict, dataclass
 
@@ -71,6 +72,10 @@ class SosSettings:
         Of the sampled checks and the IPOPT starts (the problem's seed).
     max_memory_gb : float
         A program needing more is refused with its size (0: half this machine's memory).
+    max_level : float
+        The largest ``rho`` sought where the program is otherwise unbounded (``V`` decreasing on
+        every level the program can see, as for ``x' = -x^3``); infinite: no cap, and such a
+        program fails with a message that names this key.
     """
 
     lambda_degrees: tuple[int, ...] = ()
@@ -86,6 +91,7 @@ class SosSettings:
     taylor_degree: int | None = None
     seed: int = 0
     max_memory_gb: float = 0.0
+    max_level: float = math.inf
 
     def __post_init__(self):
         object.__setattr__(self, "lambda_degrees", tuple(int(d) for d in self.lambda_degrees))
@@ -105,6 +111,8 @@ class SosSettings:
             raise InvalidSetting("solver", "'CLARABEL' or 'SCS'", self.solver)
         if not 0 <= self.backoff < 0.5:
             raise InvalidSetting("backoff", "in [0, 0.5)", self.backoff)
+        if not self.max_level > 0:
+            raise InvalidSetting("max_level", "a positive number (inf: none)", self.max_level)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -274,7 +282,7 @@ def certify_roa(closed_loop, x_star, S, settings: SosSettings = SosSettings(), *
             refused = f"lambda degree {deg} not tried: {exc}"
             break
         gens = [g.tolist() for g in prog.generators]
-        sol = solve_program(prog, solver=settings.solver, backoff=settings.backoff)
+        sol = solve_program(prog, solver=settings.solver, backoff=settings.backoff, max_level=settings.max_level)
         chk = check_certificate(polys, Sw, prog, sol.rho, sol.lam, sol.grams)
         bad = sample_check(closed_loop, x_star, S, sol.rho, settings.n_check_points, settings.seed)
         exact = None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass
 
@@ -33,7 +34,7 @@ class SosSolution:
     margin: float
 
 
-def _programme(prog: SosProgram, rho_fixed: float | None):
+def _programme(prog: SosProgram, rho_fixed: float | None, max_level: float = math.inf):
     import cvxpy as cp
 
     grams = [cp.Variable((len(b), len(b)), symmetric=True) for b in prog.blocks]
@@ -44,7 +45,7 @@ def _programme(prog: SosProgram, rho_fixed: float | None):
     rhs = prog.coef0 + prog.coef_rho * rho + (prog.coef_lam @ lam if prog.lambda_basis else 0)
     cons = [lhs == rhs]
     if rho_fixed is None:
-        cons += [G >> 0 for G in grams]
+        cons += [G >> 0 for G in grams] + ([rho <= max_level] if math.isfinite(max_level) else [])
         objective = cp.Maximize(rho)
     else:
         cons += [G - t * np.eye(G.shape[0]) >> 0 for G in grams] + [t <= 1.0]
@@ -53,8 +54,9 @@ def _programme(prog: SosProgram, rho_fixed: float | None):
 
 
 def solve_program(prog: SosProgram, *, solver: str = "CLARABEL", backoff: float = 5e-4,
-                  verbose: bool = False) -> SosSolution:
-    """Maximise rho; then, at ``(1 - backoff) rho``, maximise the smallest Gram eigenvalue."""
+                  verbose: bool = False, max_level: float = math.inf) -> SosSolution:
+    """Maximise rho (at most ``max_level`` where it is otherwise unbounded); then, at ``(1 - backoff) rho``, maximise the smallest
+    Gram eigenvalue."""
 
     opts = {"verbose": verbose}
     if solver == "CLARABEL":
@@ -62,11 +64,19 @@ def solve_program(prog: SosProgram, *, solver: str = "CLARABEL", backoff: float 
     t0 = time.perf_counter()
     problem, rho, lam, grams, _ = _programme(prog, None)
     status = solve(problem, solver, **opts)
+    if status in ("unbounded", "unbounded_inaccurate") and math.isfinite(max_level):
+        # The cap only where it is needed: a needless bound on rho changes the solver's path, and
+        # on Drake's star it cost the float check at every multiplier degree (measured).
+        problem, rho, lam, grams, _ = _programme(prog, None, max_level)
+        status = solve(problem, solver, **opts)
     used = solver
     if status not in SOLVED and solver != "SCS":
         log.warning("solver %s returned '%s'; trying SCS", solver, status)
         status = solve(problem, "SCS", verbose=verbose, eps=1e-9, max_iters=200000)
         used = "SCS"
+    if status in ("unbounded", "unbounded_inaccurate") and not math.isfinite(max_level):
+        raise SolverError(f"the SOS program is unbounded (status '{status}'): V decreases on every level the "
+                          "program can see; set [estimators.sos] max_level to the largest level wanted")
     if status not in SOLVED:
         raise SolverError(f"the SOS program was not solved (status '{status}'). Try another solver, or solve "
                           "with verbose=True")
