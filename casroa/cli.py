@@ -14,13 +14,12 @@ import sys
 import time
 from pathlib import Path
 
+# Only light modules here: main() defers interrupts before the numerical libraries are imported
+# (by the commands and the parser's registries), so a Ctrl-C during those imports lands too.
 from casroa._version import __version__
-from casroa.backends import BACKENDS
 from casroa.errors import CasroaError
-from casroa.estimators import ESTIMATORS
-from casroa.problems import build_problem, load_problem
-from casroa.run import RunInterrupted
-from casroa.simulate.settings import ENGINES
+from casroa.interrupts import check as check_interrupt
+from casroa.interrupts import deferred_interrupts
 
 log = logging.getLogger("casroa")
 
@@ -28,14 +27,9 @@ EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, the shell's convention; SIGTERM gives 128 + 15
 
 
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, handled as Ctrl-C is: finished estimates are kept."""
-
-    signum = 15
-
-
 def _exit_code(exc: KeyboardInterrupt) -> int:
-    return 128 + exc.signum if isinstance(exc, Terminated) else EXIT_INTERRUPTED
+    """128 + the signal (the shell's convention): 130 for Ctrl-C, 143 for SIGTERM."""
+    return 128 + getattr(exc, "signum", signal.SIGINT)
 
 
 class ProgressBar:
@@ -106,6 +100,8 @@ def resolve_problem(arg: str) -> Path:
 
 
 def _cmd_list(args) -> int:
+    from casroa.problems import load_problem
+
     found = False
     for d in problem_dirs():
         for f in sorted(d.glob("*.toml")) + sorted(d.glob("benchmarks/*.toml")):
@@ -135,13 +131,14 @@ def _bar_factory(bar: ProgressBar):
     return progress
 
 
-def _interrupted(exc: RunInterrupted, bar: ProgressBar) -> int:
+def _interrupted(exc, bar: ProgressBar) -> int:
     bar.close()
     print(exc.message, file=sys.stderr)
     return _exit_code(exc.__cause__ if isinstance(exc.__cause__, KeyboardInterrupt) else exc)
 
 
 def _cmd_run(args) -> int:
+    from casroa.problems import load_problem
     from casroa.run import RunInterrupted, run_problem
 
     path = resolve_problem(args.problem)
@@ -194,6 +191,7 @@ def _cmd_bench(args) -> int:
 def _cmd_codegen(args) -> int:
     """Write self-contained C of the problem's closed loops (and network) into --out."""
     from casroa.compiled.export import export_problem
+    from casroa.problems import build_problem, load_problem
 
     path = resolve_problem(args.problem)
     spec = load_problem(path)
@@ -214,6 +212,10 @@ def _cmd_report(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from casroa.backends import BACKENDS
+    from casroa.estimators import ESTIMATORS
+    from casroa.simulate.settings import ENGINES
+
     parser = argparse.ArgumentParser(prog="casroa", description="Regions of attraction of controlled systems.")
     parser.add_argument("--version", action="version", version=f"casroa {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -262,28 +264,32 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _terminate(signum, frame):
-    raise Terminated()
-
-
 def main(argv=None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    verbose = getattr(args, "verbose", False)
-    log.setLevel(logging.INFO if verbose else logging.WARNING)
-    # dask.distributed logs every scheduler event at INFO and sets its loggers' level from its config
-    # when first imported (here and in each worker process): quiet unless asked for.
     dask_logging = os.environ.get("DASK_LOGGING__DISTRIBUTED")
-    os.environ["DASK_LOGGING__DISTRIBUTED"] = dask_logging or ("info" if verbose else "warning")
-    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
-        return args.func(args)
+        with deferred_interrupts() as request:  # Ctrl-C and SIGTERM land between steps (casroa.interrupts)
+            parser = build_parser()  # imports the registries: CasADi and the rest
+            args = parser.parse_args(argv)
+            logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+            verbose = getattr(args, "verbose", False)
+            log.setLevel(logging.INFO if verbose else logging.WARNING)
+            # dask.distributed logs every scheduler event at INFO and sets its loggers' level from its
+            # config when first imported (here and in each worker process): quiet unless asked for.
+            os.environ["DASK_LOGGING__DISTRIBUTED"] = dask_logging or ("info" if verbose else "warning")
+            check_interrupt()
+            code = args.func(args)
+            if code == 0 and request is not None and request.signum is not None:
+                # The signal came after the last safe point: all is written, but it was not ignored.
+                print("casroa: interrupted after the work had finished; everything is written", file=sys.stderr)
+                return 128 + request.signum
+            return code
     except CasroaError as exc:  # a ProblemFileError names the file and the key
         print(f"casroa: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except KeyboardInterrupt as exc:  # outside a run (starting, loading, building, codegen): nothing to keep
+        print("casroa: interrupted", file=sys.stderr)
+        return _exit_code(exc)
     finally:
-        signal.signal(signal.SIGTERM, previous)
         if dask_logging is None:
             os.environ.pop("DASK_LOGGING__DISTRIBUTED", None)
 

@@ -28,6 +28,7 @@ from casroa.compiled.emit import UnsupportedExpression
 from casroa.engines import make_simulator
 from casroa.errors import ProblemFileError
 from casroa.estimators import ESTIMATORS, EstimationContext
+from casroa.interrupts import check as check_interrupt
 from casroa.jsonable import loads
 from casroa.problems import build_problem, load_problem
 from casroa.problems.build import Problem, Variant, on_slice
@@ -186,7 +187,9 @@ def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, bac
             log.info("%s / %s with %s", variant.name, name, problem.spec.estimator_settings[name])
             ctx = _context(problem, variant, name, sim, certificates, jobs=jobs, backend=backend, checkpoint=checkpoint,
                            progress=None if progress is None or est.proves else progress(label))
+            check_interrupt()  # a signal recorded during the last estimator lands here at the latest
             results = est.run(ctx)
+            check_interrupt()
             if checkpoint is not None:
                 checkpoint.remove()
             for result in results if isinstance(results, list) else [results]:  # robust: one per model
@@ -466,6 +469,7 @@ def run_benchmarks(folder: str | os.PathLike, out: str | os.PathLike, *, jobs: i
     for k, spec in enumerate(specs, 1):
         t1 = time.perf_counter()
         try:
+            check_interrupt()
             report = run_problem(spec, out / spec.name, jobs=jobs, cache_dir=cache_dir, progress=progress)
         except KeyboardInterrupt as exc:  # during a problem, or between two problems' estimates
             status = f"interrupted during {spec.name}: {len(entries)} of {len(specs)} problems"

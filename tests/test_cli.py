@@ -1,4 +1,5 @@
 import json
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -403,15 +404,16 @@ def test_the_robust_certificate_in_a_run_is_drawn_tabled_and_measured(tmp_path):
 
 
 def test_an_interrupt_wrapped_by_casadi_is_still_an_interrupt():
-    from casroa.cli import Terminated, _exit_code
+    from casroa.cli import _exit_code
+    from casroa.interrupts import Interrupted
     from casroa.run import interrupt_inside as _interrupt_inside
 
     try:
         try:
-            raise Terminated()
-        except Terminated:
+            raise Interrupted(signal.SIGTERM)
+        except Interrupted:
             raise SystemError("<function DM.__array__> returned a result with an exception set")
     except SystemError as exc:
         inner = _interrupt_inside(exc)
-    assert isinstance(inner, Terminated) and _exit_code(inner) == 143
+    assert isinstance(inner, Interrupted) and _exit_code(inner) == 143
     assert _interrupt_inside(SystemError("a real one")) is None

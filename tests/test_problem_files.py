@@ -223,7 +223,7 @@ def test_an_output_folder_that_cannot_be_written_is_refused_before_any_work(tmp_
     import casroa.problems as problems
 
     called = []
-    monkeypatch.setattr("casroa.cli.build_problem", lambda *a, **k: called.append(1))
+    monkeypatch.setattr("casroa.run.build_problem", lambda *a, **k: called.append(1))
     strip = str(DATA / "small_strip.toml")
     afile = tmp_path / "afile"
     afile.write_text("")

@@ -34,6 +34,7 @@ import numpy as np
 from casroa.certificates.lyapunov.search import quadratic_matrix, sample_near
 from casroa.certificates.shell import prove_shell
 from casroa.errors import CasroaError, InvalidSetting
+from casroa.interrupts import check as check_interrupt
 from casroa.interval.level import LevelProofSettings, prove_level
 from casroa.poly.polynomial import Polynomial
 from casroa.poly.taylor_model import TaylorModelError, taylor_models
@@ -237,6 +238,7 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
     names = tuple(closed_loop.state_names)
     k = 0
     while True:
+        check_interrupt()
         frac = 1 - k * st.step
         k += 1
         if frac < st.min_fraction - 1e-12:
@@ -279,6 +281,7 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
             failures.append(f"Taylor model: {exc}")
             return result(0.0, inner=c0, local=float(c_q))
         for centre, half in _pieces(box, st.pieces, cut):
+            check_interrupt()
             if any(Fraction(float(c)) != c for c in centre):  # the models' expansion point must be V's, exactly
                 raise CasroaError(f"pieces = {st.pieces}: the pieces' centres are not exact floats")
             u = ca.SX.sym("u", n)

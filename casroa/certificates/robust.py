@@ -47,6 +47,7 @@ from casroa.certificates.sampled_check import sample_check
 from casroa.certificates.shell import prove_shell
 from casroa.certificates.upper_bound import level_upper_bound
 from casroa.errors import CasroaError, InvalidSetting
+from casroa.interrupts import check as check_interrupt
 from casroa.interval.level import LevelProofSettings, prove_level
 from casroa.poly.polynomial import Polynomial
 from casroa.poly.taylor_model import TaylorModelError, taylor_models
@@ -246,6 +247,7 @@ def prove_robust_level(closed_loop, x_star, S, settings: RobustSosSettings = Rob
     growth = settings.growth
     stopped = ""
     while True:
+        check_interrupt()
         if level >= settings.max_level:
             stopped = "max_level reached"
             break

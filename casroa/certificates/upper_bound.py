@@ -6,6 +6,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from casroa.interrupts import check as check_interrupt
+
 __all__ = ["level_upper_bound"]
 
 
@@ -35,6 +37,7 @@ def level_upper_bound(closed_loop, x_star, S, *, guess_level: float, n_starts: i
     best, best_z = np.inf, None
     lbx = [-np.inf] * nx + [1e-9]
     for _ in range(n_starts):
+        check_interrupt()
         d = rng.normal(size=nx)
         d /= np.linalg.norm(d)
         x0 = np.concatenate([d, [np.sqrt(guess_level * rng.uniform(1.0, 4.0))]])

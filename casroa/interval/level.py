@@ -44,8 +44,8 @@ import casadi as ca
 import numpy as np
 
 from casroa.errors import CasroaError, InvalidSetting
-from casroa.interval.arithmetic import Interval
-from casroa.interval.arithmetic import round_down, round_up
+from casroa.interrupts import check as check_interrupt
+from casroa.interval.arithmetic import Interval, round_down, round_up
 from casroa.interval.evaluate import IntervalFunction, smoothness
 
 __all__ = ["LevelProof", "LevelProofSettings", "NoProvenLevel", "prove_level"]
@@ -239,6 +239,7 @@ def _contraction(model: _Model, c: float, settings: LevelProofSettings) -> tuple
     eps = np.finfo(float).eps
     kappa, examined = np.inf, 0
     while lo.shape[0]:
+        check_interrupt()
         if examined + lo.shape[0] > settings.max_boxes:
             return float("nan"), examined
         examined += lo.shape[0]
@@ -313,6 +314,7 @@ def _local_level(model: _Model, settings: LevelProofSettings) -> tuple[float, fl
     if lo * 10 > settings.max_level:
         return lo, proven(lo), total
     for _ in range(60):
+        check_interrupt()
         if hi / lo < 1.1:
             break
         mid = math.sqrt(lo * hi)
@@ -329,6 +331,7 @@ def _annulus(model: _Model, c_in: float, c_out: float, settings: LevelProofSetti
     while lo.shape[0]:
         keep_lo, keep_hi = [], []
         for s in range(0, lo.shape[0], settings.batch):
+            check_interrupt()
             blo, bhi = lo[s:s + settings.batch], hi[s:s + settings.batch]
             examined += blo.shape[0]
             if examined > settings.max_boxes:
@@ -359,6 +362,7 @@ def prove_level(rhs: ca.SX, x: ca.SX, x_star, P, settings: LevelProofSettings = 
     growth = settings.growth
     thinnest = 1 + settings.tolerance if settings.tolerance > 0 else settings.growth ** 0.25
     while not stopped and len(annuli) < settings.max_annuli:
+        check_interrupt()
         c_out = min(level * growth, settings.max_level)
         ok, used = _annulus(model, level, c_out, settings)
         boxes += used

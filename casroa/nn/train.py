@@ -11,6 +11,7 @@ from typing import Callable
 import numpy as np
 
 from casroa.errors import InvalidSetting, ModelError
+from casroa.interrupts import check as check_interrupt
 from casroa.nn.mlp import ACTIVATIONS, MLP
 from casroa.nn.torch_bridge import mlp_from_torch
 
@@ -173,6 +174,7 @@ def _train(torch, X, Y, settings, input_names, output_names, progress) -> Traini
     loss_fn = torch.nn.MSELoss()
     train_loss, val_loss = np.zeros(s.epochs), np.zeros(s.epochs)
     for epoch in range(s.epochs):
+        check_interrupt()
         if s.split == "per_epoch":
             perm = rng.permutation(n)
             val_idx, train_idx = perm[:n_val], perm[n_val:]

@@ -22,8 +22,9 @@ import numpy as np
 from casroa.backends import Backend, InProcess
 from casroa.control.controllers import ClosedLoop
 from casroa.errors import ModelError
-from casroa.simulate.steppers import build_stepper
+from casroa.interrupts import check as check_interrupt
 from casroa.simulate.settings import Outcome, SimulationSettings, count_outcomes
+from casroa.simulate.steppers import build_stepper
 from casroa.simulate.stopping import StoppingSet
 
 __all__ = ["BatchResult", "BatchSimulator", "CasadiBatchSimulator", "run_piece"]
@@ -102,6 +103,7 @@ class BatchSimulator(abc.ABC):
             outcome[a:b] = code
             if progress is not None:
                 progress(b - a)
+            check_interrupt()
         return BatchResult(outcome=outcome, final=Z[:, :self.nx].copy(),
                            steps=np.rint(Z[:, self.steps_index]).astype(np.int64))
 

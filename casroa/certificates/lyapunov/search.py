@@ -39,6 +39,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from casroa.errors import ModelError
+from casroa.interrupts import check as check_interrupt
 from casroa.poly.monomials import add_exponents, monomials
 from casroa.poly.polynomial import Polynomial
 from casroa.sdp.gram import gram_polynomial
@@ -215,6 +216,7 @@ class _Programs:
 
         lo, hi, best = 0.0, gamma_hi, None
         for _ in range(max_iter):
+            check_interrupt()
             if hi - lo <= rel_tol * hi:
                 break
             g = 0.5 * (lo + hi)
@@ -358,6 +360,7 @@ def search_lyapunov(f: list[Polynomial], V0: Polynomial, *, degree: int, converg
             decrease = converged[rng.choice(converged.shape[0], min(4000, converged.shape[0]), replace=False)]
             outside = outside0
             for k in range(fit_rounds):
+                check_interrupt()
                 if over_budget():
                     break
                 t1 = time.perf_counter()
@@ -392,6 +395,7 @@ def search_lyapunov(f: list[Polynomial], V0: Polynomial, *, degree: int, converg
     shapes = 0
     stopped = f"{max_iterations} shape steps"
     for _ in range(max_iterations):
+        check_interrupt()
         if over_budget():
             stopped = f"time budget ({time_budget_s:g} s) spent"
             break

@@ -24,6 +24,7 @@ from casroa.certificates.quadratic_sos.solve import solve_program
 from casroa.certificates.sampled_check import sample_check
 from casroa.certificates.upper_bound import level_upper_bound
 from casroa.errors import InvalidSetting, NonPolynomialError
+from casroa.interrupts import check as check_interrupt
 from casroa.poly.extract import loop_polynomials
 from casroa.poly.polynomial import Polynomial
 from casroa.sdp.size import SdpTooLarge
@@ -249,6 +250,7 @@ def certify_roa(closed_loop, x_star, S, settings: SosSettings = SosSettings(), *
     refused = ""
     order = _lowest_degree(polys, Sw)
     for deg in (range(1, settings.max_lambda_degree + 1) if auto else settings.lambda_degrees):
+        check_interrupt()
         if auto and levels:
             if rho_upper is None:  # the bound the search aims at, found once a first level guides it
                 rho_upper, upper_point = level_upper_bound(closed_loop, x_star, S,
