@@ -396,24 +396,32 @@ def run_problem(problem: str | os.PathLike | ProblemSpec, out: str | os.PathLike
         raise ProblemFileError(spec.path, "--jobs", "an integer >= 1", jobs)
     if engine:
         spec = dataclasses.replace(spec, simulation=dataclasses.replace(spec.simulation, engine=engine))
+    kind = None if isinstance(backend, Backend) else backend or ("dask" if scheduler else "pool" if jobs > 1
+                                                                   else "inprocess")
+    if scheduler and kind != "dask":
+        raise ProblemFileError(spec.path, "--scheduler", "to be used with --backend dask", scheduler)
     folder = None if out is None else ResultsFolder(out)
     if folder is None:
-        return _build_and_run(spec, names, None, started=started, jobs=jobs, backend=backend, scheduler=scheduler,
-                              resume=resume, retrain=retrain, cache_dir=cache_dir, progress=progress)
+        return _build_and_run(spec, names, None, started=started, jobs=jobs, backend=backend, kind=kind,
+                              scheduler=scheduler, resume=resume, retrain=retrain, cache_dir=cache_dir,
+                              progress=progress)
     folder.check_writable(spec.path)
-    with folder.lock():
-        folder.mark_superseded(spec.name)
-        return _build_and_run(spec, names, folder, started=started, jobs=jobs, backend=backend, scheduler=scheduler,
-                              resume=resume, retrain=retrain, cache_dir=cache_dir, progress=progress)
+    folder.check_owner(spec.path, spec.name)
+    with folder.lock():  # the lock changes no result: a run refused while building leaves them as they were
+        return _build_and_run(spec, names, folder, started=started, jobs=jobs, backend=backend, kind=kind,
+                              scheduler=scheduler, resume=resume, retrain=retrain, cache_dir=cache_dir,
+                              progress=progress)
 
 
-def _build_and_run(spec, names, folder, *, started, jobs, backend, scheduler, resume, retrain, cache_dir,
+def _build_and_run(spec, names, folder, *, started, jobs, backend, kind, scheduler, resume, retrain, cache_dir,
                    progress) -> RunReport:
     try:
         problem = build_problem(spec, cache_dir=Path(cache_dir) if cache_dir else network_cache_dir(),
                                 retrain=retrain, jobs=jobs, progress=progress)
     except KeyboardInterrupt as exc:
         raise RunInterrupted(None, "interrupted while building the problem; no results written") from exc
+    if folder is not None:  # everything a run can refuse has been checked: now it replaces what is there
+        folder.mark_superseded(spec.name)
     for v in problem.variants:
         if v.equilibrium is not None:  # a design that failed has none
             log.info("%s: x* = %s (offset %s)", v.name, v.equilibrium.x_star, v.equilibrium.offset)
@@ -422,9 +430,6 @@ def _build_and_run(spec, names, folder, *, started, jobs, backend, scheduler, re
     if isinstance(backend, Backend):
         return _run_all(problem, names, folder, started=started, jobs=jobs, backend=backend, progress=progress,
                         resume=resume)
-    kind = backend or ("dask" if scheduler else "pool" if jobs > 1 else "inprocess")
-    if scheduler and kind != "dask":
-        raise ProblemFileError(spec.path, "--scheduler", "to be used with --backend dask", scheduler)
     with make_backend(kind, jobs=jobs, scheduler=scheduler) as made:
         return _run_all(problem, names, folder, started=started, jobs=jobs, backend=made, progress=progress,
                         resume=resume)
@@ -462,6 +467,12 @@ def run_benchmarks(folder: str | os.PathLike, out: str | os.PathLike, *, jobs: i
     if not (isinstance(jobs, int) and jobs >= 1):
         raise ProblemFileError(folder, "--jobs", "an integer >= 1", jobs)
     specs = [load_problem(f) for f in files]
+    seen = {}
+    for spec in specs:  # each problem has its own folder under out: two of one name would share it
+        if spec.name in seen:
+            raise ProblemFileError(spec.path, "problem.name", f"a name no other file of {folder} has",
+                                   spec.name, detail=f"{seen[spec.name].name} has it too")
+        seen[spec.name] = spec.path
     for spec in specs:
         ResultsFolder(out / spec.name).check_writable(spec.path)
     t0 = time.perf_counter()

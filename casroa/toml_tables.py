@@ -166,7 +166,6 @@ def settings_from_table(cls, reader: TableReader, *, fixed: Mapping[str, Any] | 
     try:
         return cls(**kwargs)
     except InvalidSetting as exc:
-        raise ProblemFileError(reader.path, reader.key(exc.field), "valid settings", exc.given,
-                               detail=str(exc)) from None
+        raise ProblemFileError(reader.path, reader.key(exc.field), exc.expected, exc.given) from None
     except (TypeError, ValueError) as exc:
         raise ProblemFileError(reader.path, reader.prefix, "valid settings", detail=str(exc)) from None

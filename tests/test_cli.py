@@ -114,17 +114,61 @@ def test_sigterm_is_handled_like_ctrl_c(tmp_path):
 
 
 def test_an_older_summary_is_marked_when_a_new_run_starts(tmp_path, monkeypatch, capsys):
+    """Marked once the run has been built (all it can refuse is checked); a run refused or
+    interrupted before that leaves the older results as they were."""
     out = tmp_path / "res"
     out.mkdir()
-    (out / "summary.json").write_text(json.dumps({"problem": {"name": "other"}, "status": "complete"}))
+    older = json.dumps({"problem": {"name": "small_strip"}, "status": "complete"})
+    (out / "summary.json").write_text(older)
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
     monkeypatch.setattr("casroa.run.build_problem", interrupted)
     assert cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(out)]) == 130
+    assert (out / "summary.json").read_text() == older
+    monkeypatch.undo()
+    monkeypatch.setattr("casroa.run._run_all", interrupted)
+    assert cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(out)]) == 130
     status = json.loads((out / "summary.json").read_text())["status"]
     assert status.startswith("superseded: a run of 'small_strip' started at") and "not finished" in status
+
+
+def test_a_folder_is_only_replaced_by_a_run_of_the_same_problem(tmp_path, capsys):
+    out = tmp_path / "res"
+    out.mkdir()
+    older = json.dumps({"problem": {"name": "other"}, "status": "complete"})
+    (out / "summary.json").write_text(older)
+    assert cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "key '--out'" in err and "holds the results of 'other'" in err
+    assert (out / "summary.json").read_text() == older and not (out / ".casroa.lock").exists()
+    # Refused before it takes the folder: a --scheduler without dask leaves a complete run complete.
+    assert cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(tmp_path / "a"), "--estimators", "rays"]) == 0
+    before = (tmp_path / "a" / "summary.json").read_text()
+    assert cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(tmp_path / "a"), "--backend", "pool",
+                     "--scheduler", "tcp://127.0.0.1:1"]) == 2
+    assert (tmp_path / "a" / "summary.json").read_text() == before
+
+
+@pytest.mark.parametrize("name", ["../x", "", "/tmp/abs", ".hidden", "a/b"])
+def test_a_problem_name_that_is_a_path_is_refused(tmp_path, capsys, name):
+    text = (DATA / "small_strip.toml").read_text().replace('name = "small_strip"', f"name = {json.dumps(name)}")
+    path = tmp_path / "p.toml"
+    path.write_text(text)
+    assert cli.main(["run", str(path), "--estimators", "rays"]) == 2
+    err = capsys.readouterr().err
+    assert "key 'problem.name'" in err and "a folder name" in err and not (tmp_path / "x").exists()
+
+
+def test_bench_refuses_two_files_of_one_name(tmp_path, capsys):
+    folder = tmp_path / "suite"
+    folder.mkdir()
+    for f in ("a.toml", "b.toml"):
+        (folder / f).write_text((DATA / "small_strip.toml").read_text())
+    assert cli.main(["bench", str(folder), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "key 'problem.name'" in err and "a.toml has it too" in err and not (tmp_path / "out").exists()
 
 
 def test_two_runs_into_one_folder_the_second_refuses(tmp_path, capsys):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from casroa.cli import main
-from casroa.errors import ProblemFileError
+from casroa.errors import ModelError, ProblemFileError
 from casroa.problems import build_problem, load_problem
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -60,7 +60,7 @@ BAD = [
     ("small_strip.toml", "horizon = 20.0", 'horizon = "long"', "simulation.horizon", "a finite number"),
     ("small_strip.toml", 'states = ["x", "y"]', 'states = ["x", "w"]', "slice.states", "two of"),
     ("small_strip.toml", 'states = ["x", "y"]', 'states = ["x"]', "slice.states", "a list of 2 strings"),
-    ("small_strip.toml", "n_rays = 32", "n_rays = 2", "estimators.rays.n_rays", "n_rays must be an integer >= 3"),
+    ("small_strip.toml", "n_rays = 32", "n_rays = 2", "estimators.rays.n_rays", "expected an integer >= 3, but got 2"),
     ("small_strip.toml", 'system = "cubic_strip"', 'system = "cubic_strap"', "model.system", "one of"),
     ("small_strip.toml", "[problem]", "[problm]\n[problem]", "problm", "unknown key"),
     ("small_strip.toml", "[slice]", '[target]\nmethod = "sampled"\n[slice]', "target.method", "one of"),
@@ -68,9 +68,9 @@ BAD = [
     ("planar_quadrotor_payload.toml", "[slice]", '[target]\nmethod = "sos"\n[slice]', "target.method",
      "operation 'fabs' is not polynomial"),
     ("small_strip.toml", "[slice]", "[target]\nmax_boxes = 0\n[slice]", "target.max_boxes",
-     "max_boxes must be a positive integer"),
+     "expected a positive integer"),
     ("small_strip.toml", "n_rays = 32", "n_rays = 32\nverify_spacing = -1.0", "estimators.rays.verify_spacing",
-     "verify_spacing must be in"),
+     "expected in (0, max_radius] or absent"),
     ("planar_quadrotor_payload.toml", "Q = [1, 100, 10, 100, 10, 1000]", "Q = [1, 100, 10]", "controller.Q",
      "6 values"),
     ("planar_quadrotor_payload.toml", "R = [1e4, 1e4]", "R = [1e4, 1e4, 1]", "controller.R", "2 values"),
@@ -117,9 +117,19 @@ BAD = [
     ("small_strip.toml", "[estimators.rays]", '[estimators.robust]\nmodels = ["plantt"]\n[estimators.rays]',
      "estimators.robust.models", "a non-empty list drawn from"),
     ("small_strip.toml", "[estimators.rays]", '[estimators.robust]\norder = 9\n[estimators.rays]',
-     "estimators.robust.order", "order must be an integer in 0..7"),
+     "estimators.robust.order", "expected an integer in 0..7"),
     ("small_strip.toml", "[estimators.rays]", '[estimators.robust]\ncontrollers = ["nope"]\n[estimators.rays]',
      "estimators.robust.controllers", "names from"),
+    # Runs that would never end, or decide nothing (issue 22's sweep): refused naming the key.
+    ("small_strip.toml", "dt = 0.01", "dt = 1e-300", "simulation.dt", "at least horizon / 1e+08"),
+    ("small_strip.toml", "horizon = 20.0", "horizon = 1e300", "simulation.horizon", "at most 1e+08 steps"),
+    ("small_strip.toml", "horizon = 20.0", "horizon = inf", "simulation.horizon", "a finite number"),
+    ("small_strip.toml", "tolerance = 0.01", "tolerance = 1e-300", "estimators.rays.tolerance",
+     "in [1e-12 max_radius, max_radius)"),
+    ("small_strip.toml", "max_radius = 2.0", "max_radius = inf", "estimators.rays.max_radius",
+     "a finite number"),
+    ("small_strip.toml", "horizon = 20.0", "horizon = 20.0\ndivergence_bound = 1e-300",
+     "simulation.divergence_bound", "above the converged set's largest |state|"),
 ]
 
 
@@ -169,7 +179,7 @@ def test_chained_problems_load(name):
 
 def test_sos_table_errors(tmp_path):
     path = edit(tmp_path, "small_strip.toml", "lambda_degrees = [2]", "lambda_degrees = [-1]")
-    with pytest.raises(ProblemFileError, match="lambda_degrees must be .auto. or a list"):
+    with pytest.raises(ProblemFileError, match="expected .auto. or a list of degrees"):
         load_problem(path)
     path = edit(tmp_path, "small_strip.toml", "lambda_degrees = [2]", 'lambda_degrees = [2]\nsolver = "MOSEK"')
     with pytest.raises(ProblemFileError, match="key 'estimators.sos.solver'"):
@@ -258,3 +268,26 @@ def test_spec_literals_are_checked_at_construction():
         ControllerSpec(design_model="learnt")
     with pytest.raises(ModelError, match="model must be one of 'plant', 'nominal'"):
         SosSpec(model="oracle")
+
+
+def test_the_library_refuses_infinite_horizons_and_radii_at_construction():
+    """Not only the file reader: settings built in Python are checked too (they failed later with an
+    OverflowError)."""
+    from casroa.roa.rays import RaySettings
+    from casroa.simulate.settings import SimulationSettings
+
+    with pytest.raises(ModelError, match="horizon must be a finite number"):
+        SimulationSettings(horizon=float("inf"))
+    with pytest.raises(ModelError, match="max_radius must be a finite number"):
+        RaySettings(max_radius=float("inf"))
+    with pytest.raises(ModelError, match="max_steps must be a positive integer <= 1e"):
+        SimulationSettings(max_steps=10**12)
+
+
+def test_bisection_stops_at_float_resolution():
+    from casroa.roa.rays import bisect
+
+    lo, hi = np.array([1.0]), np.array([1.0 + 2.0**-52])
+    calls = []
+    bisect(lo, hi, lambda r, i: calls.append(r) or np.ones(r.size, bool), tolerance=0.0)  # would never end
+    assert lo[0] < hi[0] and len(calls) <= 1

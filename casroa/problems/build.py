@@ -161,6 +161,7 @@ def _finish_variant(spec: ProblemSpec, name: str, plant: ControlSystem, controll
         log.warning("controller '%s' has no stable equilibrium near x_des: %s", name, failure)
         return Variant(name=name, recipe=recipe, lqr=lqr, u_eq=u_eq, closed_loop=cl, equilibrium=eq, converged_set=None,
                        slice=None, failure=failure)
+    _check_divergence_bound(spec, eq, converged_set)
     try:
         slice_ = Slice2D.through(spec.slice_states, plant.state_names, eq.x_star)
     except CasroaError:
@@ -168,6 +169,19 @@ def _finish_variant(spec: ProblemSpec, name: str, plant: ControlSystem, controll
                                list(spec.slice_states)) from None
     return Variant(name=name, recipe=recipe, lqr=lqr, u_eq=u_eq, closed_loop=cl, equilibrium=eq, converged_set=converged_set,
                    slice=slice_)
+
+
+def _check_divergence_bound(spec: ProblemSpec, eq, converged_set) -> None:
+    """A bound that the converged set itself crosses would call every trajectory diverged."""
+    V = converged_set.V
+    if getattr(V, "P", None) is None:
+        return
+    reach = float(np.max(np.abs(eq.x_star) + np.sqrt(converged_set.level * np.diag(np.linalg.inv(V.P)))))
+    if not spec.simulation.divergence_bound > reach:
+        raise ProblemFileError(spec.path, "simulation.divergence_bound",
+                               f"a bound above the converged set's largest |state| ({reach:.4g})",
+                               spec.simulation.divergence_bound,
+                               detail="a trajectory diverges when any |state| exceeds it, so every one would")
 
 
 def build_variant(spec: ProblemSpec, name: str, models: DesignModels | None, plant: ControlSystem) -> Variant:

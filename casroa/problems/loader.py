@@ -32,6 +32,7 @@ from casroa.problems.spec import (
     ProblemSpec,
     ProblemTable,
     SliceSpec,
+    is_folder_name,
 )
 from casroa.simulate.settings import SimulationSettings
 from casroa.toml_tables import TableReader, settings_from_table
@@ -160,6 +161,9 @@ def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
 
     problem = settings_from_table(ProblemTable, top.subtable("problem", required=True))
     name = problem.name if problem.name is not None else path.stem
+    if not is_folder_name(name):  # the file's own name stands in for [problem] name
+        raise ProblemFileError(path, "problem.name", "a folder name (letters, digits, '_', '-', '.') where the "
+                               "file's name does not make one", name, detail="set [problem] name")
     description, file_seed, paper = problem.description, problem.seed, problem.paper_table
     if seed is not None and (not isinstance(seed, int) or seed < 0):
         raise ProblemFileError(path, "--seed", "an integer >= 0 (numpy's generators take no negative seed)", seed)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -25,6 +26,12 @@ def _literal(obj, name: str, choices: tuple[str, ...]) -> None:
         raise InvalidSetting(name, f"one of {', '.join(repr(c) for c in choices)}", value)
 
 
+def is_folder_name(name: str) -> bool:
+    """True for a name that can only ever be one folder inside ``results/`` (no separator, no
+    ``..``, not hidden, not empty)."""
+    return isinstance(name, str) and re.fullmatch(r"[^\W][\w.-]*", name) is not None and len(name) <= 200
+
+
 @dataclass(frozen=True, kw_only=True)
 class ProblemTable:
     """The ``[problem]`` table.
@@ -33,7 +40,8 @@ class ProblemTable:
     ----------
     name : str
         The problem's name; its results go to ``results/<name>/`` (default: the file's name without
-        ``.toml``).
+        ``.toml``). A folder name, not a path: letters, digits, ``_``, ``-`` and ``.``, not starting
+        with ``.`` (so no run writes outside ``results/`` or into it).
     description : str
         One line, shown by ``casroa list`` and at the top of ``table.md``.
     seed : int
@@ -49,6 +57,9 @@ class ProblemTable:
     paper_table: bool = False
 
     def __post_init__(self):
+        if self.name is not None and not is_folder_name(self.name):
+            raise InvalidSetting("name", "a folder name (letters, digits, '_', '-', '.'; not starting with '.')",
+                                 self.name)
         if self.seed < 0:
             raise InvalidSetting("seed", "an integer >= 0 (numpy's generators take no negative seed)", self.seed)
 

@@ -115,6 +115,18 @@ class ResultsFolder:
             raise ProblemFileError(problem_path, "--out", "a path where a folder can be made", str(out),
                                    detail=f"{parent} is not a writable folder")
 
+    def check_owner(self, problem_path, problem_name: str) -> None:
+        """Refuse a folder that holds another problem's results: a folder is only ever replaced by a
+        run of the same problem (a summary that cannot be read is no one's, and is replaced)."""
+        try:
+            owner = loads((self.path / "summary.json").read_text())["problem"]["name"]
+        except (OSError, ValueError, KeyError, TypeError):
+            return
+        if owner != problem_name:
+            raise ProblemFileError(problem_path, "--out", f"a folder for the results of '{problem_name}'",
+                                   str(self.path), detail=f"it holds the results of '{owner}'; choose another "
+                                   "--out, or remove that folder first")
+
     def lock(self):
         """Hold the folder's lock for the duration of a run (see :func:`locked_output`)."""
         return locked_output(self.path)

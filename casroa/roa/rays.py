@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import asdict, dataclass
 
@@ -36,7 +37,8 @@ class RaySettings:
     n_rays : int
         Rays from x*, equally spaced in angle (at least 3).
     tolerance : float
-        Width of the bracket each ray's bisection stops at, in the slice's units.
+        Width of the bracket each ray's bisection stops at, in the slice's units (at least
+        ``1e-12 max_radius``: finer is below float resolution and would never end).
     max_radius : float
         How far a ray is followed; a ray that never fails stops there (the area is then of the
         ROA inside that disk, and the fraction of such rays is reported).
@@ -57,10 +59,11 @@ class RaySettings:
             raise InvalidSetting("n_rays", "an integer >= 3", self.n_rays)
         if not (isinstance(self.n_scan, int) and self.n_scan >= 1):
             raise InvalidSetting("n_scan", "an integer >= 1", self.n_scan)
-        if not self.max_radius > 0:
-            raise InvalidSetting("max_radius", "> 0", self.max_radius)
-        if not 0 < self.tolerance < self.max_radius:
-            raise InvalidSetting("tolerance", "in (0, max_radius)", self.tolerance)
+        if not (self.max_radius > 0 and math.isfinite(self.max_radius)):
+            raise InvalidSetting("max_radius", "a finite number > 0", self.max_radius)
+        if not 1e-12 * self.max_radius <= self.tolerance < self.max_radius:  # finer never ends in floats
+            raise InvalidSetting("tolerance", f"in [1e-12 max_radius, max_radius) = [{1e-12 * self.max_radius:g}, "
+                                 f"{self.max_radius:g})", self.tolerance)
         if self.verify_spacing is not None and not 0 < self.verify_spacing <= self.max_radius:
             raise InvalidSetting("verify_spacing", "in (0, max_radius] or absent", self.verify_spacing)
 
@@ -135,6 +138,10 @@ def bisect(lo: np.ndarray, hi: np.ndarray, converged, tolerance: float) -> None:
         if open_.size == 0:
             return
         mid = 0.5 * (lo[open_] + hi[open_])
+        stuck = (mid <= lo[open_]) | (mid >= hi[open_])  # brackets at float resolution: as narrow as can be
+        if stuck.all():
+            return
+        open_, mid = open_[~stuck], mid[~stuck]
         ok = converged(mid, open_)
         lo[open_[ok]] = mid[ok]
         hi[open_[~ok]] = mid[~ok]

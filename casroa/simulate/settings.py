@@ -14,6 +14,9 @@ __all__ = ["ENGINES", "METHODS", "Outcome", "SimulationSettings", "count_outcome
 
 METHODS = ("rk4", "dopri5", "cvodes")
 ENGINES = ("auto", "compiled", "casadi")
+# Steps per trajectory past which a run is refused: 1e8 RK4 steps of the quadrotor are minutes for
+# one trajectory, and a larger count (dt = 1e-300) would never end.
+MAX_STEPS = 10**8
 
 
 class Outcome(enum.IntEnum):
@@ -48,7 +51,8 @@ class SimulationSettings:
     dt : float
         Step (s).  SPEC.md default 0.01.
     horizon : float
-        Final time (s); trajectories still undecided then are counted as such.
+        Final time (s); trajectories still undecided then are counted as such. At most ``1e8``
+        steps of ``dt``.
     divergence_bound : float
         A trajectory diverges when any ``|state|`` exceeds this.
     method : {"rk4", "dopri5", "cvodes"}
@@ -89,10 +93,16 @@ class SimulationSettings:
     def __post_init__(self):
         if not (self.dt > 0 and math.isfinite(self.dt)):
             raise InvalidSetting("dt", "a positive number", self.dt)
-        if not (self.horizon >= self.dt):
-            raise InvalidSetting("horizon", f">= dt ({self.dt})", self.horizon)
-        if not self.divergence_bound > 0:
-            raise InvalidSetting("divergence_bound", "> 0", self.divergence_bound)
+        if not (self.horizon >= self.dt and math.isfinite(self.horizon)):
+            raise InvalidSetting("horizon", f"a finite number >= dt ({self.dt})", self.horizon)
+        if self.horizon / self.dt > MAX_STEPS:  # else a trajectory spins in compiled code, deaf to signals
+            if self.horizon > MAX_STEPS * 1e-2:  # the horizon is what is out of scale
+                raise InvalidSetting("horizon", f"at most {MAX_STEPS:.0e} steps of dt ({self.dt:g}) per "
+                                     f"trajectory, so <= {MAX_STEPS * self.dt:g}", self.horizon)
+            raise InvalidSetting("dt", f"at least horizon / {MAX_STEPS:.0e} = {self.horizon / MAX_STEPS:g} (at most "
+                                 f"{MAX_STEPS:.0e} steps per trajectory)", self.dt)
+        if not (self.divergence_bound > 0 and math.isfinite(self.divergence_bound)):
+            raise InvalidSetting("divergence_bound", "a finite number > 0", self.divergence_bound)
         if self.method not in METHODS:
             raise InvalidSetting("method", f"one of {', '.join(METHODS)}", self.method)
         if self.engine not in ENGINES:
@@ -100,8 +110,8 @@ class SimulationSettings:
         for name in ("rtol", "atol", "max_dt"):
             if not getattr(self, name) > 0:
                 raise InvalidSetting(name, "> 0", getattr(self, name))
-        if self.max_steps is not None and not (isinstance(self.max_steps, int) and self.max_steps >= 1):
-            raise InvalidSetting("max_steps", "a positive integer or absent", self.max_steps)
+        if self.max_steps is not None and not (isinstance(self.max_steps, int) and 1 <= self.max_steps <= MAX_STEPS):
+            raise InvalidSetting("max_steps", f"a positive integer <= {MAX_STEPS:.0e}, or absent", self.max_steps)
         if not (isinstance(self.chunk_steps, int) and self.chunk_steps >= 1):
             raise InvalidSetting("chunk_steps", "a positive integer", self.chunk_steps)
 
