@@ -1,13 +1,19 @@
-"""Atomic file writes: a reader never sees a half-written result."""
+"""Atomic file writes: a reader never sees a half-written result; and what reading a file that was
+written some other way (truncated by a crash, a full disk) can raise."""
 
 from __future__ import annotations
 
 import os
 import tempfile
+import zipfile
 from pathlib import Path
 from typing import Callable
 
-__all__ = ["write_atomic", "write_text_atomic"]
+__all__ = ["UNREADABLE", "write_atomic", "write_text_atomic"]
+
+# What numpy's and json's readers raise on a truncated or foreign file: a cache entry that raises
+# one of these is discarded and rebuilt.
+UNREADABLE = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
 
 
 def write_atomic(path, write: Callable[[str], None]) -> Path:

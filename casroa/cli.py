@@ -286,6 +286,10 @@ def main(argv=None) -> int:
     except CasroaError as exc:  # a ProblemFileError names the file and the key
         print(f"casroa: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except OSError as exc:  # a folder that cannot be written, a full disk: the environment, not casroa
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"casroa: error: cannot write or read{where}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_USAGE
     except KeyboardInterrupt as exc:  # outside a run (starting, loading, building, codegen): nothing to keep
         print("casroa: interrupted", file=sys.stderr)
         return _exit_code(exc)

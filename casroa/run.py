@@ -278,6 +278,13 @@ def _run_slice(problem: Problem, names, folder: ResultsFolder | None, *, started
         run.plot(trajectories=True)
         status = "complete"
         summary = run.save(status)
+    except OSError as exc:  # a full disk, a folder made read-only: keep what is saved, say why if it can
+        status = f"failed: {done} of {total} estimates done, then {type(exc).__name__}: {exc.strerror or exc}"
+        try:
+            run.save(status)
+        except OSError:
+            log.error("could not record the failure in the summary either: it still reads 'running'")
+        raise
     except (KeyboardInterrupt, SystemError) as caught:
         exc = interrupt_inside(caught)
         if exc is None:
@@ -517,7 +524,13 @@ def rewrite_table(folder: str | os.PathLike) -> str:
     except (OSError, ValueError) as exc:
         raise ProblemFileError(folder / "summary.json", "", "a summary.json written by casroa run",
                                detail=str(exc)) from None
-    text = markdown_table(summary)
+    try:
+        if not isinstance(summary, dict):
+            raise TypeError(f"its top level is a {type(summary).__name__}, not an object")
+        text = markdown_table(summary)
+    except (KeyError, TypeError, AttributeError, IndexError, ValueError) as exc:
+        raise ProblemFileError(folder / "summary.json", "", "a summary.json written by casroa run",
+                               detail=f"{type(exc).__name__}: {exc}") from None
     results = ResultsFolder(folder)
     if summary.get("slices"):
         try:

@@ -180,3 +180,18 @@ def test_casadi_vm_on_a_thread_pool_uses_casadis_own_threads(payload_loop):
     X0 = eq.x_star + np.array([[5.0, 0, 3.0, 0, 0, 0], [-4.0, 0, 2.0, 0, 0, 0]])
     ref = make_simulator(cl, target, settings).run(X0)
     assert np.array_equal(sim.run(X0).outcome, ref.outcome)
+
+
+def test_a_truncated_grid_checkpoint_is_ignored_with_a_warning(tmp_path, caplog):
+    import logging
+
+    from casroa.roa.checkpoint import PointCheckpoint
+
+    cp = PointCheckpoint(tmp_path / "grid.npz", "fp")
+    cp.save({(0, 1): (1, 10), (2, 3): (2, 20)})
+    assert cp.load() == {(0, 1): (1, 10), (2, 3): (2, 20)}
+    path = tmp_path / "grid.npz"
+    path.write_bytes(path.read_bytes()[:40])
+    with caplog.at_level(logging.WARNING):
+        assert cp.load() == {}
+    assert "ignoring unreadable checkpoint" in caplog.text

@@ -189,6 +189,14 @@ def test_two_runs_into_one_folder_the_second_refuses(tmp_path, capsys):
     # The holder is gone: its lock is stale and is taken over.
     assert cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(out), "--estimators", "rays"]) == 0
     assert not (out / ".casroa.lock").exists()
+    # A live pid that started after the lock was written (the pid was reused) holds nothing.
+    other = subprocess.Popen(["sleep", "30"])
+    try:
+        (out / ".casroa.lock").write_text(f"{other.pid} 1\n")  # live, but not started at tick 1
+        assert cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(out), "--estimators", "rays"]) == 0
+    finally:
+        other.kill()
+        other.wait()
 
 
 def test_bad_cli_arguments(tmp_path, capsys):
@@ -461,3 +469,51 @@ def test_an_interrupt_wrapped_by_casadi_is_still_an_interrupt():
         inner = _interrupt_inside(exc)
     assert isinstance(inner, Interrupted) and _exit_code(inner) == 143
     assert _interrupt_inside(SystemError("a real one")) is None
+
+
+def test_a_full_disk_ends_the_run_with_what_finished_kept_and_the_reason(tmp_path, monkeypatch, capsys):
+    import errno
+
+    out = tmp_path / "res"
+    calls = []
+
+    def full(*args, **kwargs):
+        calls.append(1)
+        if len(calls) >= 2:  # the first figure is written, then the disk is full (at the final figure)
+            raise OSError(errno.ENOSPC, "No space left on device", str(out / "roa.png"))
+
+    monkeypatch.setattr("casroa.plots.roa.plot_roa", full)
+    assert cli.main(["run", str(DATA / "small_strip.toml"), "--out", str(out), "--estimators", "rays,sampling"]) == 2
+    err = capsys.readouterr().err
+    assert "No space left on device" in err and "Traceback" not in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"].startswith("failed: 2 of 2 estimates done, then OSError: No space left on device")
+    assert set(summary["estimates"]) == {"rays", "sampling"} and not (out / ".casroa.lock").exists()
+
+
+def test_report_refuses_a_summary_of_the_wrong_shape(tmp_path, capsys):
+    (tmp_path / "summary.json").write_text('{"problem": 3}')
+    assert cli.main(["report", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "a summary.json written by casroa run" in err and "Traceback" not in err
+
+
+def test_a_problem_file_that_is_not_utf8_is_refused_and_listed_as_invalid(tmp_path, capsys, monkeypatch):
+    (tmp_path / "problems").mkdir()
+    (tmp_path / "problems" / "bad.toml").write_bytes(b'[problem]\nname = "caf\xe9"\n')
+    assert cli.main(["run", str(tmp_path / "problems" / "bad.toml")]) == 2
+    assert "expected a UTF-8 text file" in capsys.readouterr().err
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["list"]) == 0
+    assert "bad " in capsys.readouterr().out
+
+
+def test_sigterm_outside_a_run_exits_143_without_a_traceback(monkeypatch, capsys):
+    from casroa.interrupts import Interrupted
+
+    def terminated(*args, **kwargs):
+        raise Interrupted(signal.SIGTERM)
+
+    monkeypatch.setattr("casroa.problems.build_problem", terminated)
+    assert cli.main(["codegen", str(DATA / "small_strip.toml"), "--out", "unused"]) == 143
+    assert "interrupted" in capsys.readouterr().err

@@ -143,6 +143,16 @@ def test_kernel_cache_hits_and_separates_flags(tmp_path):
         build_library("this is not C", "broken", cache_dir=tmp_path)
 
 
+def test_a_truncated_cached_kernel_is_rebuilt_with_a_warning(tmp_path, caplog):
+    src = "double casroa_probe(double x) { return 2 * x; }\n"
+    a = build_library(src, "probe", STRICT_FLAGS, cache_dir=tmp_path)
+    a.path.write_bytes(a.path.read_bytes()[:100])  # a crash or a full disk while it was copied
+    with caplog.at_level(logging.WARNING):
+        b = build_library(src, "probe", STRICT_FLAGS, cache_dir=tmp_path)
+    assert not b.cached and b.path == a.path and "discarding the cached kernel" in caplog.text
+    assert build_library(src, "probe", STRICT_FLAGS, cache_dir=tmp_path).cached
+
+
 def test_native_kernels_are_cached_per_cpu(tmp_path, monkeypatch):
     """A shared cache must not hand an AVX-512 library to an AVX2 host."""
     import casroa.compiled.build as build

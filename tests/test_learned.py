@@ -56,6 +56,22 @@ def test_variants_and_their_designs(learned):
 
 
 @pytest.mark.slow
+def test_a_truncated_cached_network_is_trained_again_with_a_warning(learned, tmp_path, caplog):
+    import logging
+    import shutil
+
+    problem, cache = learned
+    copy = tmp_path / "cache"
+    shutil.copytree(cache, copy)
+    npz = copy / problem.learning.key / "network.npz"
+    npz.write_bytes(npz.read_bytes()[:50])
+    with caplog.at_level(logging.WARNING):
+        again = build_problem(load_problem(DATA / "small_learned.toml"), cache_dir=copy)
+    assert again.learning.cached is False and "discarding the cached network" in caplog.text
+    assert build_problem(load_problem(DATA / "small_learned.toml"), cache_dir=copy).learning.cached is True
+
+
+@pytest.mark.slow
 def test_training_is_cached_and_retrain_forces_it(learned):
     problem, cache = learned
     assert problem.learning.cached is False

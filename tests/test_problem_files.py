@@ -128,6 +128,12 @@ BAD = [
      "in [1e-12 max_radius, max_radius)"),
     ("small_strip.toml", "max_radius = 2.0", "max_radius = inf", "estimators.rays.max_radius",
      "a finite number"),
+    ("small_strip.toml", "[estimators.rays]", "[estimators.volume]\ndomain = [[-1, 1], [-1, 1]]\n"
+     "n_samples = 10000000000\n[estimators.rays]", "estimators.volume.n_samples", "an integer in [1, 1e+08]"),
+    ("small_strip.toml", "n_seeds = 2", "n_seeds = 100000000",
+     "estimators.sampling.n_seeds", "an integer in [1, 1000]"),
+    ("small_strip.toml", "initial_cells = 4", "initial_cells = 100000", "estimators.grid.initial_cells",
+     "an integer in [1, 4096]"),
     ("small_strip.toml", "horizon = 20.0", "horizon = 20.0\ndivergence_bound = 1e-300",
      "simulation.divergence_bound", "above the converged set's largest |state|"),
 ]

@@ -8,6 +8,7 @@ half-written file.
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import logging
 import os
@@ -94,7 +95,13 @@ def build_library(source: str, name: str, flags: tuple[str, ...] = FAST_FLAGS, *
     key = hashlib.sha256("\0".join([source, " ".join(flags), ident, target]).encode()).hexdigest()[:20]
     path = cache / f"{name}-{key}.so"
     if path.exists():
-        return Library(path, 0.0, True)
+        try:
+            ctypes.CDLL(str(path))  # a truncated or foreign file in the cache is rebuilt, not trusted
+            return Library(path, 0.0, True)
+        except OSError as exc:
+            log.warning("discarding the cached kernel %s, which cannot be loaded (%s); compiling it again",
+                        path, exc)
+            path.unlink(missing_ok=True)
     cache.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(dir=cache, prefix=".build-") as tmp:

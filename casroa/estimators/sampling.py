@@ -18,8 +18,8 @@ def _run(ctx):
 def _read(reader, seed: int) -> SamplingSettings:
     """``n_seeds`` (default 5) seeds from the problem's: ``seed, seed + 1, ...``."""
     n_seeds = reader.number("n_seeds", 5, integer=True)
-    if n_seeds < 1:
-        raise reader.fail("n_seeds", "an integer >= 1", n_seeds)
+    if not 1 <= n_seeds <= 1000:  # each seed is a full draw of n_points: more would never finish
+        raise reader.fail("n_seeds", "an integer in [1, 1000]", n_seeds)
     return settings_from_table(SamplingSettings, reader, fixed={"seeds": tuple(range(seed, seed + n_seeds))})
 
 

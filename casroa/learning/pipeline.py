@@ -17,7 +17,8 @@ from typing import Callable
 import numpy as np
 
 from casroa._version import __version__
-from casroa.atomic import write_text_atomic
+from casroa.atomic import UNREADABLE, write_text_atomic
+from casroa.errors import CasroaError
 from casroa.jsonable import dumps, jsonable, loads
 from casroa.learning.dataset import DisturbanceDataset, collect_dataset, load_dataset
 from casroa.nn.io import load_mlp, save_mlp
@@ -88,14 +89,24 @@ def learn_disturbance(spec, model: ControlSystem, base_variant, *, cache_dir: Pa
     folder = None if cache_dir is None else Path(cache_dir) / key
     cached = folder is not None and not retrain and (folder / "training.json").is_file()
     if cached:
-        log.info("reusing the trained network from %s", folder)
-        mlp = load_mlp(folder / "network")
-        dataset = load_dataset(folder / "dataset.npz")
-        training = loads((folder / "training.json").read_text())
-    else:
+        try:
+            mlp = load_mlp(folder / "network")
+            dataset = load_dataset(folder / "dataset.npz")
+            training = loads((folder / "training.json").read_text())
+            log.info("reusing the trained network from %s", folder)
+        except (CasroaError, *UNREADABLE) as exc:  # a truncated cache entry is rebuilt, not fatal
+            log.warning("discarding the cached network in %s, which cannot be read (%s); training again", folder, exc)
+            for f in ("training.json", "network.json", "network.npz", "dataset.npz"):
+                (folder / f).unlink(missing_ok=True)
+            cached = False
+    if not cached:
+        dataset = None
         if folder is not None and not retrain and (folder / "dataset.npz").is_file():
-            dataset = load_dataset(folder / "dataset.npz")  # an earlier run was stopped while training
-        else:
+            try:
+                dataset = load_dataset(folder / "dataset.npz")  # an earlier run was stopped while training
+            except UNREADABLE as exc:
+                log.warning("discarding the cached dataset %s, which cannot be read (%s)", folder / "dataset.npz", exc)
+        if dataset is None:
             sim = base_variant.simulator(spec.simulation, jobs=jobs)
             data_bar = None
             if progress is not None:

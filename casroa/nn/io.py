@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from casroa.atomic import write_atomic, write_text_atomic
+from casroa.atomic import UNREADABLE, write_atomic, write_text_atomic
 from casroa.errors import ModelError
 from casroa.jsonable import dumps, loads
 from casroa.nn.mlp import MLP, Layer
@@ -41,7 +41,7 @@ def load_mlp(stem) -> MLP:
     try:
         meta = loads(js.read_text())
         data = np.load(npz, allow_pickle=False)
-    except (OSError, ValueError) as exc:
+    except UNREADABLE as exc:
         raise ModelError(f"cannot read network '{stem}': {exc}") from None
     if meta.get("format") != FORMAT:
         raise ModelError(f"{js}: expected format '{FORMAT}', got {meta.get('format')!r}")

@@ -6,6 +6,7 @@ key, what was expected and what was given.
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -145,10 +146,16 @@ def check_estimators(spec: ProblemSpec, names) -> None:
 def load_problem(path, *, seed: int | None = None) -> ProblemSpec:
     """Read and validate a problem file; ``seed`` overrides ``problem.seed`` for the estimators'
     random draws (sampling, the SOS estimator's checks), not for the training of a learned model."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"load_problem takes the path of a problem file (str or os.PathLike), not "
+                        f"{type(path).__name__} {path!r}")
     path = Path(path)
     try:
         with open(path, "rb") as fh:
             data = tomllib.load(fh)
+    except UnicodeDecodeError as exc:  # TOML is UTF-8; tomllib lets the decoder's error through
+        raise ProblemFileError(path, "", "a UTF-8 text file (TOML)",
+                               detail=f"byte {exc.start} is not UTF-8: {exc.reason}") from None
     except FileNotFoundError:
         raise ProblemFileError(path, "", "an existing problem file", detail="no such file") from None
     except IsADirectoryError:

@@ -25,6 +25,7 @@ from casroa.nn.train import TrainingSettings
 from casroa.problems.registry import BUILTIN_SYSTEMS, BUILTIN_TERMS
 from casroa.problems.spec import ControllerSpec, PeerNumber, PlotTable, ProblemTable
 from casroa.simulate.settings import SimulationSettings
+from casroa.systems.equations import FUNCTIONS, MAX_EXPONENT, MAX_NESTING
 
 __all__ = ["HAND_READ", "TABLES", "documented_keys", "field_docs", "problem_file_reference", "table_keys"]
 
@@ -100,10 +101,17 @@ HAND_READ: dict[str, list[tuple[str, str, str]]] = {
         ("factory", "str", "The function of `module` that builds the model, called with `[model.parameters]`."),
         ("parameters", "table", "Keyword arguments of the built-in or the factory (`trig`, `m`, ...); for equations, "
                                 "the numeric parameters the equations name."),
-        ("states", "list", "With `equations`: the state names, one per equation."),
-        ("inputs", "list", "With `equations`: the input names."),
-        ("equations", "list", "`xdot_i = equations[i]`, in the states, inputs and parameters (arithmetic, powers and "
-                              "a whitelist of functions)."),
+        ("states", "list", "With `equations`: the state names, one per equation: identifiers (`θ` too) in Unicode "
+                           "form NFKC (Python reads `ｘ1` as `x1`), no keyword or function name, distinct from the "
+                           "inputs and parameters."),
+        ("inputs", "list", "With `equations`: the input names (the same rules)."),
+        ("equations", "list", "`xdot_i = equations[i]`, in the states, inputs, parameters and `pi`: numbers, "
+                              "`+ - * / **`, unary `-` `+` and the functions "
+                              f"{', '.join(f'`{n}`' for n in sorted(FUNCTIONS))} (`sign` is refused: the converged-set "
+                              "proofs need a Lipschitz right-hand side; across the cut of `atan2(y, x)`, y = 0 and "
+                              "x <= 0, nothing is proven). At most "
+                              f"{MAX_NESTING} levels of nesting (a long sum is flat); a constant exponent of a state "
+                              f"within [-{MAX_EXPONENT}, {MAX_EXPONENT}]; constants finite as floats."),
         ("units", "list", "With `equations`: one unit per state (axes and areas are labelled with them)."),
     ],
     "disturbance": [
@@ -165,7 +173,7 @@ TABLES: list[tuple[str, str, object]] = [
 # Keys a table holds besides its settings class's fields (read by an estimator's own reader).
 EXTRA_KEYS: dict[str, list[tuple[str, str, str, str]]] = {
     "estimators.sampling": [("n_seeds", "int", "5", "Seeds drawn: the problem's seed, seed + 1, ...; the table "
-                                                    "shows the mean and spread over them.")],
+                                                    "shows the mean and spread over them (at most 1000).")],
 }
 
 

@@ -21,21 +21,33 @@ class OutputFolderBusy(CasroaError):
     """Another live casroa process holds the folder's lock."""
 
 
-def _alive(pid: int) -> bool:
+def _start_time(pid: int) -> str:
+    """The process's start time in clock ticks since boot (Linux ``/proc``; "" elsewhere): with
+    the pid it names one process, where a pid alone may have been reused since."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return ""
+    return stat.rsplit(")", 1)[-1].split()[19]  # field 22; the name before ")" may hold spaces
+
+
+def _alive(pid: int, start: str = "") -> bool:
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:  # it exists, owned by someone else
-        return True
-    return True
+        pass
+    return not start or not _start_time(pid) or _start_time(pid) == start
 
 
 @contextlib.contextmanager
 def locked_output(out: Path):
-    """Hold ``out/.casroa.lock`` (created exclusively, holding the pid) for the duration of a run.
+    """Hold ``out/.casroa.lock`` (created exclusively, holding the pid and the process's start time)
+    for the duration of a run.
 
-    A lock whose process is gone (a run killed with SIGKILL) is taken over.  A folder made here and
+    A lock whose process is gone (a run killed with SIGKILL), or whose pid now names a process
+    started later (the pid was reused), is taken over.  A folder made here and
     left empty (the run failed before writing anything) is removed again."""
     created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
@@ -46,17 +58,18 @@ def locked_output(out: Path):
             break
         except FileExistsError:
             try:
-                pid = int(lock.read_text().strip() or 0)
-            except (OSError, ValueError):
-                pid = 0
-            if pid and _alive(pid) and pid != os.getpid():
+                words = lock.read_text().split()
+                pid, start = int(words[0]), (words[1] if len(words) > 1 else "")
+            except (OSError, ValueError, IndexError):
+                pid, start = 0, ""
+            if pid and _alive(pid, start) and pid != os.getpid():
                 raise OutputFolderBusy(f"another casroa run (pid {pid}) is writing to {out}; wait for it to finish "
                                        "or choose another --out") from None
             lock.unlink(missing_ok=True)  # stale: its process is gone
     else:  # pragma: no cover - two takeovers raced
         raise OutputFolderBusy(f"could not take the lock {lock}")
     try:
-        os.write(fd, f"{os.getpid()}\n".encode())
+        os.write(fd, f"{os.getpid()} {_start_time(os.getpid())}\n".encode())
         os.close(fd)
         yield
     finally:

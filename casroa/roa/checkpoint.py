@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from casroa.atomic import UNREADABLE
+
 __all__ = ["PointCheckpoint"]
 
 log = logging.getLogger(__name__)
@@ -36,7 +38,7 @@ class PointCheckpoint:
                     log.warning("ignoring %s: it was written for other settings", self.path)
                     return {}
                 keys, codes, steps = data["points"], data["codes"], data["steps"]
-        except (OSError, KeyError, ValueError) as exc:
+        except UNREADABLE as exc:
             log.warning("ignoring unreadable checkpoint %s: %s", self.path, exc)
             return {}
         log.info("resuming from %s: %d points already classified", self.path, len(codes))

@@ -39,7 +39,7 @@ class GridSettings:
     half_width : float
         Half the side of the square, around x*, in the slice's units.
     initial_cells : int
-        Cells per side before any refinement.
+        Cells per side before any refinement (at most 4096).
     max_depth : int
         Times a cell whose corners disagree is split in four (the finest cell is
         ``2 half_width / (initial_cells 2^max_depth)``).
@@ -56,8 +56,9 @@ class GridSettings:
     def __post_init__(self):
         if not self.half_width > 0:
             raise InvalidSetting("half_width", "> 0", self.half_width)
-        if not (isinstance(self.initial_cells, int) and self.initial_cells >= 1):
-            raise InvalidSetting("initial_cells", "an integer >= 1", self.initial_cells)
+        if not (isinstance(self.initial_cells, int) and 1 <= self.initial_cells <= 4096):
+            # 4096^2 corners (16.8 million trajectories) before refining: more would not fit in memory
+            raise InvalidSetting("initial_cells", "an integer in [1, 4096]", self.initial_cells)
         if not (isinstance(self.max_depth, int) and 0 <= self.max_depth <= 16):
             raise InvalidSetting("max_depth", "an integer in [0, 16]", self.max_depth)
         if self.clip_radius is not None and not self.clip_radius > 0:

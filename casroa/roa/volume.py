@@ -24,6 +24,9 @@ __all__ = ["SEQUENCES", "VolumeResult", "VolumeSettings", "binomial_interval", "
 SEQUENCES = ("random", "sobol", "halton")
 
 
+# Points the estimator holds at once (states, outcomes, steps): 1e8 of a 12-state loop are ~12 GB.
+MAX_SAMPLES = 10**8
+
 @dataclass(frozen=True, kw_only=True)
 class VolumeSettings:
     """``n_samples`` points in ``domain`` (one ``[low, high]`` per state, absolute coordinates):
@@ -37,7 +40,7 @@ class VolumeSettings:
     domain : list
         One ``[low, high]`` per state, absolute coordinates: the box sampled (required to run it).
     n_samples : int
-        Points drawn, each simulated to its outcome.
+        Points drawn, each simulated to its outcome (at most ``1e8``).
     sequence : {"random", "sobol", "halton"}
         Pseudo-random points, or scrambled quasi-random ones.
     confidence : float
@@ -58,8 +61,8 @@ class VolumeSettings:
             if not box or any(len(side) != 2 or not (np.isfinite(side).all() and side[0] < side[1]) for side in box):
                 raise InvalidSetting("domain", "one [low, high] per state with low < high", self.domain)
             object.__setattr__(self, "domain", box)
-        if not (isinstance(self.n_samples, int) and self.n_samples >= 1):
-            raise InvalidSetting("n_samples", "an integer >= 1", self.n_samples)
+        if not (isinstance(self.n_samples, int) and 1 <= self.n_samples <= MAX_SAMPLES):
+            raise InvalidSetting("n_samples", f"an integer in [1, {MAX_SAMPLES:.0e}]", self.n_samples)
         if self.sequence not in SEQUENCES:
             raise InvalidSetting("sequence", f"one of {', '.join(SEQUENCES)}", self.sequence)
         if not 0 < self.confidence < 1:

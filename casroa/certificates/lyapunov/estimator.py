@@ -62,7 +62,8 @@ class LyapunovSettings:
         The proof's box is cut into this many pieces per state, each with its own Taylor models
         (0: 1 for a polynomial loop, whose models are exact, else 4).
     n_samples : int
-        Training samples simulated (with a seed of their own: not the volume estimator's points).
+        Training samples simulated (with a seed of their own: not the volume estimator's points);
+        100 to ``1e7``.
     domain : list
         One ``[low, high]`` per state where the training samples are drawn (absent: the volume
         estimator's domain).
@@ -114,8 +115,8 @@ class LyapunovSettings:
             raise InvalidSetting("pieces", "one of 0 (automatic), 1, 2, 4, 8", self.pieces)
         if not (isinstance(self.model_degree, int) and 1 <= self.model_degree <= 9):
             raise InvalidSetting("model_degree", "an integer in 1..9", self.model_degree)
-        if not (isinstance(self.n_samples, int) and self.n_samples >= 100):
-            raise InvalidSetting("n_samples", "an integer >= 100", self.n_samples)
+        if not (isinstance(self.n_samples, int) and 100 <= self.n_samples <= 10**7):
+            raise InvalidSetting("n_samples", "an integer in [100, 1e7]", self.n_samples)
         if not self.time_budget_s > 0:
             raise InvalidSetting("time_budget_s", "> 0", self.time_budget_s)
         if self.train_on not in ("domain", "slice"):
