@@ -12,6 +12,7 @@ __all__ = [
     "ModelDefinitionError",
     "ModelError",
     "NonPolynomialError",
+    "NotLinearisable",
     "ProblemFileError",
     "SolverError",
 ]
@@ -38,6 +39,11 @@ class InvalidSetting(ModelError):
 
 class ModelDefinitionError(ModelError):
     """A model's own definition is inconsistent (shapes, names, stray symbols): its code is at fault."""
+
+
+class NotLinearisable(ModelError):
+    """The model's right-hand side or its Jacobian is not finite at the point where it is
+    linearised (``x2/x1`` or ``sqrt(abs(x1))`` at 0): the model itself is at fault, not a setting."""
 
 
 class SolverError(CasroaError, RuntimeError):

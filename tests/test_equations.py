@@ -32,12 +32,12 @@ states = ["x1", "x2"]
 
 def test_every_allowed_function_and_operator_evaluates_like_numpy():
     x, y = ca.SX.sym("x"), ca.SX.sym("y")
-    text = ("sin(x) + cos(y) * tan(x) - exp(-x) / log(y) + sqrt(y) ** 3 + tanh(x) + abs(-x) + sign(x - y) "
+    text = ("sin(x) + cos(y) * tan(x) - exp(-x) / log(y) + sqrt(y) ** 3 + tanh(x) + abs(-x) "
             "+ atan2(y, x) + fmin(x, y) - fmax(x, 2) + -+pi")
     f = ca.Function("f", [x, y], [parse_expression(text, {"x": x, "y": y})])
     a, b = 0.7, 1.9
     want = (math.sin(a) + math.cos(b) * math.tan(a) - math.exp(-a) / math.log(b) + math.sqrt(b) ** 3 + math.tanh(a)
-            + abs(-a) + np.sign(a - b) + math.atan2(b, a) + min(a, b) - max(a, 2) - math.pi)
+            + abs(-a) + math.atan2(b, a) + min(a, b) - max(a, 2) - math.pi)
     assert float(f(a, b)) == pytest.approx(want, rel=1e-14)
 
 
@@ -91,8 +91,8 @@ def test_a_problem_file_of_equations_runs_and_its_errors_name_file_key_equation_
     assert str(path) in err and "model.equations[1]" in err and "+ x3" in err and "column 44" in err
     assert "unknown name 'x3'" in err and not (tmp_path / "out").exists()
     for old, new, key in [('equations = ["x2", ', 'equations = [', "model.equations"),
-                          ("delta = 1.0471975511965976", 'delta = "a"', "model.equations"),
-                          ('states = ["x1", "x2"]\nequations', 'states = ["x1", "x1"]\nequations', "model.equations"),
+                          ("delta = 1.0471975511965976", 'delta = "a"', "model.parameters.delta"),
+                          ('states = ["x1", "x2"]\nequations', 'states = ["x1", "x1"]\nequations', "model.states"),
                           ("[model]\n", '[model]\nsystem = "van_der_pol_reversed"\n', "model.system")]:
         path.write_text(POWER.replace(old, new, 1))
         assert main(["run", str(path)]) == 2

@@ -111,8 +111,52 @@ def test_sx_replay_matches_casadi_on_points_and_encloses_on_boxes():
 
 def test_an_operation_without_a_rule_is_refused_by_name():
     x = ca.SX.sym("x", 2)
-    with pytest.raises(UnsupportedIntervalOperation, match="atan2"):
-        IntervalFunction(ca.Function("g", [x], [ca.atan2(x[0], x[1])]))
+    with pytest.raises(UnsupportedIntervalOperation, match="fmod"):
+        IntervalFunction(ca.Function("g", [x], [ca.fmod(x[0], x[1])]))
+
+
+def test_atan2_encloses_its_range_and_flags_boxes_that_meet_its_cut():
+    x = ca.SX.sym("x", 2)
+    F = IntervalFunction(ca.Function("g", [x], [ca.atan2(x[0], x[1])]))  # atan2(y = x0, x = x1)
+    assert F.has_cuts
+    lo = np.column_stack(random_boxes(400))
+    hi = lo + RNG.uniform(0, 2, lo.shape) * RNG.integers(0, 2, lo.shape)  # some boxes are points
+    blo, bhi = F.boxes(lo, hi)
+    off = F.off_cuts(lo, hi)
+    for k in range(lo.shape[0]):
+        S = samples_in(lo[k], hi[k], 200)
+        v = np.arctan2(S[:, 0], S[:, 1])
+        assert np.all(blo[k] <= v) and np.all(v <= bhi[k])
+        meets = lo[k, 1] <= 0 and lo[k, 0] <= 0 <= hi[k, 0]
+        assert off[k] == (not meets)
+    assert not off.all() and off.any()
+    # On the cut the enclosure is the whole range: atan2(+0, -1) = pi, atan2(-0, -1) = -pi.
+    a, b = F.boxes(np.array([[0.0, -1.0]]), np.array([[0.0, -1.0]]))
+    assert a[0, 0] < -np.pi + 1e-12 and b[0, 0] > np.pi - 1e-12 and not F.off_cuts(np.array([[0.0, -1.0]]),
+                                                                                     np.array([[0.0, -1.0]]))[0]
+    assert not IntervalFunction(ca.Function("h", [x], [ca.sin(x[0])])).has_cuts
+
+
+def test_a_proven_level_keeps_off_the_cut_of_atan2(monkeypatch):
+    """CasADi's Jacobian of atan2 misses its 2 pi jump across the cut: a proof that let a box cross
+    it would prove V <= 100 here (checked by switching the guard off), a set the cut {x1 = -1,
+    x2 <= 0} runs through, where the loop is not even continuous."""
+    from casroa.interval import evaluate
+
+    x = ca.SX.sym("x", 2)
+    rhs = ca.vertcat(-x[0] + 0.05 * (ca.atan2(x[0] + 1, x[1]) - ca.pi / 2), -0.2 * x[1] - 0.3 * x[0])
+    P = lyapunov_matrix(np.array(ca.Function("j", [x], [ca.jacobian(rhs, x)])([0, 0])))
+    settings = LevelProofSettings(max_level=100.0)
+
+    def meets_cut(level):
+        x2 = np.linspace(-40, 0, 400001)
+        X = np.stack([-np.ones_like(x2), x2])
+        return bool((np.einsum("in,ij,jn->n", X, P, X) <= level).any())
+
+    proof = prove_level(rhs, x, np.zeros(2), P, settings)
+    assert 0.3 < proof.level and not meets_cut(proof.level)
+    monkeypatch.setattr(evaluate.IntervalFunction, "off_cuts", lambda self, lo, hi: np.ones(len(lo), bool))
+    assert meets_cut(prove_level(rhs, x, np.zeros(2), P, settings).level)
 
 
 def test_proven_level_never_exceeds_the_true_one():

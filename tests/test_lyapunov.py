@@ -114,7 +114,7 @@ def test_the_certificate_in_summary_json_evaluates_to_the_same_set(vdp_result):
 @pytest.mark.parametrize("line,key,words", [
     ("degree = 5", "estimators.lyapunov.degree", "expected one of 2, 4, 6, 8"),
     ("multiplier_degree = 3", "estimators.lyapunov.multiplier_degree", "an even integer"),
-    ("n_samples = 10", "estimators.lyapunov.n_samples", "an integer >= 100"),
+    ("n_samples = 10", "estimators.lyapunov.n_samples", "an integer in [100, 1e7]"),
     ('train_on = "plane"', "estimators.lyapunov.train_on", "expected 'domain' or 'slice'"),
     ("pieces = 3", "estimators.lyapunov.pieces", "expected one of 0 (automatic), 1, 2, 4, 8"),
 ])

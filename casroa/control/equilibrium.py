@@ -8,8 +8,8 @@ import casadi as ca
 import numpy as np
 
 from casroa.control.controllers import ClosedLoop
-from casroa.control.linearize import as_vector
-from casroa.errors import SolverError
+from casroa.control.linearize import as_vector, check_finite_jacobian
+from casroa.errors import NotLinearisable, SolverError
 from casroa.systems.base import ControlSystem
 
 __all__ = ["Equilibrium", "find_equilibrium", "trim_input"]
@@ -49,7 +49,7 @@ def _newton(name: str, unknown: ca.SX, residual: ca.SX, guess: np.ndarray, tol: 
     solver = ca.rootfinder(f"{name}_newton", "newton", g, {"abstol": tol, "max_iter": 100, "error_on_fail": False})
     sol = np.asarray(solver(guess), dtype=float).ravel()
     res = float(np.max(np.abs(np.asarray(g(sol)).ravel()))) if sol.size else 0.0
-    if not np.all(np.isfinite(sol)) or res > 1e3 * tol:
+    if not np.all(np.isfinite(sol)) or not res <= 1e3 * tol:  # a NaN residual is no root
         raise SolverError(f"{name}: Newton's method did not converge from {guess.tolist()} (residual {res:.3g}); "
                           "try another initial guess")
     return sol
@@ -60,9 +60,23 @@ def find_equilibrium(closed_loop: ClosedLoop, x_des, *, guess=None, tol: float =
     nx = closed_loop.nx
     x_des = as_vector(x_des, nx, "x_des")
     guess = x_des if guess is None else as_vector(guess, nx, "guess")
-    x_star = _newton("closed_loop_equilibrium", closed_loop.x, closed_loop.rhs, guess, tol)
+    # Checked where Newton starts: from a NaN it would only say it did not converge (and CasADi
+    # would print a warning of its own).
+    f0 = np.asarray(closed_loop.function()(guess), dtype=float).ravel()
+    if not np.isfinite(f0).all():
+        i = int(np.argmin(np.isfinite(f0)))
+        raise NotLinearisable(f"the closed loop's right-hand side is not finite at x = {guess.tolist()}, where the "
+                              f"search for x* starts (d{closed_loop.state_names[i]}/dt = {f0[i]}), so the model "
+                              "cannot be linearised there")
     jac = ca.Function("closed_loop_jacobian", [closed_loop.x], [ca.jacobian(closed_loop.rhs, closed_loop.x)])
+    names = closed_loop.state_names
+    at_root = float(np.max(np.abs(f0), initial=0.0)) <= 1e3 * tol
+    where = f"x* = {guess.tolist()}" if at_root else f"x = {guess.tolist()}, where the search for x* starts,"
+    check_finite_jacobian(np.asarray(jac(guess), dtype=float).reshape(nx, nx), names, names, where,
+                          "the closed loop's Jacobian")
+    x_star = _newton("closed_loop_equilibrium", closed_loop.x, closed_loop.rhs, guess, tol)
     J = np.asarray(jac(x_star), dtype=float).reshape(nx, nx)
+    check_finite_jacobian(J, names, names, f"x* = {x_star.tolist()}", "the closed loop's Jacobian")
     res = float(np.max(np.abs(np.asarray(closed_loop.function()(x_star)).ravel())))
     poles = np.linalg.eigvals(J)
     return Equilibrium(x_star=x_star, x_des=x_des, residual=res, jacobian=J, poles=poles[np.argsort(-poles.real)])

@@ -163,6 +163,23 @@ class Interval:
     def atan(self) -> Interval:
         return self.monotone(np.arctan, clip=(-np.pi / 2 - 1e-15, np.pi / 2 + 1e-15))
 
+    def atan2_cut(self, x: Interval):
+        """Where the box ``self x x`` (``self`` is ``y``) meets the cut ``{x <= 0, y = 0}`` of
+        ``atan2(y, x)``: across it atan2 jumps by 2 pi, and at the origin it is undefined."""
+        return (x.lo <= 0) & self.contains_zero()
+
+    def atan2(self, x: Interval) -> Interval:
+        """``atan2(self, x)``: on a box off the cut the angle is continuous and its extremes lie at
+        corners (a convex set away from the origin subtends a cone bounded by rays through
+        vertices), widened by ``ELEMENTARY_ULPS``; a box meeting the cut gets the whole range."""
+        with np.errstate(all="ignore"):
+            corners = np.stack(np.broadcast_arrays(np.arctan2(self.lo, x.lo), np.arctan2(self.lo, x.hi),
+                                                   np.arctan2(self.hi, x.lo), np.arctan2(self.hi, x.hi)))
+        lo, hi = _widen(corners.min(axis=0), corners.max(axis=0), ELEMENTARY_ULPS)
+        top = np.pi + 1e-15  # above pi, which the float np.pi is not
+        cut = self.atan2_cut(x)
+        return Interval(np.where(cut, -top, np.maximum(lo, -top)), np.where(cut, top, np.minimum(hi, top)))
+
     def _periodic(self, fn, peak_offset: float) -> Interval:
         """sin or cos: the endpoint values, widened, and +1 (-1) wherever the interval may hold a
         maximum ``peak_offset + 2 k pi`` (a minimum ``peak_offset + (2k+1) pi``).  The test is made

@@ -7,6 +7,10 @@ input entry is an interval array of shape ``(N,)`` and each output entry comes
 back as one.  The result encloses the range of the function over each box (the
 natural interval extension; it can be wide, never wrong).  An operation without
 an interval rule raises :class:`UnsupportedIntervalOperation` naming it.
+
+``atan2`` is smooth except on its cut ``{x <= 0, y = 0}``, where it jumps by 2 pi: its
+enclosure there is the whole ``[-pi, pi]``, but a Jacobian CasADi builds for it misses the jump,
+so a proof that rests on derivatives must keep to boxes :meth:`IntervalFunction.off_cuts` accepts.
 """
 
 from __future__ import annotations
@@ -33,7 +37,8 @@ NONSMOOTH = frozenset({ca.OP_FABS, ca.OP_FMIN, ca.OP_FMAX}) | DISCONTINUOUS  # L
 def smoothness(f: ca.Function) -> str:
     """``"smooth"`` (every operation infinitely differentiable where defined), ``"lipschitz"``
     (kinks: ``|x|``, ``fmin``, ``fmax``) or ``"discontinuous"`` (``sign``, comparisons, ``if_else``,
-    ``floor``, ``ceil``), from the operations of ``f``'s algorithm."""
+    ``floor``, ``ceil``), from the operations of ``f``'s algorithm.  ``atan2`` counts as smooth:
+    it is, off its cut (see :meth:`IntervalFunction.off_cuts`)."""
     ops = {f.instruction_id(k) for k in range(f.n_instructions())}
     if ops & DISCONTINUOUS:
         return "discontinuous"
@@ -58,7 +63,18 @@ _BINARY = {
     ca.OP_AND: lambda a, b: a.logical_not().logical_not() * b.logical_not().logical_not(),
     ca.OP_OR: lambda a, b: (a.logical_not() * b.logical_not()).logical_not(),
     ca.OP_IF_ELSE_ZERO: Interval.if_else_zero,
+    ca.OP_ATAN2: Interval.atan2,
 }
+
+
+def _atan2_cut(y: Interval, x: Interval):
+    """The box meets atan2's cut, or has no enclosure to tell (a NaN bound)."""
+    nan = np.isnan(y.lo) | np.isnan(y.hi) | np.isnan(x.lo) | np.isnan(x.hi)
+    return y.atan2_cut(x) | nan
+
+
+# Operations smooth except across a cut, and the test of whether their arguments' box meets it.
+_CUTS = {ca.OP_ATAN2: _atan2_cut}
 _UNARY = {
     ca.OP_ASSIGN: lambda a: a,
     ca.OP_NEG: Interval.__neg__,
@@ -105,21 +121,28 @@ class IntervalFunction:
         self.n_in = [f.nnz_in(i) for i in range(f.n_in())]
         self.n_out = [f.nnz_out(i) for i in range(f.n_out())]
         self._program = []
+        self.has_cuts = False  # an operation with a cut (atan2): see off_cuts
         for k in range(f.n_instructions()):
             op = f.instruction_id(k)
             if op not in (ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST, ca.OP_POW, ca.OP_CONSTPOW) \
                     and op not in _BINARY and op not in _UNARY:
                 raise UnsupportedIntervalOperation(
                     f"'{self.name}' uses the operation '{_OP_NAMES.get(op, op)}', which has no interval rule")
+            self.has_cuts |= op in _CUTS
             const = float(f.instruction_constant(k)) if op == ca.OP_CONST else None
             self._program.append((op, f.instruction_input(k), f.instruction_output(k), const))
 
     def __call__(self, *inputs: list[Interval]) -> list[list[Interval]]:
         """``inputs[i][j]``: the interval of nonzero ``j`` of input ``i``; returns the same shape."""
+        return self._run(inputs)[0]
+
+    def _run(self, inputs) -> tuple[list[list[Interval]], np.ndarray]:
+        """The outputs, and where (per box) some operation's arguments met its cut."""
         shape = np.broadcast_shapes(*[np.shape(b) for arg in inputs for iv in arg for b in (iv.lo, iv.hi)])
         zero = Interval.point(np.zeros(shape))
         work: dict[int, Interval] = {}
         out = [[zero] * n for n in self.n_out]
+        cut = np.zeros(shape, dtype=bool)
         for op, i, o, const in self._program:
             if op == ca.OP_INPUT:
                 work[o[0]] = inputs[i[0]][i[1]]
@@ -130,10 +153,23 @@ class IntervalFunction:
             elif op in (ca.OP_POW, ca.OP_CONSTPOW):
                 work[o[0]] = _power(work[i[0]], work[i[1]])
             elif op in _BINARY:
+                if op in _CUTS:
+                    cut = cut | _CUTS[op](work[i[0]], work[i[1]])
                 work[o[0]] = _BINARY[op](work[i[0]], work[i[1]])
             else:
                 work[o[0]] = _UNARY[op](work[i[0]])
-        return out
+        return out, cut
+
+    def off_cuts(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """For a function of one vector input: per box (rows of ``lo``, ``hi``), True when no
+        operation with a cut (atan2) may meet it there, so the function is smooth over the box
+        wherever its other operations are; False also where a bound is NaN."""
+        lo, hi = np.atleast_2d(lo), np.atleast_2d(hi)
+        nan = np.isnan(lo).any(axis=1) | np.isnan(hi).any(axis=1)
+        if not self.has_cuts:
+            return ~nan
+        _, cut = self._run([[Interval(lo[:, j], hi[:, j]) for j in range(lo.shape[1])]])
+        return ~(np.broadcast_to(cut, nan.shape) | nan)
 
     def boxes(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """For a function of one vector input: ``lo, hi`` of shape ``(N, n_in)`` -> ``(N, n_out)``."""

@@ -3,7 +3,9 @@
 Two interval-arithmetic arguments, for any Lipschitz CasADi closed loop the evaluator can
 replay (trig, ``|v|``, ``tanh`` networks, ``fmin``/``fmax`` saturation, ...).  A closed loop
 with a discontinuous operation (``sign``, comparisons, ``if_else``, ``floor``) is refused: the
-Jacobian CasADi builds for it misses the jumps, so neither argument would hold.
+Jacobian CasADi builds for it misses the jumps, so neither argument would hold.  ``atan2`` jumps
+too, but only across its cut ``{x <= 0, y = 0}``: a box that may meet the cut proves nothing, so
+a proof holds where every box keeps off it (the loop is smooth there).
 
 1. **Near x*, contraction.**  Boxes covering ``E_c = {V <= c}`` (in ``w = L^T (x - x*)``,
    ``P = L L^T``, where ``E_c`` is a ball) are split until, on each box ``B``, the interval
@@ -156,6 +158,24 @@ class _Model:
         rounding = 4 * n * np.finfo(float).eps * float(np.linalg.norm(np.abs(self.Lit.T) @ np.abs(P) @ np.abs(self.Lit)))
         self.g_err = float(np.linalg.norm(G - np.eye(n), "fro")) * 2 + rounding + 1e-15
 
+    def x_boxes(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The x-box of each w-box (rows): centre ``x* + L^-T m``, half-width ``|L^-T| h`` plus
+        rounding slack."""
+        eps = np.finfo(float).eps
+        absLit = np.abs(self.Lit)
+        m, h = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        xm = self.x_star + m @ self.Lit.T
+        xr = h @ absLit.T * (1 + 1e-12) + 4 * self.n * eps * (np.abs(m) @ absLit.T + np.abs(self.x_star))
+        return xm, xr
+
+    def off_cuts(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Per w-box, True when no atan2 of the loop may jump over it: the Jacobian, gradient and
+        Hessian CasADi builds miss that jump, so a box where it may happen proves nothing."""
+        if not self.f.has_cuts:
+            return np.ones(lo.shape[0], dtype=bool)
+        xm, xr = self.x_boxes(lo, hi)
+        return self.f.off_cuts(xm - xr, xm + xr)
+
     def jacobian_enclosure(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         a, b = self.jac.boxes(lo[None, :], hi[None, :])
         n = self.n
@@ -180,7 +200,12 @@ class _Model:
     def vdot_enclosure(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         """Upper bound of Vdot over each box (rows of ``lo``, ``hi``): the smaller of the natural
         extension and the second-order Taylor form about the box centre ``m``,
-        ``Vdot(m) + g(m) (w - m) + (w - m)^T [H(box)] (w - m) / 2``."""
+        ``Vdot(m) + g(m) (w - m) + (w - m)^T [H(box)] (w - m) / 2``; NaN (nothing proven) on a box
+        that an atan2's cut may cross."""
+        bound = self._vdot_bound(lo, hi)
+        return bound if not self.f.has_cuts else np.where(self.off_cuts(lo, hi), bound, np.nan)
+
+    def _vdot_bound(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         n = self.n
         vdot, vdot_taylor, vdot_hessian, vdot_gradient = self._vdot_functions()
         box = [Interval(lo[:, j], hi[:, j]) for j in range(n)]
@@ -247,10 +272,7 @@ def _contraction(model: _Model, c: float, settings: LevelProofSettings) -> tuple
         lo, hi = lo[keep], hi[keep]
         if not lo.shape[0]:
             break
-        # The x-box of each w-box: centre x* + L^-T m, half-width |L^-T| h, plus rounding slack.
-        m, h = 0.5 * (lo + hi), 0.5 * (hi - lo)
-        xm = model.x_star + m @ model.Lit.T
-        xr = h @ absLit.T * (1 + 1e-12) + 4 * n * eps * (np.abs(m) @ absLit.T + np.abs(model.x_star))
+        xm, xr = model.x_boxes(lo, hi)
         with np.errstate(all="ignore"):
             jlo, jhi = model.jac.boxes(xm - xr, xm + xr)
             jlo, jhi = jlo.reshape(-1, n, n, order="F"), jhi.reshape(-1, n, n, order="F")  # column-major
@@ -258,6 +280,7 @@ def _contraction(model: _Model, c: float, settings: LevelProofSettings) -> tuple
             R = np.maximum(jhi - Jm, Jm - jlo) * (1 + 1e-12)
             A = model.L.T @ Jm @ model.Lit
             finite = np.isfinite(R).all(axis=(1, 2)) & np.isfinite(A).all(axis=(1, 2))
+            finite &= model.f.off_cuts(xm - xr, xm + xr)  # the Jacobian misses atan2's jump across its cut
         lam = np.full(lo.shape[0], np.inf)
         pert = np.full(lo.shape[0], np.inf)
         if finite.any():
@@ -306,6 +329,9 @@ def _local_level(model: _Model, settings: LevelProofSettings) -> tuple[float, fl
     while not proven(lo):
         lo /= 10
         if lo < 1e-30:
+            if not model.f.off_cuts(x_star[None, :], x_star[None, :])[0]:
+                raise NoProvenLevel("x* lies on the cut of an atan2(y, x) (y = 0, x <= 0), across which the closed "
+                                    "loop jumps: it is not continuous at x*, so no level can be proven")
             raise NoProvenLevel("no level of V could be proven by contraction near x* (the Jacobian varies "
                                 "too fast, or f(x*) is far from zero)")
     hi = lo * 10

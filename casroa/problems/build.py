@@ -21,7 +21,7 @@ from casroa.control import (
     BUILTIN_RECIPES, ClosedLoop, Controller, DesignModels, Equilibrium, LQRDesign, NoInput, Recipe, close_loop,
     design_controller, find_equilibrium,
 )
-from casroa.errors import CasroaError, ProblemFileError
+from casroa.errors import CasroaError, NotLinearisable, ProblemFileError
 from casroa.problems.registry import BUILTIN_SYSTEMS, BUILTIN_TERMS, build_component, resolve_factory
 from casroa.problems.spec import ProblemSpec, SliceSpec
 from casroa.roa.slice import Slice2D
@@ -136,6 +136,11 @@ def design_models(spec: ProblemSpec, model: ControlSystem, plant: ControlSystem,
     )
 
 
+def _model_key(spec: ProblemSpec) -> str:
+    """The key a fault of the model itself is reported at."""
+    return f"{spec.model.key}.equations" if spec.model.equations is not None else spec.model.key
+
+
 def _finish_variant(spec: ProblemSpec, name: str, plant: ControlSystem, controller: Controller, x_des,
                     recipe=None, lqr=None, u_eq=None) -> Variant:
     cl = close_loop(plant, controller)
@@ -151,6 +156,8 @@ def _finish_variant(spec: ProblemSpec, name: str, plant: ControlSystem, controll
         if eq.non_hyperbolic and spec.certificate_P is not None:  # no Lyapunov equation to solve there
             P, source = np.array(spec.certificate_P, dtype=float), "the problem file ([certificate] P)"
         converged_set = prove_converged_set(cl, eq, P=P, P_source=source, settings=spec.target)
+    except NotLinearisable as exc:  # the model's fault, whatever the controller: name the model
+        failure, key, expected = str(exc), _model_key(spec), "a model that can be linearised at its equilibrium"
     except CasroaError as exc:
         failure = str(exc)
     if failure is not None and len(spec.controllers) == 1:
@@ -209,6 +216,9 @@ def build_variant(spec: ProblemSpec, name: str, models: DesignModels | None, pla
     try:
         design = design_controller(models, recipe)
     except CasroaError as exc:
+        if isinstance(exc, NotLinearisable) and len(spec.controllers) == 1:
+            raise ProblemFileError(spec.path, _model_key(spec), "a model that can be linearised at x_des",
+                                   detail=str(exc)) from None
         if len(spec.controllers) == 1:
             raise ProblemFileError(spec.path, "controller", f"a controller design '{name}' that exists",
                                    detail=str(exc)) from None
@@ -245,6 +255,7 @@ def build_problem(spec: ProblemSpec, *, cache_dir: Path | None = None, retrain: 
     if c.kind != "none" and plant.nu == 0:
         raise ProblemFileError(spec.path, "controller.kind", "'none' for a model without inputs", c.kind)
     models = None if c.kind == "none" else design_models(spec, model, plant, None)
+
     built: dict[str, Variant] = {}
     learned, learning = None, None
     if spec.learning is not None:

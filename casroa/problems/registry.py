@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Callable
 
-from casroa.errors import ModelDefinitionError, ModelError, ProblemFileError
+from casroa.errors import InvalidSetting, ModelDefinitionError, ModelError, ProblemFileError
 from casroa.problems.spec import ComponentSpec
 from casroa.systems import (
     PayloadDragDisturbance, PayloadDragDisturbance3D, cubic_strip, planar_quadrotor, quadrotor3d, van_der_pol_reversed,
@@ -136,15 +136,25 @@ def build_component(problem_path: Path, comp: ComponentSpec, builtins: dict[str,
     return obj
 
 
+def _shown(text: str, limit: int = 120) -> str:
+    """An equation as the message shows it: a very long one cut, so the error stays one line."""
+    return text if len(text) <= limit else f"{text[:limit - 20]}... ({len(text)} characters)"
+
+
 def build_equations(problem_path: Path, comp: ComponentSpec) -> ControlSystem:
-    """The model of a ``[model]`` table written as equations; an error names the equation and column."""
+    """The model of a ``[model]`` table written as equations; an error names the equation and column,
+    or the list (``states``, ``inputs``, ``parameters``) holding a name that cannot be used."""
     try:
         return system_from_equations(name=comp.title or "equations", states=comp.states, inputs=comp.inputs,
                                      equations=comp.equations, parameters=comp.parameters, state_units=comp.units)
     except EquationError as exc:
         i = exc.index
         raise ProblemFileError(problem_path, f"{comp.key}.equations[{i}]",
-                               f"an expression for d{comp.states[i]}/dt", comp.equations[i], detail=str(exc)) from None
+                               f"an expression for d{comp.states[i]}/dt", _shown(comp.equations[i]),
+                               detail=str(exc)) from None
+    except InvalidSetting as exc:
+        raise ProblemFileError(problem_path, f"{comp.key}.{exc.field}", exc.expected, exc.given,
+                               detail=getattr(exc, "detail", "")) from None
     except ModelError as exc:
         raise ProblemFileError(problem_path, f"{comp.key}.equations", "equations consistent with states, inputs "
                                "and parameters", list(comp.equations), detail=str(exc)) from None
