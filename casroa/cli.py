@@ -11,6 +11,7 @@ import logging
 import os
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -33,29 +34,52 @@ def _exit_code(exc: KeyboardInterrupt) -> int:
 
 
 class ProgressBar:
-    """A one-line text progress bar on stderr (only drawn on a terminal)."""
+    """A one-line text progress bar on stderr (only drawn on a terminal).
 
-    def __init__(self, stream=sys.stderr):
-        self.stream = stream
-        self.enabled = stream.isatty()
+    A heartbeat thread redraws it every second while work is under way, so the elapsed time moves
+    during a step that reports nothing for a while (one SDP solve, a compile); it can draw only when
+    that step lets go of the GIL, as sleeping, numpy and the solvers' waits do.
+    """
+
+    HEARTBEAT_S = 1.0
+
+    def __init__(self, stream=None):
+        self.stream = sys.stderr if stream is None else stream
+        self.enabled = self.stream.isatty()
         self.total = None
         self.done = 0
         self.label = ""
+        self.context = ""  # who the work is for (the bench's problem, the controller): shown before the label
         self.note = ""
         self.unit = "trajectories"
         self.t0 = time.perf_counter()
         self.last_draw = 0.0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._beat = None
 
     def plan(self, total, label, unit: str = "trajectories"):
-        self.total, self.label, self.done, self.t0, self.note = total, label, 0, time.perf_counter(), ""
-        self.unit = unit
-        self.last_draw = 0.0
-        self._draw()
+        with self._lock:
+            self.total, self.label, self.done, self.t0, self.note = total, label, 0, time.perf_counter(), ""
+            self.unit = unit
+            self.last_draw = 0.0
+            self._draw()
+        if self.enabled and self._beat is None:
+            self._beat = threading.Thread(target=self._heartbeat, name="casroa-progress", daemon=True)
+            self._beat.start()
 
     def advance(self, n, note: str = ""):
-        self.done += n
-        self.note = note
-        self._draw()
+        with self._lock:
+            self.done += n
+            self.note = note
+            self._draw()
+
+    def _heartbeat(self):
+        while not self._stop.wait(self.HEARTBEAT_S):
+            with self._lock:
+                if self.label:
+                    self.last_draw = 0.0
+                    self._draw()
 
     def _draw(self):
         now = time.perf_counter()
@@ -63,24 +87,40 @@ class ProgressBar:
             return  # a terminal redraw every chunk would be mostly noise
         self.last_draw = now
         el = now - self.t0
+        label = self.context or self.label
         if self.total:
             frac = min(self.done / self.total, 1.0)
             bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
-            text = f"\r{self.label:>9} [{bar}] {self.done}/~{self.total} {self.unit} {el:6.1f} s"
+            text = f"\r{label:>9} [{bar}] {self.done}/~{self.total} {self.unit} {el:6.1f} s"
         else:
-            text = f"\r{self.label:>9} {self.done} {self.unit} {el:6.1f} s"
+            text = f"\r{label:>9} {self.done} {self.unit} {el:6.1f} s"
         if self.note:
             text += f"  {self.note}"
-        self.stream.write(text)
+        self.stream.write(text + "\x1b[K")  # clear what a longer line before left
         self.stream.flush()
 
     def close(self):
-        if self.enabled and self.label:
-            self.last_draw = 0.0
-            self._draw()
-            self.stream.write("\n")
-            self.stream.flush()
-        self.label = ""
+        with self._lock:
+            if self.enabled and self.label:
+                self.last_draw = 0.0
+                self._draw()
+                self.stream.write("\n")
+                self.stream.flush()
+            self.label = ""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.shutdown()
+
+    def shutdown(self):
+        """Close the bar and stop its heartbeat."""
+        self.close()
+        self._stop.set()
+        if self._beat is not None:
+            self._beat.join()
+            self._beat = None
 
 
 def problem_dirs() -> list[Path]:
@@ -126,6 +166,7 @@ def _cache_dir(args) -> Path:
 def _bar_factory(bar: ProgressBar):
     def progress(label):
         bar.close()
+        bar.context = label
         return bar
 
     return progress
@@ -145,23 +186,23 @@ def _cmd_run(args) -> int:
     spec = load_problem(path, seed=args.seed)
     names = None if args.estimators is None else [n.strip() for n in args.estimators.split(",") if n.strip()]
     out = Path(args.out) if args.out else Path("results") / spec.name
-    bar = ProgressBar()
-    try:
-        report = run_problem(spec, out, estimators=names, jobs=args.jobs, backend=args.backend,
-                             scheduler=args.scheduler, engine=args.engine, resume=args.resume, retrain=args.retrain,
-                             cache_dir=_cache_dir(args), progress=_bar_factory(bar))
-    except RunInterrupted as exc:
-        return _interrupted(exc, bar)
-    bar.close()
-    for name, w in report.warnings:
-        print(f"casroa: warning ({spec.name}/{name}): {w}", file=sys.stderr)
-    print(report.table)
-    print(f"run time {report.summary['machine']['run_wall_time_s']:.1f} s")
-    written = ", ".join(str(out / f) for f in ("summary.json", "table.md", "roa.png"))
-    extra = f", {out / 'slices'}/*/" if spec.more_slices else ""
-    learned = f", {out / 'loss.png'}, {out / 'network.npz'}" if report.problem.learning else ""
-    print(f"wrote {written}{extra}{learned}")
-    return 0
+    with ProgressBar() as bar:  # its heartbeat stops with the command
+        try:
+            report = run_problem(spec, out, estimators=names, jobs=args.jobs, backend=args.backend,
+                                 scheduler=args.scheduler, engine=args.engine, resume=args.resume, retrain=args.retrain,
+                                 cache_dir=_cache_dir(args), progress=_bar_factory(bar))
+        except RunInterrupted as exc:
+            return _interrupted(exc, bar)
+        bar.close()
+        for name, w in report.warnings:
+            print(f"casroa: warning ({spec.name}/{name}): {w}", file=sys.stderr)
+        print(report.table)
+        print(f"run time {report.summary['machine']['run_wall_time_s']:.1f} s")
+        written = ", ".join(str(out / f) for f in ("summary.json", "table.md", "roa.png"))
+        extra = f", {out / 'slices'}/*/" if spec.more_slices else ""
+        learned = f", {out / 'loss.png'}, {out / 'network.npz'}" if report.problem.learning else ""
+        print(f"wrote {written}{extra}{learned}")
+        return 0
 
 
 def _cmd_bench(args) -> int:
@@ -171,21 +212,21 @@ def _cmd_bench(args) -> int:
     folder = Path(args.folder) if args.folder else next(
         (d / "benchmarks" for d in problem_dirs() if (d / "benchmarks").is_dir()), Path("problems/benchmarks"))
     out = Path(args.out) if args.out else Path("results") / "benchmarks"
-    bar = ProgressBar()
+    with ProgressBar() as bar:  # its heartbeat stops with the command
 
-    def finished(k, n, name, seconds):
-        bar.close()
-        print(f"[{k}/{n}] {name}: {seconds:.1f} s", file=sys.stderr)
+        def finished(k, n, name, seconds):
+            bar.close()
+            print(f"[{k}/{n}] {name}: {seconds:.1f} s", file=sys.stderr)
 
-    try:
-        bench = run_benchmarks(folder, out, jobs=args.jobs, cache_dir=args.cache_dir, progress=_bar_factory(bar),
-                               on_problem=finished)
-    except RunInterrupted as exc:
-        return _interrupted(exc, bar)
-    print(bench.text)
-    print(f"wrote {out / 'table.md'}, {out / 'table.json'} and one folder per problem "
-          f"(suite {bench.total_wall_time_s:.0f} s)")
-    return 0
+        try:
+            bench = run_benchmarks(folder, out, jobs=args.jobs, cache_dir=args.cache_dir, progress=_bar_factory(bar),
+                                   on_problem=finished)
+        except RunInterrupted as exc:
+            return _interrupted(exc, bar)
+        print(bench.text)
+        print(f"wrote {out / 'table.md'}, {out / 'table.json'} and one folder per problem "
+              f"(suite {bench.total_wall_time_s:.0f} s)")
+        return 0
 
 
 def _cmd_codegen(args) -> int:

@@ -34,7 +34,7 @@ from casroa.problems import build_problem, load_problem
 from casroa.problems.build import Problem, Variant, on_slice
 from casroa.problems.loader import check_estimators
 from casroa.problems.spec import ProblemSpec
-from casroa.progress import ProgressFactory
+from casroa.progress import ProgressFactory, reporting
 from casroa.report.bench import bench_rows, bench_table
 from casroa.report.results_folder import ResultsFolder
 from casroa.report.slices import (
@@ -185,10 +185,14 @@ def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, bac
                 if not resume:
                     checkpoint.remove()
             log.info("%s / %s with %s", variant.name, name, problem.spec.estimator_settings[name])
+            hook = None if progress is None else progress(label)
+            if hook is not None and est.proves:  # a prover's steps are counted, not its trajectories
+                hook.plan(None, label, unit="steps")
             ctx = _context(problem, variant, name, sim, certificates, jobs=jobs, backend=backend, checkpoint=checkpoint,
-                           progress=None if progress is None or est.proves else progress(label))
+                           progress=None if est.proves else hook)
             check_interrupt()  # a signal recorded during the last estimator lands here at the latest
-            results = est.run(ctx)
+            with reporting(hook if est.proves else None):
+                results = est.run(ctx)
             check_interrupt()
             if checkpoint is not None:
                 checkpoint.remove()
@@ -488,7 +492,9 @@ def run_benchmarks(folder: str | os.PathLike, out: str | os.PathLike, *, jobs: i
         t1 = time.perf_counter()
         try:
             check_interrupt()
-            report = run_problem(spec, out / spec.name, jobs=jobs, cache_dir=cache_dir, progress=progress)
+            named = None if progress is None else (  # the bar names the problem running, and where it is
+                lambda label, k=k, name=spec.name: progress(f"[{k}/{len(specs)}] {name}: {label}"))
+            report = run_problem(spec, out / spec.name, jobs=jobs, cache_dir=cache_dir, progress=named)
         except KeyboardInterrupt as exc:  # during a problem, or between two problems' estimates
             status = f"interrupted during {spec.name}: {len(entries)} of {len(specs)} problems"
             stopped = (exc, f"interrupted during {spec.name}; the table has the {len(entries)} problems that finished")

@@ -38,6 +38,7 @@ from casroa.interrupts import check as check_interrupt
 from casroa.interval.level import LevelProofSettings, prove_level
 from casroa.poly.polynomial import Polynomial
 from casroa.poly.taylor_model import TaylorModelError, taylor_models
+from casroa.progress import step as report_step
 from casroa.sdp.positivity import prove_nonnegative
 from casroa.sdp.rational import rounded_to_grid
 
@@ -239,6 +240,7 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
     k = 0
     while True:
         check_interrupt()
+        report_step("polynomial V level: next try")
         frac = 1 - k * st.step
         k += 1
         if frac < st.min_fraction - 1e-12:
@@ -282,6 +284,7 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
             return result(0.0, inner=c0, local=float(c_q))
         for centre, half in _pieces(box, st.pieces, cut):
             check_interrupt()
+            report_step("polynomial V level: a Taylor-model piece")
             if any(Fraction(float(c)) != c for c in centre):  # the models' expansion point must be V's, exactly
                 raise CasroaError(f"pieces = {st.pieces}: the pieces' centres are not exact floats")
             u = ca.SX.sym("u", n)

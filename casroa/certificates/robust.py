@@ -51,6 +51,7 @@ from casroa.interrupts import check as check_interrupt
 from casroa.interval.level import LevelProofSettings, prove_level
 from casroa.poly.polynomial import Polynomial
 from casroa.poly.taylor_model import TaylorModelError, taylor_models
+from casroa.progress import step as report_step
 from casroa.sdp.rational import dyadic_sqrt_above, inverse
 
 __all__ = ["RobustLevelProof", "RobustProof", "RobustShell", "RobustSosSettings", "certify_robust",
@@ -248,6 +249,7 @@ def prove_robust_level(closed_loop, x_star, S, settings: RobustSosSettings = Rob
     stopped = ""
     while True:
         check_interrupt()
+        report_step(f"shell from level {level:.4g}")
         if level >= settings.max_level:
             stopped = "max_level reached"
             break

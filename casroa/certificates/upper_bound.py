@@ -7,6 +7,7 @@ import casadi as ca
 import numpy as np
 
 from casroa.interrupts import check as check_interrupt
+from casroa.progress import step as report_step
 
 __all__ = ["level_upper_bound"]
 
@@ -38,6 +39,7 @@ def level_upper_bound(closed_loop, x_star, S, *, guess_level: float, n_starts: i
     lbx = [-np.inf] * nx + [1e-9]
     for _ in range(n_starts):
         check_interrupt()
+        report_step("rho* search: an IPOPT start")
         d = rng.normal(size=nx)
         d /= np.linalg.norm(d)
         x0 = np.concatenate([d, [np.sqrt(guess_level * rng.uniform(1.0, 4.0))]])

@@ -49,6 +49,7 @@ from casroa.errors import CasroaError, InvalidSetting
 from casroa.interrupts import check as check_interrupt
 from casroa.interval.arithmetic import Interval, round_down, round_up
 from casroa.interval.evaluate import IntervalFunction, smoothness
+from casroa.progress import step as report_step
 
 __all__ = ["LevelProof", "LevelProofSettings", "NoProvenLevel", "prove_level"]
 
@@ -265,6 +266,7 @@ def _contraction(model: _Model, c: float, settings: LevelProofSettings) -> tuple
     kappa, examined = np.inf, 0
     while lo.shape[0]:
         check_interrupt()
+        report_step(f"contraction: {lo.shape[0]} boxes open")
         if examined + lo.shape[0] > settings.max_boxes:
             return float("nan"), examined
         examined += lo.shape[0]
@@ -341,6 +343,7 @@ def _local_level(model: _Model, settings: LevelProofSettings) -> tuple[float, fl
         return lo, proven(lo), total
     for _ in range(60):
         check_interrupt()
+        report_step(f"level bisection [{lo:.4g}, {hi:.4g}]")
         if hi / lo < 1.1:
             break
         mid = math.sqrt(lo * hi)
@@ -358,6 +361,7 @@ def _annulus(model: _Model, c_in: float, c_out: float, settings: LevelProofSetti
         keep_lo, keep_hi = [], []
         for s in range(0, lo.shape[0], settings.batch):
             check_interrupt()
+            report_step(f"annulus to level {c_out:.4g}: {examined} boxes")
             blo, bhi = lo[s:s + settings.batch], hi[s:s + settings.batch]
             examined += blo.shape[0]
             if examined > settings.max_boxes:
@@ -389,6 +393,7 @@ def prove_level(rhs: ca.SX, x: ca.SX, x_star, P, settings: LevelProofSettings = 
     thinnest = 1 + settings.tolerance if settings.tolerance > 0 else settings.growth ** 0.25
     while not stopped and len(annuli) < settings.max_annuli:
         check_interrupt()
+        report_step(f"annulus {len(annuli) + 1} from level {level:.4g}")
         c_out = min(level * growth, settings.max_level)
         ok, used = _annulus(model, level, c_out, settings)
         boxes += used

@@ -24,6 +24,7 @@ from casroa.control import (
 from casroa.errors import CasroaError, NotLinearisable, ProblemFileError
 from casroa.problems.registry import BUILTIN_SYSTEMS, BUILTIN_TERMS, build_component, resolve_factory
 from casroa.problems.spec import ProblemSpec, SliceSpec
+from casroa.progress import reporting
 from casroa.roa.slice import Slice2D
 from casroa.backends import Backend
 from casroa.certificates.certificate import Certificate
@@ -256,13 +257,20 @@ def build_problem(spec: ProblemSpec, *, cache_dir: Path | None = None, retrain: 
         raise ProblemFileError(spec.path, "controller.kind", "'none' for a model without inputs", c.kind)
     models = None if c.kind == "none" else design_models(spec, model, plant, None)
 
+    def variant(name: str, models) -> Variant:  # its converged set's proof reports its steps
+        hook = None if progress is None else progress(f"{name}: converged set")
+        if hook is not None:
+            hook.plan(None, "proof", unit="steps")
+        with reporting(hook):
+            return build_variant(spec, name, models, plant)
+
     built: dict[str, Variant] = {}
     learned, learning = None, None
     if spec.learning is not None:
         from casroa.learning.pipeline import learn_disturbance
 
         # SPEC.md: the training data come from the nominal controller, whatever is compared.
-        built["nominal"] = build_variant(spec, "nominal", models, plant)
+        built["nominal"] = variant("nominal", models)
         learning = learn_disturbance(spec, model, built["nominal"], cache_dir=cache_dir, retrain=retrain, jobs=jobs,
                                      progress=progress)
         learned = learning.model
@@ -270,7 +278,7 @@ def build_problem(spec: ProblemSpec, *, cache_dir: Path | None = None, retrain: 
     for i, extra in enumerate(spec.more_slices):  # a typo is an error now, not after the first slice's work
         if any(n not in plant.state_names for n in extra.states):
             raise ProblemFileError(spec.path, f"slice.also[{i}].states", f"two of {names}", list(extra.states))
-    variants = [built.get(n) or build_variant(spec, n, models, plant) for n in spec.controllers]
+    variants = [built.get(n) or variant(n, models) for n in spec.controllers]
     if all(v.failure is not None for v in variants):
         raise ProblemFileError(spec.path, "compare.controllers", "at least one design with a stable equilibrium",
                                list(spec.controllers), detail="; ".join(f"{v.name}: {v.failure}" for v in variants))

@@ -42,6 +42,7 @@ from casroa.errors import ModelError
 from casroa.interrupts import check as check_interrupt
 from casroa.poly.monomials import add_exponents, monomials
 from casroa.poly.polynomial import Polynomial
+from casroa.progress import step as report_step
 from casroa.sdp.gram import gram_polynomial
 from casroa.sdp.solve import SOLVED, solve
 
@@ -217,6 +218,7 @@ class _Programs:
         lo, hi, best = 0.0, gamma_hi, None
         for _ in range(max_iter):
             check_interrupt()
+            report_step("level bisection")
             if hi - lo <= rel_tol * hi:
                 break
             g = 0.5 * (lo + hi)
@@ -361,6 +363,7 @@ def search_lyapunov(f: list[Polynomial], V0: Polynomial, *, degree: int, converg
             outside = outside0
             for k in range(fit_rounds):
                 check_interrupt()
+                report_step(f"{variant}: fit round {k + 1}")
                 if over_budget():
                     break
                 t1 = time.perf_counter()
@@ -396,6 +399,7 @@ def search_lyapunov(f: list[Polynomial], V0: Polynomial, *, degree: int, converg
     stopped = f"{max_iterations} shape steps"
     for _ in range(max_iterations):
         check_interrupt()
+        report_step("shape step")
         if over_budget():
             stopped = f"time budget ({time_budget_s:g} s) spent"
             break

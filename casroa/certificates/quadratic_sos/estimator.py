@@ -27,6 +27,7 @@ from casroa.errors import InvalidSetting, NonPolynomialError
 from casroa.interrupts import check as check_interrupt
 from casroa.poly.extract import loop_polynomials
 from casroa.poly.polynomial import Polynomial
+from casroa.progress import step as report_step
 from casroa.sdp.size import SdpTooLarge
 
 __all__ = ["SosLevel", "SosProof", "SosSettings", "certify_roa", "failed_sos"]
@@ -251,6 +252,7 @@ def certify_roa(closed_loop, x_star, S, settings: SosSettings = SosSettings(), *
     order = _lowest_degree(polys, Sw)
     for deg in (range(1, settings.max_lambda_degree + 1) if auto else settings.lambda_degrees):
         check_interrupt()
+        report_step(f"lambda degree {deg}")
         if auto and levels:
             if rho_upper is None:  # the bound the search aims at, found once a first level guides it
                 rho_upper, upper_point = level_upper_bound(closed_loop, x_star, S,
