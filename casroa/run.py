@@ -521,10 +521,28 @@ def run_benchmarks(folder: str | os.PathLike, out: str | os.PathLike, *, jobs: i
     return result
 
 
+def _rewrite_bench_table(folder: Path) -> str:
+    """``casroa bench``'s ``table.md`` again from its ``table.json`` (no problem is run)."""
+    from casroa.atomic import write_text_atomic
+
+    try:
+        d = loads((folder / "table.json").read_text())
+        text = bench_table(d["rows"], total_s=d["total_wall_time_s"], machine=d["machine"], folder=d["folder"],
+                           status=d["status"])
+    except (OSError, ValueError, KeyError, TypeError, IndexError) as exc:
+        raise ProblemFileError(folder / "table.json", "", "a table.json written by casroa bench",
+                               detail=f"{type(exc).__name__}: {exc}") from None
+    write_text_atomic(folder / "table.md", text)
+    return text
+
+
 def rewrite_table(folder: str | os.PathLike) -> str:
     """Rewrite ``folder/table.md`` from its ``summary.json`` (no simulation), and the summaries (its
-    own and its slices') as strict JSON, the same content; returns the table's text."""
+    own and its slices') as strict JSON, the same content; returns the table's text.  A folder of
+    ``casroa bench`` (a ``table.json``, no summary) gets its benchmark table rewritten."""
     folder = Path(folder)
+    if not (folder / "summary.json").exists() and (folder / "table.json").exists():
+        return _rewrite_bench_table(folder)
     try:
         summary = loads((folder / "summary.json").read_text())
     except (OSError, ValueError) as exc:

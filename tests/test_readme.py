@@ -216,7 +216,7 @@ def test_readme_lyapunov_rows_are_the_results_file():
     assert len(rows) == 3
     for row in rows:
         assert row in table, row
-    assert "10,085.7" in rows[2] and "(proven)" in rows[2]
+    assert "10,085.7" in rows[2] and "proven" in rows[2]
 
 
 def test_readme_quadrotor3d_section_is_the_results_files():

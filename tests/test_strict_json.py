@@ -68,3 +68,28 @@ def test_report_rewrites_an_older_summary_as_strict_json(tmp_path, name):
     (out / name).write_text(json.dumps(summary))
     assert cli.main(["report", str(out)]) == 0
     assert strict((out / name).read_text())["estimates"]["rays"]["extra"] == "NaN"
+
+
+def _cells(text):
+    return [c.strip() for line in text.splitlines() if line.startswith("|") and not line.startswith("|---")
+            for c in line.strip().strip("|").split("|")]
+
+
+@pytest.mark.parametrize("folder", ["paper", "planar_quadrotor_payload_exact", "benchmarks"])
+def test_tables_have_short_cells_and_every_note_they_cite(tmp_path, folder):
+    """A cell holds a number, a status word and a note's number; the paragraph is the note, below."""
+    import re
+    import shutil
+
+    from casroa.run import rewrite_table
+
+    copy = tmp_path / folder
+    shutil.copytree(ROOT / "results" / folder, copy)
+    text = rewrite_table(copy)
+    long = [c for c in _cells(text) if len(c) > 72 and not c.startswith(("system", "controller"))]
+    assert not long, long
+    for table_and_notes in re.split(r"\n## ", text):
+        cited = {int(n) for n in re.findall(r"\[(\d+)\](?!\()", "\n".join(
+            line for line in table_and_notes.splitlines() if line.startswith("|")))}
+        notes = {int(n) for n in re.findall(r"^\[(\d+)\] ", table_and_notes, flags=re.M)}
+        assert cited <= notes, (cited - notes, folder)

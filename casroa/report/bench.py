@@ -8,6 +8,7 @@ from typing import Mapping, Sequence
 
 from casroa.certificates.certificate import CertificateStatus
 from casroa.problems.spec import BenchmarkSpec
+from casroa.report.notes import Notes
 
 __all__ = ["bench_rows", "bench_table", "compare"]
 
@@ -131,15 +132,23 @@ def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machin
              "against the samples: a sample inside it that does not converge is counted (must be 0).", ""]
     if machine:
         lines += [f"Machine: {machine}." + (f" Whole suite: {total_s:.0f} s." if total_s is not None else ""), ""]
-    lines += ["| system | states | simulated ROA: converged fraction of the domain | quadratic V level (proven) | "
-              "SOS rho (rho*) | certified fraction: converged set / SOS / interval / robust SOS / polynomial V | "
-              "samples inside a certificate that did not converge | times (s): other (build, figure) / SOS / interval / "
-              "robust SOS / polynomial V / volume |",
+    LEVEL_NOTE = "largest proven level of the problem's quadratic V, and the certificate that proves it"
+    sizes = {r["volume"]["n_simulated"] for r in rows if r["volume"] is not None}
+    of_n = f"{sizes.pop():,} samples" if len(sizes) == 1 else "the samples (each row says how many)"
+    cited = Notes()
+    lines += [f"| system | states | simulated ROA{cited.cite(f'converged fraction of {of_n} of the domain, with its 95 % interval')}"
+              f" | quadratic V level{cited.cite(LEVEL_NOTE)}"
+              f" | SOS rho (rho*){cited.cite('the SOS estimator: its rho, the bound rho* no certificate of this V can pass, and how the level is proven')}"
+              f" | certified fraction{cited.cite('share of the converged samples inside each certificate: converged set / SOS / interval / robust SOS / polynomial V (one marked not proven counts in nothing above)')}"
+              f" | contradicted{cited.cite('samples inside a certificate that did not converge (must be 0), of the samples inside one')}"
+              f" | time (s){cited.cite('other (build, figure) / SOS / interval / robust SOS / polynomial V / volume')} |",
               "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         v = r["volume"]
         frac = "-" if v is None else (f"{_pct(v['fraction'])} [{_pct(v['fraction_interval'][0])}, "
-                                      f"{_pct(v['fraction_interval'][1])}] of {v['n_simulated']:,}")
+                                      f"{_pct(v['fraction_interval'][1])}]"
+                                      + ("" if len({x["volume"]["n_simulated"] for x in rows if x["volume"]}) == 1
+                                         else f" of {v['n_simulated']:,}"))
         certs = r["certificates"] or {}
 
         def cf(name):
@@ -152,7 +161,7 @@ def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machin
         # The converged set's count is 0 by construction (a sample starting in it is converged at once).
         inside = max((c["samples_inside"] for n, c in certs.items() if n != "converged_set"), default=0)
         checked = (f"**{bad}: a certificate is contradicted**" if bad else
-                   f"0 (of {inside:,} inside)" if inside else "0 (no sample inside a certificate: not checked)")
+                   f"0 of {inside:,}" if inside else "none inside: not checked")
         sos = r["sos"]
         if sos is None:
             sos_cell = "-"
@@ -172,6 +181,7 @@ def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machin
         lines.append(f"| {r['system']} | {r['states']} | {frac} | {level} | {sos_cell} | "
                      f"{cf('converged_set')} / {cf('sos')} / {cf('interval')} / {cf('robust')} / {cf('lyapunov')} | "
                      f"{checked} | {times} |")
+    lines += [""] + cited.lines()
     if any(r["peers"] for r in rows):
         lines += ["", "## Beside the peers' published numbers", "",
                   "Ours: the quadratic level is the largest proven level of the same V; the certified fraction is our "

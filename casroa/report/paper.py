@@ -6,6 +6,7 @@ import math
 from typing import Mapping
 
 from casroa.certificates.certificate import CertificateStatus
+from casroa.report.notes import Notes
 
 __all__ = ["PAPER_AREAS", "ordering_verdict", "paper_table"]
 
@@ -75,6 +76,7 @@ def paper_table(summary: Mapping) -> str:
         if name.startswith("oracle"):
             lines.append(f"| (oracle: the true disturbance model) | - | {name} | "
                          + " | ".join(_graphical_cells(b)) + " |")
+    cited = Notes()
     sos = None
     for name, b in blocks.items():
         if _est(b, "sos"):
@@ -86,13 +88,14 @@ def paper_table(summary: Mapping) -> str:
                            f"{'' if lv['verified'] else ' (unverified)'}" for lv in e["levels"])
         lines.append(f"| Lyapunov analysis (SOS) | {PAPER_AREAS['Lyapunov analysis']:.3f} | {name} "
                      f"(model: {summary['settings'].get('sos_model', 'plant')}) | certified area "
-                     f"{e['area']:.4g} m^2 ({levels}); rho* <= {e['rho_upper']:.4g} | - | - |")
+                     f"{e['area']:.4g} m^2" + cited.cite(f"{levels}; rho* <= {e['rho_upper']:.4g}") + " | - | - |")
     for name, b in blocks.items():
         iv = _est(b, "interval")
         if iv is None:
             continue
-        cell = (f"certified area {iv['area']:.4g} m^2 (level {iv['level']:.4g} of V with P from {iv['P_source']}, "
-                f"proven in {iv['wall_time_s']:.1f} s)" if iv["status"] == CertificateStatus.PROVEN else f"no level: {iv['message']}")
+        cell = (f"certified area {iv['area']:.4g} m^2" + cited.cite(
+                    f"level {iv['level']:.4g} of V with P from {iv['P_source']}, proven in {iv['wall_time_s']:.1f} s")
+                if iv["status"] == CertificateStatus.PROVEN else "no level" + cited.cite(iv["message"]))
         lines.append(f"| Lyapunov analysis (interval arithmetic, the plant itself) | - | {name} | {cell} | - | - |")
     for label, key in (("the plant itself", "robust"), ("the learned model", "robust_learned"),
                        ("the nominal model", "robust_nominal")):
@@ -109,12 +112,14 @@ def paper_table(summary: Mapping) -> str:
                 worst = max(rem.values(), default=0.0)
                 up = rb.get("rho_upper")
                 bound = f", rho* <= {up:.4g}" if isinstance(up, float) and math.isfinite(up) else ""
-                cell = (f"certified area {rb['area']:.4g} m^2 (level {rb['level']:.4g}{bound}; proven: contraction to "
-                        f"{p['local_level']:.3g}, then {len(p['shells'])} SOS shells, Taylor degree {p['order']}, "
-                        f"largest remainder {worst:.2g} per s; {rb['wall_time_s']:.0f} s)")
+                cell = f"certified area {rb['area']:.4g} m^2" + cited.cite(
+                    f"level {rb['level']:.4g}{bound}; proven: contraction to {p['local_level']:.3g}, then "
+                    f"{len(p['shells'])} SOS shells, Taylor degree {p['order']}, largest remainder {worst:.2g} per s; "
+                    f"{rb['wall_time_s']:.0f} s")
             else:
-                cell = f"no level: {rb['message']}"
+                cell = "no level" + cited.cite(rb["message"])
             lines.append(f"| Lyapunov analysis (robust SOS, {label}) | - | {name} | {cell} | - | - |")
+    lines += [""] + cited.lines()
     lines += ["", "The paper's 12.715 m^2 is exactly the slice of {V <= 100} for the nominal S "
               "(pi 100 / sqrt(det S_xy) = 12.715)."]
     if any(_est(b, "interval") for b in blocks.values()):

@@ -9,10 +9,13 @@ from typing import Mapping
 from casroa.estimators import estimator_of
 from casroa.formatting import area
 from casroa.report.comparison import comparison_table
+from casroa.report.notes import Notes, brief_of_certificate, brief_of_text
 from casroa.report.paper import paper_table
 from casroa.report.scale import area_heading, table_scale
 
 __all__ = ["markdown_table"]
+
+BRIEF = 60  # characters a cell may hold before its text becomes a note
 
 
 def markdown_table(summary: Mapping) -> str:
@@ -32,20 +35,25 @@ def markdown_table(summary: Mapping) -> str:
         f"- status: {summary['status']}",
         _converged_set_line(summary["settings"]["converged_set"]),
         "",
-        f"| estimator | area{area_heading(summary)} | bounds / spread | converged | diverged | undecided | failed | simulated | "
+        f"| estimator | area{area_heading(summary)} | bounds, spread or level | converged | diverged | undecided | failed | simulated | "
         "wall time (s) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     sc = table_scale(summary["estimates"].values())
+    cited = Notes()
     for name, e in summary["estimates"].items():
         spread = estimator_of(name, e).cell(e, sc)
+        if estimator_of(name, e).proves or len(spread) > BRIEF:  # the paragraph goes below the table
+            short = brief_of_certificate(e) if estimator_of(name, e).proves else brief_of_text(spread, BRIEF)
+            spread = short + cited.cite(f"{name}: {spread}")
         c = e["counts"]
         sims = (" - | - | - | - | - |" if not e["n_simulated"] else  # a certificate simulates nothing
                 f" {c['converged']} | {c['diverged']} | {c['undecided']} | {c.get('failed', 0)} | {e['n_simulated']} |")
         cell = "-" if not math.isfinite(e["area"]) else area(e["area"], None if not e["n_simulated"] else sc)
         lines.append(f"| {name} | {cell} | {spread} |{sims} "
                      f"{e['wall_time_s']:.1f} |")
-    notes = [f"- **Warning**: {w}." for w in summary.get("warnings", [])]
+    notes = cited.lines() + ([""] if cited.lines() else [])
+    notes += [f"- **Warning**: {w}." for w in summary.get("warnings", [])]
     for name, e in summary["estimates"].items():
         notes += estimator_of(name, e).notes(e, summary)
     steps = {n: e["steps_per_trajectory"] for n, e in summary["estimates"].items() if "steps_per_trajectory" in e}
