@@ -40,7 +40,8 @@ class EstimationContext:
 @dataclass(frozen=True, kw_only=True)
 class FigureStyle:
     """How a certificate estimator's sets are drawn on ``roa.png``: ``title`` names the set in the
-    legend; a set smaller than 5 % of the panel gets a zoomed inset when ``inset_when_small``."""
+    legend; a set too small to see on the slice's panel is drawn on the panel below it, at the
+    certificates' own scale (:mod:`casroa.plots.certificate_zoom`), ``short`` naming it there."""
 
     title: str
     colour: str
@@ -48,8 +49,7 @@ class FigureStyle:
     width: float
     zorder: float
     alpha: float = 1.0
-    inset_when_small: bool = False
-    short: str = ""  # the title of its zoomed inset (default: ``title``)
+    short: str = ""  # its name on the certificates' panel (default: ``title``)
 
 
 def no_notes(estimate: Mapping, summary: Mapping) -> list[str]:

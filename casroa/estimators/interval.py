@@ -28,5 +28,6 @@ def _cell(e, sc) -> str:
 ESTIMATOR = Estimator(
     name="interval", settings=IntervalCertificateSettings, run=_run, proves=True, cell=_cell,
     area_cell=lambda e, sc: area(e["area"], sc),
-    figure=FigureStyle(title="interval certificate", colour="tab:orange", linestyle="-.", width=1.4, zorder=5.5),
+    figure=FigureStyle(title="interval certificate", colour="tab:orange", linestyle="-.", width=1.4, zorder=5.5,
+                       short="interval"),
 )

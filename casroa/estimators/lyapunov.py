@@ -49,5 +49,6 @@ ESTIMATOR = Estimator(
     name="lyapunov", settings=LyapunovSettings, run=_run, proves=True, cell=_cell,
     area_cell=lambda e, sc: area(e["area"], sc), validate=_validate,
     by_default=lambda settings: False,  # minutes in 6 states: asked for by name
-    figure=FigureStyle(title="polynomial V certificate", colour="tab:red", linestyle="-", width=1.8, zorder=5.7),
+    figure=FigureStyle(title="polynomial V certificate", colour="tab:red", linestyle="-", width=1.8, zorder=5.7,
+                       short="polynomial V"),
 )

@@ -101,5 +101,6 @@ def _cell(e, sc) -> str:
 ESTIMATOR = Estimator(
     name="robust", settings=RobustSpec, run=_run, proves=True, cell=_cell, area_cell=lambda e, sc: area(e["area"], sc),
     validate=_validate, by_default=lambda settings: False,  # minutes in 6 states: asked for by name
-    figure=FigureStyle(title="robust SOS certificate", colour="tab:brown", linestyle=":", width=1.8, zorder=5.6),
+    figure=FigureStyle(title="robust SOS certificate", colour="tab:brown", linestyle=":", width=1.8, zorder=5.6,
+                       short="robust SOS"),
 )

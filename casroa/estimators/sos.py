@@ -137,5 +137,5 @@ ESTIMATOR = Estimator(
     notes=lambda e, summary: [sos_levels_note(e)], read=_read,
     validate=lambda ctx: check_controllers(ctx, "sos"), in_comparison=False,
     figure=FigureStyle(title="SOS certified set", colour="tab:purple", linestyle="-", width=3.0, zorder=5.4, alpha=0.5,
-                       inset_when_small=True, short="SOS"),
+                       short="SOS"),
 )

@@ -10,6 +10,12 @@ from casroa.atomic import write_atomic
 from casroa.certificates.certificate import Certificate, Certifies
 from casroa.estimators import estimator_of
 from casroa.formatting import area_unit
+from casroa.plots.certificate_zoom import (
+    SMALL,
+    draw_certificate_zoom,
+    drawn_sets,
+    too_small,
+)
 from casroa.roa.figure_trajectories import FigureTrajectory, figure_points
 from casroa.simulate.settings import Outcome
 
@@ -37,6 +43,7 @@ def _save(fig, path):
         plt.close(fig)
 
 
+SEE_BELOW = "drawn below, at its scale"
 TRAJECTORY_COLOUR = "0.15"  # one dark grey for every trajectory: no clash with the estimators' colours
 
 
@@ -52,25 +59,9 @@ def offset_text(system, variant) -> str:
     return "x* = x_des" if not parts else "x* - x_des: " + ", ".join(parts)
 
 
-def _inset(ax, cert: Certificate, style, system, sl) -> None:
-    """A certificate is small on a slice hundreds of metres wide: it gets a zoomed inset, centred
-    where it is (the equilibrium of the model it certifies, which may not be this panel's x*)."""
-    e = cert.boundary(sl)
-    ins = ax.inset_axes([0.7, 0.04, 0.28, 0.28])  # the lower right corner: outside the regions drawn here
-    ins.plot(e[:, 0], e[:, 1], "-", color=style.colour, lw=1.5)
-    ins.plot(*cert.centre[list(sl.indices)], "+", color=style.colour, ms=8)
-    ins.set_aspect("equal", adjustable="datalim")
-    ins.tick_params(labelsize=6)
-    approx = " (Taylor model)" if cert.certifies is Certifies.TRUNCATION else ""
-    ins.set_title(f"{style.short or style.title}{approx}: V <= {cert.level:.4g}, {cert.area(sl):,.4g} "
-                  f"{_area_unit(system, sl)}\n"
-                  f"(about its model's x*, +)", fontsize=7)
-    ins.grid(alpha=0.3)
-
-
 def _draw_certificates(ax, certificates, system, sl, span: float, au: str) -> None:
-    """Every certified set's cut by the slice, in its estimator's style; one too small to see on the
-    panel in a zoomed inset where its estimator asks for one."""
+    """Every certified set's cut by the slice, in its estimator's style, where it can be seen on
+    the panel; a smaller one is named in the legend and drawn on the certificates' panel."""
     for cert in certificates:
         if not cert.certified:
             continue
@@ -78,9 +69,8 @@ def _draw_certificates(ax, certificates, system, sl, span: float, au: str) -> No
         e = cert.boundary(sl)
         whose = "" if cert.certifies is Certifies.PLANT else f", for the {cert.certifies.value}"
         how = "proven" if cert.proven else cert.caveat or cert.status.value
-        if style.inset_when_small and not (span and np.ptp(e, axis=0).max() > 0.05 * span):
-            _inset(ax, cert, style, system, sl)
-            ax.plot([], [], style.linestyle, color=style.colour, label=f"{style.title}{whose}: inset ({how})")
+        if span and np.ptp(e, axis=0).max() < SMALL * span:
+            ax.plot([], [], style.linestyle, color=style.colour, label=f"{style.title}{whose}: {SEE_BELOW} ({how})")
             continue
         ax.plot(e[:, 0], e[:, 1], style.linestyle, color=style.colour, lw=style.width, alpha=style.alpha,
                 zorder=style.zorder,
@@ -92,10 +82,11 @@ def _area_unit(system, sl) -> str:
 
 
 def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTrajectory] = (),
-             legend: bool = True) -> None:
+             legend: bool = True) -> list:
     """Every estimator's boundary, sampled points by outcome, and the given trajectories with
-    velocity arrows (see :func:`casroa.roa.figure_trajectories.figure_trajectories`); certified
-    sets in a zoomed inset."""
+    velocity arrows (see :func:`casroa.roa.figure_trajectories.figure_trajectories`); the certified
+    sets that can be seen at this scale.  Returns those that cannot (the converged set among them):
+    the certificates' panel draws them (:func:`casroa.plots.certificate_zoom.draw_certificate_zoom`)."""
     from matplotlib.collections import PatchCollection
     from matplotlib.patches import Circle, Rectangle
 
@@ -177,6 +168,10 @@ def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTra
         ax.set_xlim(lo[0] - pad[0], hi[0] + pad[0])
         ax.set_ylim(lo[1] - pad[1], hi[1] + pad[1])
     ax.plot(*sl.centre2, "k*", ms=12, label="x*", zorder=6)
+    x0, x1 = ax.get_xlim()
+    y0, y1 = ax.get_ylim()
+    small = too_small(drawn_sets([r for r in results if isinstance(r, Certificate)], variant.converged_set, sl),
+                      max(x1 - x0, y1 - y0) if shown is not None else 0.0)
     ax.set_xlabel(axis_label(system, sl.state_names[0]))
     ax.set_ylabel(axis_label(system, sl.state_names[1]))
     ax.set_aspect("equal", adjustable="box" if shown is not None else "datalim")  # "box": keep the limits set
@@ -184,18 +179,35 @@ def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTra
         # Below the axes: inside, it hid parts of the region.
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2, fontsize=7, framealpha=0.85)
     ax.grid(alpha=0.3)
+    return small
 
 
 def plot_roa(variant, results: Sequence, path, *, trajectories: Sequence[FigureTrajectory] = (),
              title_prefix: str = ""):
     """One variant's slice ROA figure, written atomically."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7.5, 8.6))
-    draw_roa(ax, variant, results, trajectories=trajectories)
     sl = variant.slice
+    fig = plt.figure(figsize=(7.5, 12.0))
+    gs = fig.add_gridspec(2, 1, height_ratios=[1.0, 0.55])
+    ax, zoom = fig.add_subplot(gs[0]), fig.add_subplot(gs[1])
+    small = draw_roa(ax, variant, results, trajectories=trajectories, legend=False)
     ax.set_title(f"{title_prefix}: ROA in the {sl.state_names[0]}-{sl.state_names[1]} slice through x*\n"
                  f"({offset_text(variant.closed_loop.system, variant)})", fontsize=10)
-    fig.tight_layout()
+    handles, labels = ax.get_legend_handles_labels()
+    if not small:  # every certificate can be seen above: no panel for them
+        zoom.remove()
+        ax.set_subplotspec(fig.add_gridspec(1, 1)[0])
+        fig.set_size_inches(7.5, 8.6)
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2, fontsize=7, framealpha=0.85)
+        fig.tight_layout()
+        return _save(fig, path)
+    system = variant.closed_loop.system
+    draw_certificate_zoom(zoom, small, x_star=sl.centre2)
+    zoom.set_xlabel(axis_label(system, sl.state_names[0]), fontsize=8)
+    zoom.set_ylabel(axis_label(system, sl.state_names[1]), fontsize=8)
+    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=7, framealpha=0.85)
+    rows = -(-len(labels) // 2)
+    fig.tight_layout(rect=(0, min(0.4, (0.25 + 0.16 * rows) / 12.0), 1, 1))
     return _save(fig, path)
 
 
@@ -206,27 +218,45 @@ def plot_comparison(problem, results: Mapping[str, Sequence], path, *,
     n = len(problem.variants)
     cols = int(np.ceil(np.sqrt(n)))
     rows = -(-n // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(5.6 * cols, 5.8 * rows + 1.6), squeeze=False)
+    zoomed = any(isinstance(r, Certificate) for rs in results.values() for r in rs)
+    zh = 3.0 if zoomed else 0.0  # a row of certificate panels under each row of slices
+    height = (5.8 + zh) * rows + 2.0
+    fig = plt.figure(figsize=(5.6 * cols, height))
+    gs = fig.add_gridspec(rows * (2 if zoomed else 1), cols,
+                          height_ratios=[5.8, zh] * rows if zoomed else [5.8] * rows)
+    axes = np.array([[fig.add_subplot(gs[(2 if zoomed else 1) * r, c]) for c in range(cols)] for r in range(rows)])
+    zooms = (np.array([[fig.add_subplot(gs[2 * r + 1, c]) for c in range(cols)] for r in range(rows)])
+             if zoomed else None)
     handles: dict = {}
-    for ax, v in zip(axes.ravel(), problem.variants):
+    for k, (ax, v) in enumerate(zip(axes.ravel(), problem.variants)):
+        zoom = None if zooms is None else zooms.ravel()[k]
         if v.failure is not None:
             ax.text(0.5, 0.5, f"{v.name}:\nno stable equilibrium near x_des", ha="center", va="center",
                     transform=ax.transAxes)
             ax.set_axis_off()
+            if zoom is not None:
+                zoom.axis("off")
             continue
-        draw_roa(ax, v, results.get(v.name, ()), trajectories=(trajectories or {}).get(v.name, ()), legend=False)
+        small = draw_roa(ax, v, results.get(v.name, ()), trajectories=(trajectories or {}).get(v.name, ()),
+                         legend=False)
+        if zoom is not None:
+            if small:
+                draw_certificate_zoom(zoom, small, x_star=v.slice.centre2)
+                zoom.set_title(f"{v.name}: " + zoom.get_title(), fontsize=8)
+            else:
+                zoom.axis("off")
         for h, label in zip(*ax.get_legend_handles_labels()):
             # Per-panel numbers (areas, levels) stay in table.md: one legend entry per kind of line.
             if label.startswith(("rays:", "grid:", "sampling: hull")):
                 key = shown = label.split(" (")[0]
-            elif ": V <= " in label or ": inset (" in label:  # a certificate
+            elif ": V <= " in label or f": {SEE_BELOW}" in label:  # a certificate
                 key = label.split(":")[0]
                 shown = f"{key} (levels: table.md)"
             else:
                 key = shown = label
             handles.setdefault(key, (h, shown))
         ax.set_title(f"{v.name}: {offset_text(v.closed_loop.system, v)}", fontsize=10)
-    for ax in axes.ravel()[n:]:
+    for ax in list(axes.ravel()[n:]) + ([] if zooms is None else list(zooms.ravel()[n:])):
         ax.axis("off")
     # One legend for all panels (areas per panel are in table.md).
     fig.legend([h for h, _ in handles.values()], [lab for _, lab in handles.values()], loc="lower center",
@@ -234,8 +264,18 @@ def plot_comparison(problem, results: Mapping[str, Sequence], path, *,
     a, b = problem.spec.slice_states
     fig.suptitle(f"{problem.spec.name}: ROA of each controller on the same plant, {a}-{b} slice (areas in table.md)",
                  fontsize=12)
-    height = 5.8 * rows + 1.6
-    fig.tight_layout(rect=(0, 1.4 / height, 1, 1 - 0.45 / height), h_pad=3.0)  # the top strip: the title
+    if zooms is not None and all(not z.axison or not z.has_data() for z in zooms.ravel()):
+        # No certificate too small to see on its slice: the figure has no certificates' row.
+        for z in zooms.ravel():
+            z.remove()
+        height = 5.8 * rows + 2.0
+        fig.set_size_inches(5.6 * cols, height)
+        plain = fig.add_gridspec(rows, cols)
+        for k, ax in enumerate(axes.ravel()):
+            ax.set_subplotspec(plain[k // cols, k % cols])
+    legend_rows = -(-len(handles) // 3)
+    # The bottom strip: the legend; the top strip: the title, clear of the first panels' titles.
+    fig.tight_layout(rect=(0, (0.3 + 0.2 * legend_rows) / height, 1, 1 - 0.7 / height), h_pad=2.0)
     return _save(fig, path)
 
 
