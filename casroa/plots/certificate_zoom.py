@@ -47,8 +47,9 @@ def drawn_sets(certificates, converged_set, sl) -> list[Drawn]:
             continue
         style = estimator_of(cert.name).figure
         whose = "" if cert.certifies is Certifies.PLANT else f", for the {cert.certifies.value}"
+        of = "" if cert.certifies is Certifies.PLANT else f" ({cert.certifies.value})"  # two robust sets differ here
         out.append(Drawn(cert.boundary(sl), np.asarray(cert.centre)[list(sl.indices)], style.colour, style.linestyle,
-                         style.width, style.alpha, f"{style.title}{whose}", style.short or style.title))
+                         style.width, style.alpha, f"{style.title}{whose}", (style.short or style.title) + of))
     if converged_set is not None:
         out.append(Drawn(converged_set.boundary(sl, n=200), np.asarray(converged_set.centre)[list(sl.indices)], "k",
                          "--", 1.0, 1.0, f"converged set (level proven by {converged_set.details.proof_method})",
