@@ -258,9 +258,10 @@ def build_problem(spec: ProblemSpec, *, cache_dir: Path | None = None, retrain: 
     models = None if c.kind == "none" else design_models(spec, model, plant, None)
 
     def variant(name: str, models) -> Variant:  # its converged set's proof reports its steps
-        hook = None if progress is None else progress(f"{name}: converged set")
+        label = f"{name}: converged set"
+        hook = None if progress is None else progress(label)
         if hook is not None:
-            hook.plan(None, "proof", unit="steps")
+            hook.plan(None, label, unit="steps")
         with reporting(hook):
             return build_variant(spec, name, models, plant)
 
