@@ -203,8 +203,8 @@ def test_readme_benchmark_tables_are_the_results_files():
     assert "| two-machine power system | quadratic V level | LyZNet | 1.04 | 1.0405 | level |" in table
     prose = _section("docs/benchmarks.md", "Certified fractions: ahead", "\n- **")
     for row in ("| reversed Van der Pol, mu = 1 | certified fraction (neural V) | LyZNet | 94.78 % | 97.37 % | **casroa** |",
-                "| reversed Van der Pol, mu = 3 | certified fraction (neural V) | LyZNet | 85.21 % | 95.19 % | **casroa** |",
-                "| two-machine power system | certified fraction (neural V) | LyZNet | 82.34 % | 83.84 % | **casroa** |"):
+                "| reversed Van der Pol, mu = 3 | certified fraction (neural V) | LyZNet | 85.21 % | 95.26 % | **casroa** |",
+                "| two-machine power system | certified fraction (neural V) | LyZNet | 82.34 % | 84.30 % | **casroa** |"):
         assert row in table, row
         assert row.split("|")[5].strip() in prose
 
