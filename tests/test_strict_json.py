@@ -93,3 +93,15 @@ def test_tables_have_short_cells_and_every_note_they_cite(tmp_path, folder):
             line for line in table_and_notes.splitlines() if line.startswith("|")))}
         notes = {int(n) for n in re.findall(r"^\[(\d+)\] ", table_and_notes, flags=re.M)}
         assert cited <= notes, (cited - notes, folder)
+
+
+def test_the_papers_table_does_not_change_with_the_machines_speed(tmp_path):
+    """Notes hold no time, so the same proofs on two controllers share a note on any machine."""
+    from casroa.report.paper import paper_table
+
+    summary = loads((ROOT / "results" / "paper" / "summary.json").read_text())
+    before = paper_table(summary)
+    for k, block in enumerate(summary["controllers"].values()):
+        for e in block["estimates"].values():
+            e["wall_time_s"] += 1.0 + k  # each controller slower by a different amount
+    assert paper_table(summary) == before

@@ -93,8 +93,9 @@ def paper_table(summary: Mapping) -> str:
         iv = _est(b, "interval")
         if iv is None:
             continue
+        # No time in a note: two controllers with the same proof share one note, whatever the machine.
         cell = (f"certified area {iv['area']:.4g} m^2" + cited.cite(
-                    f"level {iv['level']:.4g} of V with P from {iv['P_source']}, proven in {iv['wall_time_s']:.1f} s")
+                    f"level {iv['level']:.4g} of V with P from {iv['P_source']}, proven")
                 if iv["status"] == CertificateStatus.PROVEN else "no level" + cited.cite(iv["message"]))
         lines.append(f"| Lyapunov analysis (interval arithmetic, the plant itself) | - | {name} | {cell} | - | - |")
     for label, key in (("the plant itself", "robust"), ("the learned model", "robust_learned"),
@@ -114,8 +115,7 @@ def paper_table(summary: Mapping) -> str:
                 bound = f", rho* <= {up:.4g}" if isinstance(up, float) and math.isfinite(up) else ""
                 cell = f"certified area {rb['area']:.4g} m^2" + cited.cite(
                     f"level {rb['level']:.4g}{bound}; proven: contraction to {p['local_level']:.3g}, then "
-                    f"{len(p['shells'])} SOS shells, Taylor degree {p['order']}, largest remainder {worst:.2g} per s; "
-                    f"{rb['wall_time_s']:.0f} s")
+                    f"{len(p['shells'])} SOS shells, Taylor degree {p['order']}, largest remainder {worst:.2g} per s")
             else:
                 cell = "no level" + cited.cite(rb["message"])
             lines.append(f"| Lyapunov analysis (robust SOS, {label}) | - | {name} | {cell} | - | - |")
