@@ -151,7 +151,7 @@ def test_a_folder_is_only_replaced_by_a_run_of_the_same_problem(tmp_path, capsys
     assert (tmp_path / "a" / "summary.json").read_text() == before
 
 
-@pytest.mark.parametrize("name", ["../x", "", "/tmp/abs", ".hidden", "a/b"])
+@pytest.mark.parametrize("name", ["../x", "", "/abs", ".hidden", "a/b"])
 def test_a_problem_name_that_is_a_path_is_refused(tmp_path, capsys, name):
     text = (DATA / "small_strip.toml").read_text().replace('name = "small_strip"', f"name = {json.dumps(name)}")
     path = tmp_path / "p.toml"
