@@ -16,7 +16,7 @@ import numpy as np
 from casroa.certificates.certificate import Certificate, Certifies
 from casroa.estimators import estimator_of
 
-__all__ = ["SMALL", "Drawn", "draw_certificate_zoom", "too_small"]
+__all__ = ["SMALL", "Drawn", "draw_certificate_zoom", "drawn_sets", "extent", "hidden", "too_small"]
 
 SMALL = 0.05  # a set whose extent is under this share of the panel's span cannot be seen on it
 
@@ -35,8 +35,14 @@ class Drawn:
     short: str
 
 
-def _extent(b: np.ndarray) -> float:
+def extent(b: np.ndarray) -> float:
+    """The larger side of a boundary's bounding box (0 for none)."""
     return float(np.ptp(b, axis=0).max()) if b.size else 0.0
+
+
+def hidden(boundary: np.ndarray, span: float) -> bool:
+    """Whether a set of this boundary cannot be seen on a panel of ``span`` (its larger side)."""
+    return span > 0 and extent(boundary) < SMALL * span
 
 
 def drawn_sets(certificates, converged_set, sl) -> list[Drawn]:
@@ -59,7 +65,7 @@ def drawn_sets(certificates, converged_set, sl) -> list[Drawn]:
 
 def too_small(sets: list[Drawn], span: float) -> list[Drawn]:
     """The sets that cannot be seen on a panel of ``span`` (its larger side)."""
-    return [d for d in sets if span <= 0 or _extent(d.boundary) < SMALL * span]
+    return [d for d in sets if hidden(d.boundary, span)]
 
 
 def _limits(sets: list[Drawn]) -> tuple[np.ndarray, np.ndarray]:

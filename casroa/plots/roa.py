@@ -11,9 +11,10 @@ from casroa.certificates.certificate import Certificate, Certifies
 from casroa.estimators import estimator_of
 from casroa.formatting import area_unit
 from casroa.plots.certificate_zoom import (
-    SMALL,
     draw_certificate_zoom,
     drawn_sets,
+    extent,
+    hidden,
     too_small,
 )
 from casroa.roa.figure_trajectories import FigureTrajectory, figure_points
@@ -69,7 +70,7 @@ def _draw_certificates(ax, certificates, system, sl, span: float, au: str) -> No
         e = cert.boundary(sl)
         whose = "" if cert.certifies is Certifies.PLANT else f", for the {cert.certifies.value}"
         how = "proven" if cert.proven else cert.caveat or cert.status.value
-        if span and np.ptp(e, axis=0).max() < SMALL * span:
+        if hidden(e, span):
             ax.plot([], [], style.linestyle, color=style.colour, label=f"{style.title}{whose}: {SEE_BELOW} ({how})")
             continue
         ax.plot(e[:, 0], e[:, 1], style.linestyle, color=style.colour, lw=style.width, alpha=style.alpha,
@@ -119,8 +120,14 @@ def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTra
     # The volume estimator's domain, cut by this slice (only a 2-state system's samples lie in it).
     vol_box = (np.array([vol.settings.domain[i] for i in sl.indices])
                if vol is not None and vol.points.shape[1] == 2 else None)
-    span = np.ptp(shown[1], axis=0).max() if shown is not None else 0.0
-    _draw_certificates(ax, [r for r in results if isinstance(r, Certificate)], system, sl, span, au)
+    certificates = [r for r in results if isinstance(r, Certificate)]
+    sets = drawn_sets(certificates, variant.converged_set, sl)
+    # One scale decides what is too small to see here, for this panel and the certificates' one:
+    # the simulated points, else (no simulation shown) the largest set drawn.
+    span = np.ptp(shown[1], axis=0).max() if shown is not None else max(map(extent, (d.boundary for d in sets)),
+                                                                          default=0.0)
+    _draw_certificates(ax, certificates, system, sl, span, au)
+    small = too_small(sets, span)
     if vol_box is not None:
         (x0, x1), (y0, y1) = vol_box
         ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ls="--", color="0.4", lw=0.8,
@@ -168,10 +175,6 @@ def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTra
         ax.set_xlim(lo[0] - pad[0], hi[0] + pad[0])
         ax.set_ylim(lo[1] - pad[1], hi[1] + pad[1])
     ax.plot(*sl.centre2, "k*", ms=12, label="x*", zorder=6)
-    x0, x1 = ax.get_xlim()
-    y0, y1 = ax.get_ylim()
-    small = too_small(drawn_sets([r for r in results if isinstance(r, Certificate)], variant.converged_set, sl),
-                      max(x1 - x0, y1 - y0) if shown is not None else 0.0)
     ax.set_xlabel(axis_label(system, sl.state_names[0]))
     ax.set_ylabel(axis_label(system, sl.state_names[1]))
     ax.set_aspect("equal", adjustable="box" if shown is not None else "datalim")  # "box": keep the limits set
