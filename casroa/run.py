@@ -9,6 +9,7 @@ of ``[[slice.also]]`` too), and, given a results folder, writes ``summary.json``
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -412,13 +413,11 @@ def run_problem(problem: str | os.PathLike | ProblemSpec, out: str | os.PathLike
     if scheduler and kind != "dask":
         raise ProblemFileError(spec.path, "--scheduler", "to be used with --backend dask", scheduler)
     folder = None if out is None else ResultsFolder(out)
-    if folder is None:
-        return _build_and_run(spec, names, None, started=started, jobs=jobs, backend=backend, kind=kind,
-                              scheduler=scheduler, resume=resume, retrain=retrain, cache_dir=cache_dir,
-                              progress=progress)
-    folder.check_writable(spec.path)
-    folder.check_owner(spec.path, spec.name)
-    with folder.lock():  # the lock changes no result: a run refused while building leaves them as they were
+    if folder is not None:
+        folder.check_writable(spec.path)
+        folder.check_owner(spec.path, spec.name)
+    # The lock changes no result: a run refused while building leaves them as they were.
+    with contextlib.nullcontext() if folder is None else folder.lock():
         return _build_and_run(spec, names, folder, started=started, jobs=jobs, backend=backend, kind=kind,
                               scheduler=scheduler, resume=resume, retrain=retrain, cache_dir=cache_dir,
                               progress=progress)

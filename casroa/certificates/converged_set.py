@@ -167,19 +167,18 @@ def _non_hyperbolic_set(closed_loop, equilibrium, P, P_source: str, max_level: f
     t0 = time.perf_counter()
     if P is None:
         P, P_source = np.eye(len(equilibrium.x_star)), "the identity (the linearisation at x* gives no P)"
-    P = 0.5 * (np.asarray(P, dtype=float) + np.asarray(P, dtype=float).T)
+    P = np.asarray(P, dtype=float)
+    P = 0.5 * (P + P.T)
+    why = f"the linearisation at x* has poles {equilibrium.poles.tolist()} on the imaginary axis (non-hyperbolic)"
     try:
         sos = certify_roa(closed_loop, equilibrium.x_star, P, SosSettings(n_starts=20, max_level=max_level))
     except NonPolynomialError as exc:
-        raise NoProvenLevel(f"the linearisation at x* has poles {equilibrium.poles.tolist()} on the imaginary axis "
-                            f"(non-hyperbolic): contraction cannot hold there, and the SOS proof needs a polynomial "
-                            f"loop ({str(exc).split(', so')[0]}); no converged set can be proven for it") from None
+        raise NoProvenLevel(f"{why}: contraction cannot hold there, and the SOS proof needs a polynomial loop "
+                            f"({str(exc).split(', so')[0]}); no converged set can be proven for it") from None
     except CasroaError as exc:
-        raise NoProvenLevel(f"the linearisation at x* has poles {equilibrium.poles.tolist()} on the imaginary axis "
-                            f"(non-hyperbolic), so only an SOS proof can show it stable, and there is none: {exc}") from None
+        raise NoProvenLevel(f"{why}, so only an SOS proof can show it stable, and there is none: {exc}") from None
     if not sos.proven:
-        raise NoProvenLevel(f"the linearisation at x* has poles {equilibrium.poles.tolist()} on the imaginary axis "
-                            f"(non-hyperbolic), and the SOS program proves no level of V ({sos.status.value}: "
+        raise NoProvenLevel(f"{why}, and the SOS program proves no level of V ({sos.status.value}: "
                             f"{sos.message or sos.caveat})")
     capped = sos.level >= 0.99 * max_level
     how = (f"{sos.method} (non-hyperbolic equilibrium: contraction cannot hold, the SOS proof is exact"

@@ -52,8 +52,6 @@ def level_upper_bound(closed_loop, x_star, S, *, guess_level: float, n_starts: i
         # to s's lower bound, where that tolerance holds though no point has Vdot >= 0.
         F = np.asarray(closed_loop.function()(x_star + zs)).ravel()
         V = float(zs @ S @ zs)
-        if solver.stats()["success"] and 2 * zs @ S @ F >= -1e-7 * V and V > 1e-9 * guess_level:
-            val = float(zs @ S @ zs)
-            if val < best:
-                best, best_z = val, zs
+        if solver.stats()["success"] and 2 * zs @ S @ F >= -1e-7 * V and V > 1e-9 * guess_level and V < best:
+            best, best_z = V, zs
     return best, (None if best_z is None else best_z + x_star)

@@ -134,7 +134,8 @@ def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machin
         lines += [f"Machine: {machine}." + (f" Whole suite: {total_s:.0f} s." if total_s is not None else ""), ""]
     LEVEL_NOTE = "largest proven level of the problem's quadratic V, and the certificate that proves it"
     sizes = {r["volume"]["n_simulated"] for r in rows if r["volume"] is not None}
-    of_n = f"{sizes.pop():,} samples" if len(sizes) == 1 else "the samples (each row says how many)"
+    one_size = len(sizes) == 1  # then the note says how many, not every row
+    of_n = f"{next(iter(sizes)):,} samples" if one_size else "the samples (each row says how many)"
     cited = Notes()
     lines += [f"| system | states | simulated ROA{cited.cite(f'converged fraction of {of_n} of the domain, with its 95 % interval')}"
               f" | quadratic V level{cited.cite(LEVEL_NOTE)}"
@@ -147,8 +148,7 @@ def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machin
         v = r["volume"]
         frac = "-" if v is None else (f"{_pct(v['fraction'])} [{_pct(v['fraction_interval'][0])}, "
                                       f"{_pct(v['fraction_interval'][1])}]"
-                                      + ("" if len({x["volume"]["n_simulated"] for x in rows if x["volume"]}) == 1
-                                         else f" of {v['n_simulated']:,}"))
+                                      + ("" if one_size else f" of {v['n_simulated']:,}"))
         certs = r["certificates"] or {}
 
         def cf(name):

@@ -38,7 +38,8 @@ def _alive(pid: int, start: str = "") -> bool:
         return False
     except PermissionError:  # it exists, owned by someone else
         pass
-    return not start or not _start_time(pid) or _start_time(pid) == start
+    now = _start_time(pid) if start else ""
+    return not now or now == start
 
 
 @contextlib.contextmanager

@@ -42,9 +42,10 @@ def markdown_table(summary: Mapping) -> str:
     sc = table_scale(summary["estimates"].values())
     cited = Notes()
     for name, e in summary["estimates"].items():
-        spread = estimator_of(name, e).cell(e, sc)
-        if estimator_of(name, e).proves or len(spread) > BRIEF:  # the paragraph goes below the table
-            short = brief_of_certificate(e) if estimator_of(name, e).proves else brief_of_text(spread, BRIEF)
+        est = estimator_of(name, e)
+        spread = est.cell(e, sc)
+        if est.proves or len(spread) > BRIEF:  # the paragraph goes below the table
+            short = brief_of_certificate(e) if est.proves else brief_of_text(spread, BRIEF)
             spread = short + cited.cite(f"{name}: {spread}")
         c = e["counts"]
         sims = (" - | - | - | - | - |" if not e["n_simulated"] else  # a certificate simulates nothing
@@ -52,7 +53,8 @@ def markdown_table(summary: Mapping) -> str:
         cell = "-" if not math.isfinite(e["area"]) else area(e["area"], None if not e["n_simulated"] else sc)
         lines.append(f"| {name} | {cell} | {spread} |{sims} "
                      f"{e['wall_time_s']:.1f} |")
-    notes = cited.lines() + ([""] if cited.lines() else [])
+    notes = cited.lines()
+    notes += [""] if notes else []
     notes += [f"- **Warning**: {w}." for w in summary.get("warnings", [])]
     for name, e in summary["estimates"].items():
         notes += estimator_of(name, e).notes(e, summary)

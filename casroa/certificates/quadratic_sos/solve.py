@@ -55,8 +55,8 @@ def _programme(prog: SosProgram, rho_fixed: float | None, max_level: float = mat
 
 def solve_program(prog: SosProgram, *, solver: str = "CLARABEL", backoff: float = 5e-4,
                   verbose: bool = False, max_level: float = math.inf) -> SosSolution:
-    """Maximise rho (at most ``max_level`` where it is otherwise unbounded); then, at ``(1 - backoff) rho``, maximise the smallest
-    Gram eigenvalue."""
+    """Maximise rho (at most ``max_level`` where it is otherwise unbounded); then, at
+    ``(1 - backoff) rho``, maximise the smallest Gram eigenvalue."""
 
     opts = {"verbose": verbose}
     if solver == "CLARABEL":
