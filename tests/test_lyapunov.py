@@ -18,6 +18,7 @@ from casroa.certificates.polynomial_level import (
 from casroa.cli import main
 from casroa.errors import ProblemFileError
 from casroa.estimators.loops import certificate_matrix
+from casroa.exact import is_rational
 from casroa.poly.polynomial import Polynomial
 from casroa.problems import build_problem, load_problem
 from casroa.roa.volume import estimate_volume
@@ -92,7 +93,7 @@ def test_exact_rounding_keeps_the_coefficients_to_the_bits_asked():
     V = Polynomial(2, {(2, 0): 1.2345678901234567, (1, 1): -3.3e-5, (0, 2): 7.0})
     q = exact_polynomial(V, 30)
     for e, c in V.terms.items():
-        assert isinstance(q.terms[e], Fraction)
+        assert is_rational(q.terms[e])
         assert abs(float(q.terms[e]) - c) <= 7.0 * 2.0 ** -30
         assert q.terms[e].denominator <= 2 ** 30
 

@@ -23,10 +23,10 @@ of the candidate's.
 
 from __future__ import annotations
 
+import fractions
 import logging
 import time
 from dataclasses import asdict, dataclass, field
-from fractions import Fraction
 
 import casadi as ca
 import numpy as np
@@ -34,6 +34,7 @@ import numpy as np
 from casroa.certificates.lyapunov.search import quadratic_matrix, sample_near
 from casroa.certificates.shell import prove_shell
 from casroa.errors import CasroaError, InvalidSetting
+from casroa.exact import Rational, rational
 from casroa.interrupts import check as check_interrupt
 from casroa.interval.level import LevelProofSettings, prove_level
 from casroa.poly.polynomial import Polynomial
@@ -121,18 +122,18 @@ def exact_polynomial(V: Polynomial, bits: int) -> Polynomial:
     return Polynomial(V.nvars, {k: c for k, c in out.items() if c != 0})
 
 
-def _bound_on_box(p: Polynomial, box: list[Fraction]) -> Fraction:
+def _bound_on_box(p: Polynomial, box: list[Rational]) -> Rational:
     """``sum |c_a| b^a``: an upper bound of ``|p|`` on the box."""
-    out = Fraction(0)
+    out = rational(0)
     for e, c in p.terms.items():
-        m = Fraction(abs(c))
+        m = rational(abs(c))
         for bi, k in zip(box, e):
             m *= bi ** k
         out += m
     return out
 
 
-def _translate(p: Polynomial, c: list[Fraction]) -> Polynomial:
+def _translate(p: Polynomial, c: list[Rational]) -> Polynomial:
     """``p(c + u)``, exactly."""
     n = p.nvars
     lin = [Polynomial(n, {(0,) * n: c[i], tuple(int(j == i) for j in range(n)): 1} if c[i] else
@@ -147,7 +148,7 @@ def _translate(p: Polynomial, c: list[Fraction]) -> Polynomial:
     return out
 
 
-def _pieces(box: list[Fraction], k: int, cut: list[bool]):
+def _pieces(box: list[Rational], k: int, cut: list[bool]):
     """Centres and half-widths of the pieces of the box ``|w_i| <= b_i``: ``k`` along each state
     with ``cut``, one along the others."""
     import itertools
@@ -157,7 +158,7 @@ def _pieces(box: list[Fraction], k: int, cut: list[bool]):
                [b / (k if c else 1) for b, c in zip(box, cut)])
 
 
-def _worth_cutting(rhs, w, box: list[Fraction], order: int) -> list[bool]:
+def _worth_cutting(rhs, w, box: list[Rational], order: int) -> list[bool]:
     """The states along which halving the box shrinks the Taylor models' remainders by more than 2x
     (the power system's sine depends on one angle: cutting the speed axis too would give 16 pieces
     instead of 4, for nothing)."""
@@ -183,7 +184,7 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
     x_star = np.asarray(x_star, dtype=float)
     D = np.asarray(D, dtype=float)
     Vq = exact_polynomial(V, st.bits)
-    Dq = [Fraction(float(d)) for d in D]
+    Dq = [rational(float(d)) for d in D]
     failures: list[str] = []
 
     def result(level, inner=0.0, local=0.0, box=(), regions=0, rem=None, basis=0, deg=0):
@@ -203,8 +204,8 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
         failures.append(f"the quadratic part of V admits no contraction level: {exc}")
         return result(0.0)
     # q in w, exactly as the interval proof's V: (x - x*)^T P (x - x*) with x - x* = D w.
-    qw = Polynomial.quadratic_form([[Fraction(float(P[i, j])) * Dq[i] * Dq[j] for j in range(n)] for i in range(n)])
-    c_q = Fraction(local.local_level) * (1 - Fraction(1, 10 ** 9))
+    qw = Polynomial.quadratic_form([[rational(float(P[i, j])) * Dq[i] * Dq[j] for j in range(n)] for i in range(n)])
+    c_q = rational(local.local_level) * (1 - rational(1, 10 ** 9))
     one = Polynomial(n, {(0,) * n: 1})
     # 2. The inner level: below V's smallest value on the ellipsoid's boundary, then proven.
     rng = np.random.default_rng(st.seed)
@@ -218,7 +219,7 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
         return result(0.0, local=float(c_q))
     inner_ok = False
     for _ in range(6):
-        c0q = Fraction(c0)
+        c0q = rational(c0)
         # Degree deg V + 2: a quadratic multiplier (a constant one needs V's top form positive definite).
         cert = prove_nonnegative((one.scale(c_q) - qw).scale(1 / c_q), [(one.scale(c0q) - Vq).scale(1 / c0q)],
                                  degree=Vq.degree + 2, solver=st.solver, bits=st.bits)
@@ -248,15 +249,15 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
         if time.perf_counter() - t0 > st.time_budget_s:
             failures.append(f"time budget ({st.time_budget_s:g} s) spent")
             break
-        level = Fraction(frac).limit_denominator(1000)
-        if level <= Fraction(c0):
+        level = rational(fractions.Fraction(frac).limit_denominator(1000))  # mpq has no limit_denominator
+        if level <= rational(c0):
             break
         inside = Wsamp[Vs <= float(level)]
         if inside.shape[0] == 0:
             failures.append(f"level {float(level):.4g}: no sample of the search box inside")
             continue
         # Dyadic half-widths: the pieces' centres are then exact floats, as the Taylor models need.
-        box = [Fraction(int(np.ceil(b * 2 ** 20)), 2 ** 20) for b in 1.05 * np.abs(inside).max(axis=0)]
+        box = [rational(int(np.ceil(b * 2 ** 20)), 2 ** 20) for b in 1.05 * np.abs(inside).max(axis=0)]
         box_ok = True
         for i in range(n):
             for _ in range(4):
@@ -267,7 +268,7 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
                                          solver=st.solver, bits=st.bits)
                 if cert.proven:
                     break
-                box[i] *= Fraction(5, 4)  # stays dyadic
+                box[i] *= rational(5, 4)  # stays dyadic
             else:
                 failures.append(f"level {float(level):.4g}: the box in w_{i} is not proven: {cert.reason}")
                 box_ok = False
@@ -285,7 +286,7 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
         for centre, half in _pieces(box, st.pieces, cut):
             check_interrupt()
             report_step("polynomial V level: a Taylor-model piece")
-            if any(Fraction(float(c)) != c for c in centre):  # the models' expansion point must be V's, exactly
+            if any(rational(float(c)) != c for c in centre):  # the models' expansion point must be V's, exactly
                 raise CasroaError(f"pieces = {st.pieces}: the pieces' centres are not exact floats")
             u = ca.SX.sym("u", n)
             try:
@@ -298,8 +299,8 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
             gc = [_translate(g, centre) for g in grad] if any(cut) else grad
             piece = [one - Polynomial(n, {tuple(2 * int(j == i) for j in range(n)): 1 / half[i] ** 2})
                      for i in range(n) if cut[i]]
-            proof = prove_shell(models, Vc, gc, Fraction(c0), level, s=Fraction(1),
-                                delta=Fraction(st.decrease) * level, grad_bound=[_bound_on_box(g, half) for g in gc],
+            proof = prove_shell(models, Vc, gc, rational(c0), level, s=rational(1),
+                                delta=rational(st.decrease) * level, grad_bound=[_bound_on_box(g, half) for g in gc],
                                 degree=degree, names=names, solver=st.solver, bits=st.bits, constraints=piece)
             regions += proof.regions
             for key, v in proof.remainder.items():

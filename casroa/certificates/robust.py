@@ -30,7 +30,6 @@ import logging
 import math
 import time
 from dataclasses import asdict, dataclass, field
-from fractions import Fraction
 
 import casadi as ca
 import numpy as np
@@ -47,6 +46,7 @@ from casroa.certificates.sampled_check import sample_check
 from casroa.certificates.shell import prove_shell
 from casroa.certificates.upper_bound import level_upper_bound
 from casroa.errors import CasroaError, InvalidSetting
+from casroa.exact import Rational, rational
 from casroa.interrupts import check as check_interrupt
 from casroa.interval.level import LevelProofSettings, prove_level
 from casroa.poly.polynomial import Polynomial
@@ -166,7 +166,7 @@ class RobustLevelProof:
                 "failures": list(self.failures)}
 
 
-def _linear_rows(M: list[list[Fraction]], nv: int) -> list[Polynomial]:
+def _linear_rows(M: list[list[Rational]], nv: int) -> list[Polynomial]:
     """The rows of ``M w`` as linear polynomials in the first ``len(M[0])`` of ``nv`` variables."""
     out = []
     for row in M:
@@ -198,21 +198,21 @@ class _Shells:
         w = ca.SX.sym("w", n)
         self.w = w
         self.rhs = ca.substitute(closed_loop.rhs, closed_loop.x, ca.DM(x_star) + ca.mtimes(ca.DM(T), w))
-        Tq = [[Fraction(float(v)) for v in row] for row in T]
-        Sq = [[(Fraction(float(S[i, j])) + Fraction(float(S[j, i]))) / 2 for j in range(n)] for i in range(n)]
+        Tq = [[rational(float(v)) for v in row] for row in T]
+        Sq = [[(rational(float(S[i, j])) + rational(float(S[j, i]))) / 2 for j in range(n)] for i in range(n)]
         # grad_x V = 2 S (x - x*) = 2 (S T) w; V = w^T (T^T S T) w: both exact.
         self.ST = [[sum(Sq[i][k] * Tq[k][j] for k in range(n)) for j in range(n)] for i in range(n)]
         self.M = [[sum(Tq[k][i] * self.ST[k][j] for k in range(n)) for j in range(n)] for i in range(n)]
         self.Minv = inverse(self.M)
 
-    def box(self, level: Fraction) -> list[Fraction]:
+    def box(self, level: Rational) -> list[Rational]:
         """Half-widths of a box containing ``{w^T M w <= level}``: ``sqrt(level (M^-1)_ii)``, above."""
         return [dyadic_sqrt_above(level * self.Minv[i][i]) for i in range(self.n)]
 
     def prove(self, inner: float, outer: float) -> tuple[bool, str, RobustShell | None]:
         t0 = time.perf_counter()
         n, st = self.n, self.settings
-        a, b = Fraction(inner), Fraction(outer)
+        a, b = rational(inner), rational(outer)
         box = self.box(b)
         try:
             regions = taylor_models(self.rhs, self.w, box, order=self.order)
@@ -223,7 +223,7 @@ class _Shells:
         grad_bound = [2 * sum(abs(self.ST[i][j]) * box[j] for j in range(n)) for i in range(n)]
         V = Polynomial.quadratic_form([[c * s * s for c in row] for row in self.M], n)  # V at w = s v
         grad = [g.scale(2 * s) for g in _linear_rows(self.ST, n)]  # grad_x V at w = s v
-        proof = prove_shell(regions, V, grad, a, b, s=s, delta=Fraction(st.decrease) * b, grad_bound=grad_bound,
+        proof = prove_shell(regions, V, grad, a, b, s=s, delta=rational(st.decrease) * b, grad_bound=grad_bound,
                             degree=self.order + 1 + (self.order + 1) % 2, names=self.names, solver=st.solver,
                             bits=st.bits, max_memory_gb=st.max_memory_gb)
         if not proof.proven:

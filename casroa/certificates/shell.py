@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from fractions import Fraction
 
+from casroa.exact import Rational, rational
 from casroa.poly.polynomial import Polynomial
 from casroa.poly.taylor_model import TaylorRegion
 from casroa.sdp.positivity import prove_nonnegative
@@ -29,7 +29,7 @@ def embed(p: Polynomial, nv: int) -> Polynomial:
     return Polynomial(nv, {e + pad: c for e, c in p.terms.items()})
 
 
-def substitute_scale(p: Polynomial, s: Fraction) -> Polynomial:
+def substitute_scale(p: Polynomial, s: Rational) -> Polynomial:
     """``p(s v)``."""
     return Polynomial(p.nvars, {e: c * s ** sum(e) for e, c in p.terms.items()})
 
@@ -48,8 +48,8 @@ class ShellProof:
     time_s: float
 
 
-def prove_shell(regions: list[TaylorRegion], V: Polynomial, grad: list[Polynomial], inner: Fraction, outer: Fraction,
-                *, s: Fraction, delta: Fraction, grad_bound: list[Fraction], degree: int, names, solver: str,
+def prove_shell(regions: list[TaylorRegion], V: Polynomial, grad: list[Polynomial], inner: Rational, outer: Rational,
+                *, s: Rational, delta: Rational, grad_bound: list[Rational], degree: int, names, solver: str,
                 bits: int, constraints: list[Polynomial] = (), max_memory_gb: float = 0.0) -> ShellProof:
     """The proof of the module docstring.  The regions' models are in ``w``; ``V`` and ``grad`` (the
     gradient of ``V`` with respect to the states, so that ``Vdot = sum_i grad_i f_i``) are in
@@ -63,12 +63,12 @@ def prove_shell(regions: list[TaylorRegion], V: Polynomial, grad: list[Polynomia
     remainders: dict = {}
     sizes = (0, [])
     for reg in regions:
-        eta_rows, lumped = [], Fraction(0)
+        eta_rows, lumped = [], rational(0)
         for i, tm in enumerate(reg.outputs):
             r = (tm.hi - tm.lo) / 2
             if r == 0:
                 continue
-            if r * grad_bound[i] <= Fraction(1, 10 ** 6) * delta:
+            if r * grad_bound[i] <= rational(1, 10 ** 6) * delta:
                 lumped += r * grad_bound[i]
             else:
                 eta_rows.append(i)
@@ -93,8 +93,8 @@ def prove_shell(regions: list[TaylorRegion], V: Polynomial, grad: list[Polynomia
             cons.append(one - Polynomial(nv, {tuple(e): 1}))
         for c in [*reg.constraints, *constraints]:
             c = embed(substitute_scale(c, s), nv)
-            big = max((abs(v) for v in c.terms.values()), default=Fraction(1))
-            cons.append(c.scale(1 / Fraction(big)))
+            big = max((abs(v) for v in c.terms.values()), default=rational(1))
+            cons.append(c.scale(1 / rational(big)))
         cert = prove_nonnegative(h, cons, degree=degree, solver=solver, bits=bits, max_memory_gb=max_memory_gb)
         sizes = (max(sizes[0], cert.basis_size), list(cert.multiplier_sizes))
         if not cert.proven:

@@ -31,15 +31,15 @@ def _const_int(p: Polynomial, what: str) -> int:
 def to_polynomials(expr: ca.SX, variables: ca.SX, *, exact: bool = False) -> list[Polynomial]:
     """One :class:`Polynomial` per entry of ``expr`` (column), in the symbols of ``variables``.
 
-    ``exact``: coefficients are :class:`fractions.Fraction`: the graph's constants exactly as the
+    ``exact``: coefficients are :class:`~casroa.exact.Rational`: the graph's constants exactly as the
     floats they are, and every operation on them exact (the polynomial the graph *is*, not a
     rounded one)."""
-    from fractions import Fraction
+    from casroa.exact import rational
 
     def constant(v) -> Polynomial:
         if not exact:
             return Polynomial.constant(n, v)
-        return Polynomial(n, {(0,) * n: Fraction(float(v))} if v != 0 else {})
+        return Polynomial(n, {(0,) * n: rational(float(v))} if v != 0 else {})
 
     expr = ca.SX(expr)
     n = variables.numel()
@@ -76,7 +76,7 @@ def to_polynomials(expr: ca.SX, variables: ca.SX, *, exact: bool = False) -> lis
             if not den.is_constant() or den.constant_value() == 0:
                 raise NonPolynomialError("division by a non-constant expression is not polynomial")
             c = den.terms[(0,) * n]
-            work[o[0]] = work[i[0]].scale(Fraction(1) / c if exact else 1.0 / c)
+            work[o[0]] = work[i[0]].scale(rational(1) / c if exact else 1.0 / c)
         elif op in (ca.OP_POW, ca.OP_CONSTPOW):
             work[o[0]] = work[i[0]] ** _const_int(work[i[1]], "power")
         else:
@@ -128,7 +128,7 @@ def loop_polynomials(closed_loop, x_star: np.ndarray, taylor_degree: int | None,
                      exact: bool = False):
     """A closed loop (``rhs`` of its states ``x``) in ``w = D^-1 (x - x*)`` (``D = diag(scale)``, identity if None) as
     polynomials, its extraction error, what was approximated, and ``|f(x*)|``.  ``exact``:
-    :class:`Fraction` coefficients (see :func:`to_polynomials`)."""
+    :class:`Rational` coefficients (see :func:`to_polynomials`)."""
     nx = closed_loop.nx
     D = np.ones(nx) if scale is None else np.asarray(scale, dtype=float)
     w = ca.SX.sym("w", nx)

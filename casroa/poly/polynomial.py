@@ -1,6 +1,6 @@
 """Sparse multivariate polynomials with float coefficients (exact monomial bookkeeping).
 
-The arithmetic is generic: built from :class:`fractions.Fraction` coefficients, sums,
+The arithmetic is generic: built from exact rational coefficients (:mod:`casroa.exact`), sums,
 products, powers and derivatives stay exact (the exact SOS check relies on it)."""
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ class Polynomial:
     @classmethod
     def quadratic_form(cls, P, nvars: int | None = None) -> "Polynomial":
         """``x^T P x`` in the first ``len(P)`` of ``nvars`` variables (default: ``len(P)``); in floats
-        for a numpy array, exact for a list of rows of exact (:class:`~fractions.Fraction`) entries."""
+        for a numpy array, exact for a list of rows of exact (:mod:`casroa.exact`) entries."""
         rows = P.tolist() if isinstance(P, np.ndarray) else P
         n = len(rows)
         nv = n if nvars is None else nvars

@@ -29,12 +29,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from fractions import Fraction
 
 import casadi as ca
 import numpy as np
 
 from casroa.errors import CasroaError
+from casroa.exact import Rational, rational
 from casroa.interval.arithmetic import Interval, round_down, round_up
 from casroa.interval.evaluate import IntervalFunction
 from casroa.poly.polynomial import Polynomial
@@ -62,11 +62,11 @@ class TaylorModel:
     """``g(w) in poly(w) + [lo, hi]`` for every ``w`` of the box."""
 
     poly: Polynomial
-    lo: Fraction
-    hi: Fraction
+    lo: Rational
+    hi: Rational
 
     @property
-    def width(self) -> Fraction:
+    def width(self) -> Rational:
         return self.hi - self.lo
 
 
@@ -93,28 +93,28 @@ def _ivmul(a: tuple, b: tuple) -> tuple:
 def _ivpow(a: tuple, k: int) -> tuple:
     lo, hi = a
     if k == 0:
-        return Fraction(1), Fraction(1)
+        return rational(1), rational(1)
     if k % 2 == 1:
         return lo ** k, hi ** k
     m = max(abs(lo), abs(hi)) ** k
-    return (Fraction(0) if lo <= 0 <= hi else min(abs(lo), abs(hi)) ** k), m
+    return (rational(0) if lo <= 0 <= hi else min(abs(lo), abs(hi)) ** k), m
 
 
 def _to_fraction_interval(lo: float, hi: float) -> tuple:
     if not (np.isfinite(lo) and np.isfinite(hi)):
         raise TaylorModelError("an enclosure is not finite on the box (a function leaves its domain, or the box is "
                                "too large)")
-    return Fraction(float(lo)), Fraction(float(hi))
+    return rational(float(lo)), rational(float(hi))
 
 
 class _Arithmetic:
     """Taylor-model operations on one box (``|w_i| <= box[i]``), truncated at ``order``."""
 
-    def __init__(self, box: list[Fraction], order: int, bits: int):
+    def __init__(self, box: list[Rational], order: int, bits: int):
         self.n = len(box)
         self.box = box
         self.order = order
-        self.grid = Fraction(1, 1 << bits)
+        self.grid = rational(1, 1 << bits)
         self._mono: dict = {}
         self._derivs: dict = {}
 
@@ -122,17 +122,17 @@ class _Arithmetic:
     def monomial_range(self, e) -> tuple:
         r = self._mono.get(e)
         if r is None:
-            m = Fraction(1)
+            m = rational(1)
             for b, k in zip(self.box, e):
                 if k:
                     m *= b ** k
             # The constant monomial is 1 exactly; other even monomials lie in [0, m], the rest in [-m, m].
-            r = (m, m) if not any(e) else (Fraction(0), m) if all(k % 2 == 0 for k in e) else (-m, m)
+            r = (m, m) if not any(e) else (rational(0), m) if all(k % 2 == 0 for k in e) else (-m, m)
             self._mono[e] = r
         return r
 
     def poly_range(self, p: Polynomial) -> tuple:
-        lo = hi = Fraction(0)
+        lo = hi = rational(0)
         for e, c in p.terms.items():
             mlo, mhi = self.monomial_range(e)
             a, b = (c * mlo, c * mhi) if c >= 0 else (c * mhi, c * mlo)
@@ -146,17 +146,17 @@ class _Arithmetic:
 
     # -- construction --------------------------------------------------------------------------
     def constant(self, c) -> TaylorModel:
-        c = Fraction(c)
-        return self._rounded(Polynomial(self.n, {(0,) * self.n: c} if c else {}), Fraction(0), Fraction(0))
+        c = rational(c)
+        return self._rounded(Polynomial(self.n, {(0,) * self.n: c} if c else {}), rational(0), rational(0))
 
     def variable(self, i: int) -> TaylorModel:
-        return TaylorModel(Polynomial.variable(self.n, i), Fraction(0), Fraction(0))
+        return TaylorModel(Polynomial.variable(self.n, i), rational(0), rational(0))
 
-    def _rounded(self, p: Polynomial, lo: Fraction, hi: Fraction) -> TaylorModel:
+    def _rounded(self, p: Polynomial, lo: Rational, hi: Rational) -> TaylorModel:
         """Coefficients onto the ``2^-bits`` grid, the rounding moved into the remainder."""
         terms = {}
         for e, c in p.terms.items():
-            r = Fraction(round(c / self.grid)) * self.grid
+            r = rational(round(c / self.grid)) * self.grid
             if r != c:
                 mlo, mhi = self.monomial_range(e)
                 d = c - r
@@ -174,15 +174,15 @@ class _Arithmetic:
     def neg(self, a: TaylorModel) -> TaylorModel:
         return TaylorModel(-a.poly, -a.hi, -a.lo)
 
-    def scale(self, a: TaylorModel, c: Fraction) -> TaylorModel:
+    def scale(self, a: TaylorModel, c: Rational) -> TaylorModel:
         lo, hi = (a.lo * c, a.hi * c) if c >= 0 else (a.hi * c, a.lo * c)
         return self._rounded(a.poly.scale(c), lo, hi)
 
     def mul(self, a: TaylorModel, b: TaylorModel) -> TaylorModel:
         if a.poly.is_constant() and a.lo == a.hi == 0:
-            return self.scale(b, Fraction(a.poly.terms.get((0,) * self.n, 0)))
+            return self.scale(b, rational(a.poly.terms.get((0,) * self.n, 0)))
         if b.poly.is_constant() and b.lo == b.hi == 0:
-            return self.scale(a, Fraction(b.poly.terms.get((0,) * self.n, 0)))
+            return self.scale(a, rational(b.poly.terms.get((0,) * self.n, 0)))
         full = a.poly * b.poly
         keep = {e: c for e, c in full.terms.items() if sum(e) <= self.order}
         high = Polynomial(self.n, {e: c for e, c in full.terms.items() if sum(e) > self.order})
@@ -214,8 +214,8 @@ class _Arithmetic:
         """``g(a)`` for a smooth univariate ``g`` (``z ** exponent`` for OP_CONSTPOW)."""
         derivs = self._derivatives(op, exponent)
         d = self.order
-        c = a.poly.terms.get((0,) * self.n, Fraction(0))
-        cf = Fraction(float(c))  # expand about a float, so the derivatives are evaluated at a point
+        c = a.poly.terms.get((0,) * self.n, rational(0))
+        cf = rational(float(c))  # expand about a float, so the derivatives are evaluated at a point
         t = TaylorModel(a.poly - Polynomial(self.n, {(0,) * self.n: cf}), a.lo, a.hi)
         tlo, thi = self.range(t)
         # The Lagrange point lies between cf and cf + t: X must hold cf even when t's range does not hold 0
@@ -231,14 +231,14 @@ class _Arithmetic:
         # The plain range of g over the argument: a valid model on its own.
         rlo, rhi = _to_fraction_interval(*over[0])
         if op in _RANGE:
-            rlo, rhi = max(rlo, Fraction(_RANGE[op][0])), min(rhi, Fraction(_RANGE[op][1]))
+            rlo, rhi = max(rlo, rational(_RANGE[op][0])), min(rhi, rational(_RANGE[op][1]))
         plain = TaylorModel(Polynomial(self.n, {}), rlo, rhi)
-        out = TaylorModel(Polynomial(self.n, {}), Fraction(0), Fraction(0))
+        out = TaylorModel(Polynomial(self.n, {}), rational(0), rational(0))
         M = max(abs(tlo), abs(thi))
         tk = self.constant(1)
         for k in range(d + 1):
             clo, chi = _to_fraction_interval(at_c[k][0].lo[0], at_c[k][0].hi[0])
-            f = Fraction(math.factorial(k))
+            f = rational(math.factorial(k))
             q = (clo + chi) / 2 / f
             err = (chi - clo) / 2 / f * M ** k
             term = self.scale(tk, q)
@@ -246,7 +246,7 @@ class _Arithmetic:
             if k < d:
                 tk = self.mul(tk, t)
         glo, ghi = _to_fraction_interval(*over[d + 1])
-        f = Fraction(math.factorial(d + 1))
+        f = rational(math.factorial(d + 1))
         llo, lhi = _ivmul((glo / f, ghi / f), _ivpow((tlo, thi), d + 1))
         out = self._rounded(out.poly, out.lo + llo, out.hi + lhi)
         return out if out.width <= plain.width else plain
@@ -291,7 +291,7 @@ def _replay(f: ca.Function, ar: _Arithmetic, choices: dict) -> tuple[list[Polyno
             v = float(f.instruction_constant(k))
             if not np.isfinite(v):
                 raise TaylorModelError(f"the expression has a constant {v}")
-            work[o[0]] = ar.constant(Fraction(v))
+            work[o[0]] = ar.constant(rational(v))
         elif op == ca.OP_ADD:
             work[o[0]] = ar.add(work[i[0]], work[i[1]])
         elif op == ca.OP_SUB:
@@ -301,7 +301,7 @@ def _replay(f: ca.Function, ar: _Arithmetic, choices: dict) -> tuple[list[Polyno
         elif op == ca.OP_MUL:
             work[o[0]] = ar.mul(work[i[0]], work[i[1]])
         elif op == ca.OP_TWICE:
-            work[o[0]] = ar.scale(work[i[0]], Fraction(2))
+            work[o[0]] = ar.scale(work[i[0]], rational(2))
         elif op == ca.OP_SQ:
             work[o[0]] = ar.mul(work[i[0]], work[i[0]])
         elif op == ca.OP_ASSIGN:
@@ -309,7 +309,7 @@ def _replay(f: ca.Function, ar: _Arithmetic, choices: dict) -> tuple[list[Polyno
         elif op == ca.OP_DIV:
             den = work[i[1]]
             if den.poly.is_constant() and den.lo == den.hi == 0 and den.poly.terms:
-                work[o[0]] = ar.scale(work[i[0]], 1 / Fraction(den.poly.terms[(0,) * n]))
+                work[o[0]] = ar.scale(work[i[0]], 1 / rational(den.poly.terms[(0,) * n]))
             else:
                 work[o[0]] = ar.mul(work[i[0]], ar.smooth(ca.OP_INV, den))
         elif op in (ca.OP_POW, ca.OP_CONSTPOW):
@@ -328,7 +328,7 @@ def _replay(f: ca.Function, ar: _Arithmetic, choices: dict) -> tuple[list[Polyno
         else:
             raise TaylorModelError(f"the operation '{_OP_NAMES.get(op, op)}' has no Taylor-model rule "
                                    "(discontinuous operations such as sign, comparisons and if_else are refused)")
-    zero = TaylorModel(Polynomial(n, {}), Fraction(0), Fraction(0))
+    zero = TaylorModel(Polynomial(n, {}), rational(0), rational(0))
     return constraints, [zero if v is None else v for v in out]
 
 
@@ -337,7 +337,7 @@ def taylor_models(expr: ca.SX, variables: ca.SX, box, *, order: int = 3, bits: i
     """Taylor models of ``expr``'s entries in ``variables`` on ``|w_i| <= box[i]`` (``box``:
     rationals or floats, each taken exactly), one :class:`TaylorRegion` per combination of
     kink signs the box needs (one region for a smooth expression)."""
-    box = [Fraction(b) for b in box]
+    box = [rational(b) for b in box]
     if len(box) != variables.numel() or min(box, default=1) <= 0:
         raise TaylorModelError(f"box: expected {variables.numel()} positive half-widths, got {len(box)}")
     f = ca.Function("taylor_model", [variables], [ca.densify(ca.SX(expr))])

@@ -25,7 +25,7 @@ def gram_map(basis, index: dict, m: int) -> sp.csr_matrix:
 
 def gram_polynomial(n: int, basis, Q) -> Polynomial:
     """``z^T Q z`` in ``n`` variables, ``z`` the monomials ``basis``; exact when ``Q``'s entries are
-    (a list of rows of :class:`~fractions.Fraction`), in floats for a numpy array."""
+    (a list of rows of exact rationals, :mod:`casroa.exact`), in floats for a numpy array."""
     if isinstance(Q, np.ndarray):
         Q = Q.tolist()  # Python floats: the same sums as numpy's, bit for bit
     terms: dict = {}

@@ -15,11 +15,11 @@ from __future__ import annotations
 import itertools
 import time
 from dataclasses import dataclass
-from fractions import Fraction
 
 import numpy as np
 import scipy.sparse as sp
 
+from casroa.exact import rational
 from casroa.poly.monomials import add_exponents, monomials
 from casroa.poly.polynomial import Polynomial
 from casroa.sdp.gram import gram_map, gram_polynomial
@@ -56,8 +56,8 @@ def prove_nonnegative(h: Polynomial, constraints: list[Polynomial], *, degree: i
 
     t0 = time.perf_counter()
     n = h.nvars
-    scale = max((abs(c) for c in h.terms.values()), default=Fraction(1))
-    h = h.scale(1 / Fraction(scale))
+    scale = max((abs(c) for c in h.terms.values()), default=rational(1))
+    h = h.scale(1 / rational(scale))
     if degree is None:
         degree = max(2, h.degree + h.degree % 2)
     half = degree // 2
@@ -151,11 +151,11 @@ def prove_nonnegative(h: Polynomial, constraints: list[Polynomial], *, degree: i
     # Q = Q_r + C, Q_r on the 2^-bits grid and C the exact projection (tiny, with long denominators):
     # Q is positive definite if Q_r - t I is, for a dyadic t >= ||C||_F >= ||C||_2.  Eliminating Q_r - t I
     # is fast (short integers); eliminating Q itself took seconds per 45 x 45 matrix.
-    c2 = Fraction(0)
+    c2 = rational(0)
     for e, r in diff.items():
         if r:
             c2 += len(where[e]) * (r / len(where[e])) ** 2
-    t_bound = dyadic_sqrt_above(c2) if c2 else Fraction(0)
+    t_bound = dyadic_sqrt_above(c2) if c2 else rational(0)
     ok, piv = is_positive_definite_integer([[Q[i][j] - (t_bound if i == j else 0) for j in range(N)]
                                             for i in range(N)])
     if not ok:

@@ -5,40 +5,41 @@ a verdict."""
 from __future__ import annotations
 
 import math
-from fractions import Fraction
+
+from casroa.exact import Rational, rational
 
 __all__ = ["dyadic_sqrt_above", "exact", "inverse", "is_positive_definite_integer", "is_positive_semidefinite",
            "monomial_value", "rounded_to_grid"]
 
 
-def exact(v) -> Fraction:
+def exact(v) -> Rational:
     """The float ``v`` as the rational it is (a float is a dyadic rational: this is exact)."""
-    return Fraction(float(v))
+    return rational(float(v))
 
 
-def dyadic_sqrt_above(v: Fraction) -> Fraction:
+def dyadic_sqrt_above(v: Rational) -> Rational:
     """A dyadic rational ``t`` with ``t^2 >= v`` (within a factor 1 + 2^-30 of ``sqrt(v)``)."""
     k = max(0, 60 - (v.numerator.bit_length() - v.denominator.bit_length()) // 2)
-    t = Fraction(math.isqrt(v.numerator * 4 ** k // v.denominator) + 1, 2 ** k)
+    t = rational(math.isqrt(v.numerator * 4 ** k // v.denominator) + 1, 2 ** k)
     assert t * t >= v
     return t
 
 
-def monomial_value(x: list[Fraction], e) -> Fraction:
+def monomial_value(x: list[Rational], e) -> Rational:
     """``prod_i x_i ** e_i``, exactly."""
-    out = Fraction(1)
+    out = rational(1)
     for v, k in zip(x, e):
         if k:
             out *= v ** k
     return out
 
 
-def rounded_to_grid(v: float, bits: int) -> Fraction:
+def rounded_to_grid(v: float, bits: int) -> Rational:
     """``v`` rounded to the nearest multiple of ``2^-bits``, as an exact rational."""
-    return Fraction(round(float(v) * (1 << bits)), 1 << bits)
+    return rational(round(float(v) * (1 << bits)), 1 << bits)
 
 
-def is_positive_semidefinite(M: list[list[Fraction]], *, strict: bool = False) -> tuple[bool, Fraction | None]:
+def is_positive_semidefinite(M: list[list[Rational]], *, strict: bool = False) -> tuple[bool, Rational | None]:
     """Exact symmetric Gaussian elimination (``L D L^T``): PSD iff no pivot is negative and a zero
     pivot has a zero column below it; ``strict``: every pivot positive (positive definite).
     Returns the verdict and the smallest pivot met."""
@@ -66,11 +67,11 @@ def is_positive_semidefinite(M: list[list[Fraction]], *, strict: bool = False) -
     return True, smallest
 
 
-def is_positive_definite_integer(M: list[list[Fraction]]) -> tuple[bool, Fraction]:
+def is_positive_definite_integer(M: list[list[Rational]]) -> tuple[bool, Rational]:
     """Positive definiteness of a rational symmetric matrix by fraction-free (Bareiss) elimination
     on its integer multiple: ``M`` is positive definite iff every leading principal minor is
     positive, and Bareiss' k-th pivot *is* the k-th leading minor.  Python integers only (no gcd
-    per operation, unlike :class:`Fraction`), lower triangle only.  Returns the verdict and the
+    per operation, unlike rational entries), lower triangle only.  Returns the verdict and the
     smallest pivot of the equivalent ``L D L^T`` of ``M`` (a ratio of minors)."""
 
     n = len(M)
@@ -83,7 +84,7 @@ def is_positive_definite_integer(M: list[list[Fraction]]) -> tuple[bool, Fractio
     smallest = None
     for k in range(n):
         minor = A[k][k]
-        piv = Fraction(minor, prev * D)  # the L D L^T pivot of M: ratio of successive leading minors
+        piv = rational(minor, prev * D)  # the L D L^T pivot of M: ratio of successive leading minors
         smallest = piv if smallest is None or piv < smallest else smallest
         if minor <= 0:
             return False, piv
@@ -96,10 +97,10 @@ def is_positive_definite_integer(M: list[list[Fraction]]) -> tuple[bool, Fractio
     return True, smallest
 
 
-def inverse(A: list[list[Fraction]]) -> list[list[Fraction]]:
+def inverse(A: list[list[Rational]]) -> list[list[Rational]]:
     """The inverse of a nonsingular rational matrix, by exact Gauss-Jordan elimination."""
     n = len(A)
-    M = [row[:] + [Fraction(int(i == j)) for j in range(n)] for i, row in enumerate(A)]
+    M = [row[:] + [rational(int(i == j)) for j in range(n)] for i, row in enumerate(A)]
     for k in range(n):
         p = next(i for i in range(k, n) if M[i][k] != 0)
         M[k], M[p] = M[p], M[k]

@@ -25,11 +25,11 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from fractions import Fraction
 
 import numpy as np
 
 from casroa.certificates.quadratic_sos.program import SosProgram
+from casroa.exact import is_rational, rational
 from casroa.poly.polynomial import Polynomial
 from casroa.sdp.rational import (
     dyadic_sqrt_above,
@@ -62,13 +62,13 @@ def exact_check(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho: float
     """Prove the certificate ``(rho, lam, grams)`` of ``prog`` exactly for the closed loop ``f`` in
     ``w = D^-1 (x - x*)`` (``D = diag(scale)``, the identity if None) and ``V = w^T (D S D) w``, with
     ``D S D`` formed exactly, so the certificate is for ``V = (x-x*)^T S (x-x*)`` itself.  ``f``'s
-    coefficients are taken as exact (give :class:`Fraction` ones from ``to_polynomials(exact=True)``).
+    coefficients are taken as exact (give :class:`~casroa.exact.Rational` ones from ``to_polynomials(exact=True)``).
     A constant term of ``f`` (``f(x*) != 0``) is dropped and reported in ``not_covered``, as is a
     nonzero ``equilibrium_residual`` the caller measured before dropping it itself."""
     t0 = time.perf_counter()
     n = len(f)
-    D = [Fraction(1)] * n if scale is None else [exact(v) for v in scale]
-    fq = [Polynomial(n, {e: c if isinstance(c, Fraction) else exact(c) for e, c in p.terms.items()}) for p in f]
+    D = [rational(1)] * n if scale is None else [exact(v) for v in scale]
+    fq = [Polynomial(n, {e: c if is_rational(c) else exact(c) for e, c in p.terms.items()}) for p in f]
     # f(x*) != 0 exactly (the root-finder's x* is a float): the constant is dropped, and said to be.
     constant = max((abs(q.terms.get((0,) * n, 0)) for q in fq), default=0)
     fq = [Polynomial(n, {e: c for e, c in q.terms.items() if sum(e) > 0}) for q in fq]
@@ -96,11 +96,11 @@ def exact_check(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho: float
         return result(False, f"rho = {float(rho_q):.3g} is not positive: no set to certify")
     if not is_positive_semidefinite(Sq, strict=True)[0]:  # {V < rho}: a bounded ellipsoid, connected minus 0
         return result(False, "S is not positive definite (exact L D L^T): {V < rho} is no bounded neighbourhood")
-    t = Fraction(1)
+    t = rational(1)
     while t * t * Sq[0][0] * 4 >= rho_q:  # V(t e_1) = t^2 S_11 <= rho / 4
         t /= 2
     for sign in (1, -1):
-        x0 = [sign * t] + [Fraction(0)] * (n - 1)
+        x0 = [sign * t] + [rational(0)] * (n - 1)
         value = sum(c * monomial_value(x0, e) for e, c in Vdot.terms.items())
         if not value < 0:
             return result(False, f"Vdot = {float(value):.3g} >= 0 at {[float(v) for v in x0]} inside the set: V does "
@@ -110,7 +110,7 @@ def exact_check(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho: float
     # the projection then needs the entries between blocks (zero before it).
     basis = [e for blk in prog.blocks for e in blk]
     N = len(basis)
-    Q = [[Fraction(0)] * N for _ in range(N)]
+    Q = [[rational(0)] * N for _ in range(N)]
     start = 0
     for blk, G in zip(prog.blocks, grams):
         G = 0.5 * (np.asarray(G, dtype=float) + np.asarray(G, dtype=float).T)
@@ -128,7 +128,7 @@ def exact_check(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho: float
     unplaced = [e for e, r in residual.items() if r != 0 and e not in where]
     if unplaced:
         return result(False, f"{len(unplaced)} monomials of p cannot be represented by the Gram basis")
-    biggest = Fraction(0)
+    biggest = rational(0)
     for e, r in residual.items():
         if r == 0:
             continue
@@ -146,7 +146,7 @@ def exact_check(f: list[Polynomial], S: np.ndarray, prog: SosProgram, rho: float
         start += len(blk)
     block_of = [k for k, r in enumerate(ranges) for _ in r]
     off = sum(Q[i][j] ** 2 for i in range(N) for j in range(N) if block_of[i] != block_of[j])
-    t = Fraction(0) if off == 0 else dyadic_sqrt_above(off)
+    t = rational(0) if off == 0 else dyadic_sqrt_above(off)
     smallest = None
     for k, r in enumerate(ranges):
         B = [[Q[i][j] - (t if i == j else 0) for j in r] for i in r]
