@@ -244,3 +244,50 @@ def test_a_certificate_for_a_point_that_is_no_equilibrium_is_refused():
     shifted = to_polynomials(ca.vertcat(-x[0] + x[0] ** 3 + 1e-3, -x[1] + x[1] ** 3), x)
     chk = check_certificate(shifted, np.eye(2), prog, sol.rho, sol.lam, sol.grams)
     assert chk.status is CheckStatus.NOT_LOCALLY_DECREASING and "f(0) != 0" in chk.reason
+
+
+def _stacked_product(a: Interval, b: Interval) -> Interval:
+    """The product as the four-way stack defines it (the reference the fast paths must match)."""
+    from casroa.interval.arithmetic import _products, round_down, round_up
+    p = _products(a.lo, a.hi, b.lo, b.hi)
+    return Interval(round_down(p.min(axis=0)), round_up(p.max(axis=0)))
+
+
+def test_interval_products_are_bit_for_bit_the_stacked_form_zeros_infinities_and_nans_included():
+    rng = np.random.default_rng(3)
+    special = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, 1e308, -1e308, 5e-324])
+    for trial in range(200):
+        n = int(rng.integers(1, 40))
+        ends = rng.normal(size=(4, n)) * 10.0 ** rng.integers(-3, 4, size=(4, n))
+        mask = rng.random((4, n)) < (0.0 if trial < 50 else 0.3)
+        ends = np.where(mask, special[rng.integers(0, len(special), size=(4, n))], ends)
+        a = Interval(np.minimum(ends[0], ends[1]), np.maximum(ends[0], ends[1]))
+        b = Interval(np.minimum(ends[2], ends[3]), np.maximum(ends[2], ends[3]))
+        want = _stacked_product(a, b)
+        got = a * b
+        np.testing.assert_array_equal(got.lo, want.lo)
+        np.testing.assert_array_equal(got.hi, want.hi)
+        c = float(ends[2, 0]) if np.isfinite(ends[2, 0]) and ends[2, 0] != 0 else 2.5
+        const = Interval.point(np.full(n, c))
+        for left, right in ((a, const), (const, a)):
+            want = _stacked_product(left, right)
+            np.testing.assert_array_equal(a.scaled(c).lo, want.lo)
+            np.testing.assert_array_equal(a.scaled(c).hi, want.hi)
+
+
+def test_products_by_a_constant_take_the_short_path_and_give_the_same_enclosure(monkeypatch):
+    calls = []
+    scaled = Interval.scaled
+    monkeypatch.setattr(Interval, "scaled", lambda self, c: calls.append(c) or scaled(self, c))
+    x = ca.SX.sym("x", 2)
+    f = IntervalFunction(ca.Function("f", [x], [ca.vertcat(3.0 * x[0] * x[1] - 0.25 * x[1], 0.0 * x[0])]))
+    lo = np.array([[-1.0, 0.5], [2.0, -3.0]])
+    hi = np.array([[1.0, 2.0], [2.5, -1.0]])
+    got_lo, got_hi = f.boxes(lo, hi)
+    X = [Interval(lo[:, 0], hi[:, 0]), Interval(lo[:, 1], hi[:, 1])]
+    three, quarter = (Interval.point(np.full(2, v)) for v in (3.0, 0.25))
+    want = _stacked_product(_stacked_product(three, X[0]), X[1]) - _stacked_product(quarter, X[1])
+    np.testing.assert_array_equal(got_lo[:, 0], want.lo)
+    np.testing.assert_array_equal(got_hi[:, 0], want.hi)
+    assert np.all(got_lo[:, 1] <= 0) and np.all(got_hi[:, 1] >= 0)
+    assert sorted(calls) == [0.25, 3.0]  # the zero constant takes the careful form (0 * inf is 0 there)

@@ -25,12 +25,15 @@ __all__ = ["ELEMENTARY_ULPS", "Interval", "round_down", "round_up"]
 ELEMENTARY_ULPS = 4
 
 
+_MINUS_INF, _PLUS_INF = np.array(-np.inf), np.array(np.inf)  # as arrays: nextafter skips a conversion per call
+
+
 def round_down(x):
-    return np.nextafter(x, -np.inf)
+    return np.nextafter(x, _MINUS_INF)
 
 
 def round_up(x):
-    return np.nextafter(x, np.inf)
+    return np.nextafter(x, _PLUS_INF)
 
 
 def _widen(lo, hi, ulps: int):
@@ -82,8 +85,25 @@ class Interval:
         return Interval(-self.hi, -self.lo)
 
     def __mul__(self, other: Interval) -> Interval:
-        p = _products(self.lo, self.hi, other.lo, other.hi)
-        return Interval(round_down(p.min(axis=0)), round_up(p.max(axis=0)))
+        # The hull of the four products, taken pairwise in the order ``min(axis=0)`` of their stack
+        # would take (so every bit, NaN and signed zero included, is that of the stacked form).
+        a_lo, a_hi, b_lo, b_hi = self.lo, self.hi, other.lo, other.hi
+        with np.errstate(all="ignore"):
+            p0, p1, p2, p3 = a_lo * b_lo, a_lo * b_hi, a_hi * b_lo, a_hi * b_hi
+            lo = np.minimum(np.minimum(np.minimum(p0, p1), p2), p3)
+            total = np.add.reduce(lo, axis=None)
+        if total != total:  # some product is NaN (0 * inf, a NaN bound) or inf - inf: the careful form
+            p = _products(a_lo, a_hi, b_lo, b_hi)
+            return Interval(round_down(p.min(axis=0)), round_up(p.max(axis=0)))
+        hi = np.maximum(np.maximum(np.maximum(p0, p1), p2), p3)
+        return Interval(round_down(lo), round_up(hi))
+
+    def scaled(self, c: float) -> Interval:
+        """``self * [c, c]`` for a finite non-zero float ``c``, bit for bit: the four products are
+        two, and no zero bound times an infinite one can arise (a NaN bound stays NaN either way)."""
+        with np.errstate(all="ignore"):
+            p0, p1 = c * self.lo, c * self.hi
+        return Interval(round_down(np.minimum(p0, p1)), round_up(np.maximum(p0, p1)))
 
     def __truediv__(self, other: Interval) -> Interval:
         zero = other.contains_zero()
