@@ -278,7 +278,7 @@ def test_interval_products_are_bit_for_bit_the_stacked_form_zeros_infinities_and
 def test_products_by_a_constant_take_the_short_path_and_give_the_same_enclosure(monkeypatch):
     calls = []
     scaled = Interval.scaled
-    monkeypatch.setattr(Interval, "scaled", lambda self, c: calls.append(c) or scaled(self, c))
+    monkeypatch.setattr(Interval, "scaled", lambda self, c: calls.extend(np.ravel(c)) or scaled(self, c))
     x = ca.SX.sym("x", 2)
     f = IntervalFunction(ca.Function("f", [x], [ca.vertcat(3.0 * x[0] * x[1] - 0.25 * x[1], 0.0 * x[0])]))
     lo = np.array([[-1.0, 0.5], [2.0, -3.0]])
@@ -291,3 +291,25 @@ def test_products_by_a_constant_take_the_short_path_and_give_the_same_enclosure(
     np.testing.assert_array_equal(got_hi[:, 0], want.hi)
     assert np.all(got_lo[:, 1] <= 0) and np.all(got_hi[:, 1] >= 0)
     assert sorted(calls) == [0.25, 3.0]  # the zero constant takes the careful form (0 * inf is 0 there)
+
+
+def test_level_by_level_replay_is_bit_for_bit_the_instruction_by_instruction_one():
+    x = ca.SX.sym("x", 3)
+    e = ca.vertcat(ca.tanh(2 * x[0] * x[1]) + ca.sin(x[2]) ** 2, ca.exp(x[0]) / (1 + x[1] ** 2),
+                   ca.fabs(x[0] - x[2]) * ca.atan2(x[1], x[0] + 3), x[0] ** 3 - 0.5 * x[1] + ca.sqrt(x[2] ** 2 + 1),
+                   ca.fmin(x[0], x[1]) * ca.cos(x[0]) + ca.log(1 + x[2] ** 2) * 0.0 + ca.power(x[1] ** 2 + 1, 1.5))
+    f = IntervalFunction(ca.Function("f", [x], [e, ca.jacobian(e, x)]))
+    rng = np.random.default_rng(0)
+    n = 5000  # more than one chunk of the value table
+    lo = rng.normal(size=(n, 3)) * 3
+    hi = lo + rng.random((n, 3)) * 2
+    lo[3, 1], hi[7, 0], lo[9], hi[9] = -np.inf, np.nan, 0.0, 0.0
+    got, got_cut = f._run([[Interval(lo[:, j], hi[:, j]) for j in range(3)]])
+    want, want_cut = f._run_instructions([[Interval(lo[:, j], hi[:, j]) for j in range(3)]], (n,))
+    np.testing.assert_array_equal(got_cut, want_cut)
+    assert got_cut.any() and not got_cut.all()
+    for g_out, w_out in zip(got, want):
+        for g, w in zip(g_out, w_out):
+            np.testing.assert_array_equal(g.lo, w.lo)
+            np.testing.assert_array_equal(g.hi, w.hi)
+    assert len(f._plan.steps) < f._plan.n_values / 2  # grouped: fewer numpy passes than instructions

@@ -99,7 +99,8 @@ class Interval:
         return Interval(round_down(lo), round_up(hi))
 
     def scaled(self, c: float) -> Interval:
-        """``self * [c, c]`` for a finite non-zero float ``c``, bit for bit: the four products are
+        """``self * [c, c]`` for a finite non-zero float ``c`` (or a column of them, one per row of a
+        2-D ``self``), bit for bit: the four products are
         two, and no zero bound times an infinite one can arise (a NaN bound stays NaN either way)."""
         with np.errstate(all="ignore"):
             p0, p1 = c * self.lo, c * self.hi

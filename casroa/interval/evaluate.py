@@ -21,6 +21,7 @@ import scipy.special
 
 from casroa.errors import CasroaError
 from casroa.interval.arithmetic import Interval
+from casroa.interval.levels import LevelPlan, run_levels
 
 __all__ = ["DISCONTINUOUS", "IntervalFunction", "NONSMOOTH", "UnsupportedIntervalOperation", "smoothness"]
 
@@ -121,6 +122,7 @@ class IntervalFunction:
         self.n_in = [f.nnz_in(i) for i in range(f.n_in())]
         self.n_out = [f.nnz_out(i) for i in range(f.n_out())]
         self._program = []
+        self._plan = None  # built on the first call on a row of boxes
         self.has_cuts = False  # an operation with a cut (atan2): see off_cuts
         for k in range(f.n_instructions()):
             op = f.instruction_id(k)
@@ -139,6 +141,13 @@ class IntervalFunction:
     def _run(self, inputs) -> tuple[list[list[Interval]], np.ndarray]:
         """The outputs, and where (per box) some operation's arguments met its cut."""
         shape = np.broadcast_shapes(*[np.shape(b) for arg in inputs for iv in arg for b in (iv.lo, iv.hi)])
+        if len(shape) == 1 and shape[0] > 0:  # boxes in a row: the same rules, level by level (casroa.interval.levels)
+            if self._plan is None:
+                self._plan = LevelPlan.of(self._program)
+            return run_levels(self._plan, inputs, shape[0], _BINARY, _UNARY, _power, _CUTS, self.n_out)
+        return self._run_instructions(inputs, shape)
+
+    def _run_instructions(self, inputs, shape) -> tuple[list[list[Interval]], np.ndarray]:
         zero = Interval.point(np.zeros(shape))
         work: dict[int, Interval] = {}
         scalar: dict[int, float] = {}  # work slots holding a finite non-zero constant: products by it are cheaper
