@@ -191,3 +191,31 @@ def test_a_program_too_large_for_the_memory_limit_is_refused_with_its_size():
     assert prove_nonnegative(h, [], max_memory_gb=2**-10).proven
     refused = prove_nonnegative(h, [], max_memory_gb=2**-30)
     assert not refused.proven and refused.reason.startswith("SDP too large")
+
+
+def _plain_product(p: Polynomial, q: Polynomial) -> dict:
+    out: dict = {}
+    for e1, c1 in p.terms.items():
+        for e2, c2 in q.terms.items():
+            e = tuple(a + b for a, b in zip(e1, e2))
+            out[e] = out.get(e, 0) + c1 * c2
+    return {e: c for e, c in out.items() if c != 0}
+
+
+def test_polynomial_product_is_the_plain_double_loop_term_for_term_and_in_order():
+    from casroa.exact import rational
+
+    rng = np.random.default_rng(5)
+    for trial in range(60):
+        n = int(rng.integers(1, 7))
+        sides = []
+        for _ in range(2):
+            terms = {}
+            for _ in range(int(rng.integers(0, 25))):
+                e = tuple(int(k) for k in rng.integers(0, 4, size=n))
+                c = float(rng.normal() * 10.0 ** rng.integers(-8, 8))
+                terms[e] = rational(c) if trial % 2 else c
+            sides.append(Polynomial(n, terms))
+        got = (sides[0] * sides[1]).terms
+        want = _plain_product(*sides)
+        assert list(got.items()) == list(want.items())  # the same bits, in the same order

@@ -81,12 +81,31 @@ class Polynomial:
         return Polynomial(self.nvars, {e: a * c for e, c in self.terms.items()})
 
     def __mul__(self, other: "Polynomial") -> "Polynomial":
+        # Each exponent packed into one integer (digits in a base above any exponent of the product),
+        # so a product's exponent is one integer addition and its tuple is built once per monomial:
+        # the Taylor models' products spent most of their time adding tuples.  Terms are met and
+        # summed in the order of the plain double loop, so floats round as they did.
+        if not self.terms or not other.terms:
+            return Polynomial(self.nvars, {})
+        base = self.degree + other.degree + 1
+        powers = [base ** i for i in range(self.nvars)]
+
+        def packed(terms):
+            return [(sum(k * p for k, p in zip(e, powers)), e, c) for e, c in terms.items()]
+
+        right = packed(other.terms)
         out: dict = {}
-        for e1, c1 in self.terms.items():
-            for e2, c2 in other.terms.items():
-                e = tuple(a + b for a, b in zip(e1, e2))
-                out[e] = out.get(e, 0) + c1 * c2
-        return Polynomial(self.nvars, {e: c for e, c in out.items() if c != 0})
+        exponents: dict = {}
+        for k1, e1, c1 in packed(self.terms):
+            for k2, e2, c2 in right:
+                k = k1 + k2
+                v = out.get(k)
+                if v is None:
+                    exponents[k] = tuple(a + b for a, b in zip(e1, e2))
+                    out[k] = 0 + c1 * c2
+                else:
+                    out[k] = v + c1 * c2
+        return Polynomial(self.nvars, {exponents[k]: c for k, c in out.items() if c != 0})
 
     def __pow__(self, k: int) -> "Polynomial":
         out = Polynomial(self.nvars, {(0,) * self.nvars: 1})  # an int 1: exact coefficients stay exact
