@@ -13,11 +13,16 @@ from __future__ import annotations
 import abc
 import concurrent.futures as cf
 import logging
+import multiprocessing
+import os
+import signal
+import sys
 from typing import Callable, Iterator, Sequence
 
 from casroa.errors import CasroaError
 
-__all__ = ["BACKENDS", "Backend", "BackendError", "DaskBackend", "InProcess", "ThreadPool", "make_backend"]
+__all__ = ["BACKENDS", "Backend", "BackendError", "DaskBackend", "ForkedWorkers", "InProcess", "ThreadPool",
+           "make_backend"]
 
 log = logging.getLogger(__name__)
 
@@ -154,3 +159,62 @@ def make_backend(kind: str = "inprocess", *, jobs: int = 1, scheduler: str | Non
     if kind == "dask":
         return DaskBackend(scheduler, workers=jobs)
     raise BackendError(f"backend must be one of {', '.join(BACKENDS)}, got {kind!r}")
+
+
+# A forked worker's tasks, set once by its initializer: a task runs by its index, so neither it nor
+# what it reads is pickled.  Only ever assigned in a worker process (never in the one that forks).
+_WORKER_TASKS: Sequence[Callable] = ()
+
+
+def _start_worker(tasks: Sequence[Callable]) -> None:
+    global _WORKER_TASKS
+    _WORKER_TASKS = tasks
+    # Interrupts are the parent's to handle: it ends the workers when it stops.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    # Fresh standard streams: a thread of the parent (a progress bar) may have held the old ones'
+    # locks at the fork, and a warning written through them would then never return.
+    sys.stdout = open(1, "w", closefd=False, buffering=1)
+    sys.stderr = open(2, "w", closefd=False, buffering=1)
+    for handler in logging.getLogger().handlers:
+        if isinstance(handler, logging.StreamHandler):
+            handler.stream = sys.stderr
+
+
+def _run_task(index: int):
+    return _WORKER_TASKS[index]()
+
+
+class ForkedWorkers:
+    """``workers`` processes forked from this one, each holding ``tasks`` (callables without
+    arguments) as they were at the fork; :meth:`submit` runs task ``i`` in the first free worker.
+    Nothing of a task is pickled (a built problem holds compiled kernels and CasADi graphs), only
+    its result, so a task may close over anything.  Pure-Python work (the exact proofs) then uses
+    every core, which threads cannot give it.  Fork while no other thread of this process is busy;
+    the workers ignore SIGINT and are killed when the pool is closed.  Linux and macOS only (fork)."""
+
+    def __init__(self, tasks: Sequence[Callable], workers: int):
+        self.workers = workers
+        self._pool = multiprocessing.get_context("fork").Pool(workers, initializer=_start_worker,
+                                                                initargs=(list(tasks),))
+
+    @staticmethod
+    def available() -> bool:
+        return "fork" in multiprocessing.get_all_start_methods() and os.name == "posix"
+
+    def submit(self, index: int):
+        """An ``AsyncResult`` (``ready()``, ``wait(timeout)``, ``get()``) of task ``index``."""
+        return self._pool.apply_async(_run_task, (index,))
+
+    def close(self) -> None:
+        """Kill the workers (idempotent): an interrupted run must not leave proofs running."""
+        if self._pool is not None:
+            self._pool.terminate()
+            self._pool.join()
+            self._pool = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

@@ -307,6 +307,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     dask_logging = os.environ.get("DASK_LOGGING__DISTRIBUTED")
+    # One OpenBLAS thread unless asked otherwise, set before numpy loads it: casroa's matrices are
+    # small, and OpenBLAS threads spinning between calls halved the speed of two proofs run side by
+    # side (the robust certificate of the payload plant: 103-108 s each, against 53-55 s).
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     try:
         with deferred_interrupts() as request:  # Ctrl-C and SIGTERM land between steps (casroa.interrupts)
             parser = build_parser()  # imports the registries: CasADi and the rest

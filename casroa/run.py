@@ -11,17 +11,19 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import hashlib
 import json
 import logging
 import os
+import pickle
 import platform
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Iterator, Mapping, Sequence
 
-from casroa.backends import Backend, make_backend
+from casroa.backends import Backend, DaskBackend, ForkedWorkers, make_backend
 from casroa.cache_dirs import network_cache_dir
 from casroa.certificates.certificate import Certificate
 from casroa.compiled.build import CompileError
@@ -36,6 +38,7 @@ from casroa.problems.build import Problem, Variant, on_slice
 from casroa.problems.loader import check_estimators
 from casroa.problems.spec import ProblemSpec
 from casroa.progress import ProgressFactory, reporting
+from casroa.progress import step as report_step
 from casroa.report.bench import bench_rows, bench_table
 from casroa.report.results_folder import ResultsFolder
 from casroa.report.slices import (
@@ -160,51 +163,140 @@ def estimate(problem: Problem, name: str, variant: Variant | None = None, *, cer
     return results if isinstance(results, list) else [results]
 
 
+def _run_part(problem: Problem, variant: Variant, name: str, settings) -> tuple[str, object]:
+    """One part of a prover, in a worker process: ``("ok", pickled results)``, or ``("failed", why)``
+    (the part is then run again in the run's own process, where its error is raised as it is)."""
+    try:
+        ctx = EstimationContext(problem=problem, variant=variant, settings=settings, simulator=None)
+        results = ESTIMATORS[name].run(ctx)
+        return "ok", pickle.dumps(results if isinstance(results, list) else [results])
+    except BaseException as exc:  # noqa: BLE001 - reported, and reproduced in the parent
+        return "failed", f"{type(exc).__name__}: {exc}"
+
+
+class _Provers:
+    """The parts of the provers (:attr:`Estimator.parts`) of every variant, proven in worker
+    processes forked after the build, the longest kinds first (robust, then interval, then sos,
+    the registry's order reversed) so the last to finish is short; :meth:`results` waits for one
+    estimator's parts, showing a heartbeat on its bar."""
+
+    def __init__(self, problem: Problem, variants, names, jobs: int, backend: Backend):
+        self.problem = problem
+        self._handles: dict[tuple[str, str], list] = {}
+        self._workers = None
+        if jobs < 2 or isinstance(backend, DaskBackend) or not ForkedWorkers.available():
+            return
+        parts = [(v, name, part) for name in reversed(names) if ESTIMATORS[name].parts is not None
+                 for v in variants for part in ESTIMATORS[name].parts(problem.spec.estimator_settings[name])]
+        if not parts:
+            return
+        tasks = [functools.partial(_run_part, problem, v, name, part) for v, name, part in parts]
+        self._workers = ForkedWorkers(tasks, min(jobs, len(tasks)))
+        for i, (v, name, part) in enumerate(parts):
+            self._handles.setdefault((v.name, name), []).append((part, self._workers.submit(i)))
+
+    def forked(self, variant: Variant, name: str) -> bool:
+        return (variant.name, name) in self._handles
+
+    def results(self, variant: Variant, name: str, hook) -> list:
+        out = []
+        for part, handle in self._handles.pop((variant.name, name)):
+            while not handle.ready():
+                check_interrupt()
+                with reporting(hook):
+                    report_step("in a worker process")
+                handle.wait(0.5)
+            status, value = handle.get()
+            if status == "ok":
+                out += pickle.loads(value)
+                continue
+            log.info("%s / %s: the worker's proof failed (%s); proving it here", variant.name, name, value)
+            ctx = EstimationContext(problem=self.problem, variant=variant, settings=part, simulator=None)
+            with reporting(hook):
+                results = ESTIMATORS[name].run(ctx)
+            out += results if isinstance(results, list) else [results]
+        return out
+
+    def close(self) -> None:
+        if self._workers is not None:
+            self._workers.close()
+
+
 def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, backend: Backend | None = None,
                    progress: ProgressFactory | None = None, checkpoint_dir: Path | None = None,
                    resume: bool = False) -> Iterator[tuple[str, object]]:
     """Yield ``(variant name, result)`` as each estimator finishes, variant by variant, in the
     registry's order (so a caller can save each one at once).
 
-    With ``checkpoint_dir`` a resumable estimator saves its finished work there (removed when it
-    completes); ``resume`` continues from it instead of starting afresh.
+    With ``jobs`` > 1 (and a backend in this machine) the provers' parts run in forked worker
+    processes from the start, beside the simulations; the results come in the same order, so the
+    files are the same as a run with one job.  With ``checkpoint_dir`` a resumable estimator saves
+    its finished work there (removed when it completes); ``resume`` continues from it instead of
+    starting afresh.
     """
+    variants = []
     for variant in problem.variants:
         if variant.failure is not None:
             log.warning("skipping '%s': %s", variant.name, variant.failure)
-            continue
-        sim = _simulator(problem, variant, jobs=jobs, backend=backend)
-        log.info("%s: simulating with %s", variant.name, sim.describe())
-        certificates = [variant.converged_set]  # the converged set is a certificate too
-        for name in (n for n in ESTIMATORS if n in names):
-            est = ESTIMATORS[name]
-            label = name if len(problem.variants) == 1 else f"{variant.name}/{name}"
-            checkpoint = None
-            if est.checkpoints and checkpoint_dir is not None:
-                checkpoint = PointCheckpoint(Path(checkpoint_dir) / f"{variant.name}-{name}.npz",
-                                             grid_fingerprint(problem, variant))
-                if not resume:
-                    checkpoint.remove()
-            log.info("%s / %s with %s", variant.name, name, problem.spec.estimator_settings[name])
-            hook = None if progress is None else progress(label)
-            if hook is not None and est.proves:  # a prover's steps are counted, not its trajectories
-                hook.plan(None, label, unit="steps")
-            ctx = _context(problem, variant, name, sim, certificates, jobs=jobs, backend=backend, checkpoint=checkpoint,
-                           progress=None if est.proves else hook)
-            check_interrupt()  # a signal recorded during the last estimator lands here at the latest
-            with reporting(hook if est.proves else None):
-                results = est.run(ctx)
-            check_interrupt()
-            if checkpoint is not None:
-                checkpoint.remove()
-            for result in results if isinstance(results, list) else [results]:  # robust: one per model
-                if isinstance(result, Certificate):
-                    log.info("%s / %s: %s in %.1f s", variant.name, result.name, result.status.value, result.wall_time)
-                    if result.of_plant and result.certified:  # measured by the volume estimator
-                        certificates.append(result)
-                else:
-                    log.info("%s / %s: area %.6g in %.1f s", variant.name, name, result.area, result.wall_time)
-                yield variant.name, result
+        else:
+            variants.append(variant)
+    order = [n for n in ESTIMATORS if n in names]
+    provers = _Provers(problem, variants, order, jobs, backend)
+    sims, certificates, later = {}, {}, {}
+    kw = dict(jobs=jobs, backend=backend, progress=progress, checkpoint_dir=checkpoint_dir, resume=resume)
+    try:
+        # First every variant's estimators up to its first one proven in a worker (the simulations),
+        # while the workers prove; then the rest, variant by variant, in the registry's order.
+        for variant in variants:
+            sims[variant.name] = sim = _simulator(problem, variant, jobs=jobs, backend=backend)
+            log.info("%s: simulating with %s", variant.name, sim.describe())
+            certificates[variant.name] = [variant.converged_set]  # the converged set is a certificate too
+            names_here = list(order)
+            while names_here and not provers.forked(variant, names_here[0]):
+                yield from _one_estimator(problem, variant, names_here.pop(0), sim, certificates[variant.name],
+                                          provers, **kw)
+            later[variant.name] = names_here
+        for variant in variants:
+            for name in later[variant.name]:
+                yield from _one_estimator(problem, variant, name, sims[variant.name], certificates[variant.name],
+                                          provers, **kw)
+    finally:
+        provers.close()
+
+
+def _one_estimator(problem, variant, name, sim, certificates, provers: _Provers, *, jobs, backend, progress,
+                   checkpoint_dir, resume) -> Iterator[tuple[str, object]]:
+    est = ESTIMATORS[name]
+    label = name if len(problem.variants) == 1 else f"{variant.name}/{name}"
+    checkpoint = None
+    if est.checkpoints and checkpoint_dir is not None:
+        checkpoint = PointCheckpoint(Path(checkpoint_dir) / f"{variant.name}-{name}.npz",
+                                     grid_fingerprint(problem, variant))
+        if not resume:
+            checkpoint.remove()
+    log.info("%s / %s with %s", variant.name, name, problem.spec.estimator_settings[name])
+    hook = None if progress is None else progress(label)
+    if hook is not None and est.proves:  # a prover's steps are counted, not its trajectories
+        hook.plan(None, label, unit="steps")
+    check_interrupt()  # a signal recorded during the last estimator lands here at the latest
+    if provers.forked(variant, name):
+        results = provers.results(variant, name, hook)
+    else:
+        ctx = _context(problem, variant, name, sim, certificates, jobs=jobs, backend=backend, checkpoint=checkpoint,
+                       progress=None if est.proves else hook)
+        with reporting(hook if est.proves else None):
+            results = est.run(ctx)
+    check_interrupt()
+    if checkpoint is not None:
+        checkpoint.remove()
+    for result in results if isinstance(results, list) else [results]:  # robust: one per model
+        if isinstance(result, Certificate):
+            log.info("%s / %s: %s in %.1f s", variant.name, result.name, result.status.value, result.wall_time)
+            if result.of_plant and result.certified:  # measured by the volume estimator
+                certificates.append(result)
+        else:
+            log.info("%s / %s: area %.6g in %.1f s", variant.name, name, result.area, result.wall_time)
+        yield variant.name, result
 
 
 def _summary_of(result, variant: Variant) -> dict:

@@ -98,3 +98,38 @@ def test_thirty_random_kills_end_with_the_right_code_and_no_summary_left_running
                 status = json.loads((out / "summary.json").read_text())["status"]
                 assert not status.startswith("running"), (k, status)
     assert len(outcomes) == 30
+
+
+def _children(pid: int) -> set[int]:
+    out = set()
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            out |= {int(c) for c in (task / "children").read_text().split()}
+        except OSError:
+            pass
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads the process tree from /proc")
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_an_interrupt_while_workers_prove_ends_them_too(tmp_path, sig):
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "casroa.cli", "run", str(ROOT / "problems" / "benchmarks" / "pendulum_linear.toml"),
+           "--jobs", "2", "--estimators", "sos,robust", "--out", str(out)]
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    workers: set[int] = set()
+    while len(workers) < 2 and time.monotonic() - t0 < 60 and p.poll() is None:
+        time.sleep(0.2)
+        workers = _children(p.pid)
+    assert len(workers) >= 2, "the provers' workers never started"
+    time.sleep(1.0)
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 128 + sig, err[-2000:]
+    assert "Traceback" not in err, err[-2000:]
+    time.sleep(0.5)
+    alive = [w for w in workers if Path(f"/proc/{w}").exists() and "casroa" in Path(f"/proc/{w}/cmdline").read_text()]
+    assert not alive, f"workers {alive} outlived the run"
+    assert not (out / ".casroa.lock").exists()
+    assert not json.loads((out / "summary.json").read_text())["status"].startswith("running")

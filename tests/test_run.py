@@ -97,3 +97,60 @@ def test_an_interrupt_saves_what_finished_and_raises_with_the_report(tmp_path, m
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert summary["status"] == "interrupted: 1 of 2 estimates done" and set(summary["estimates"]) == {"rays"}
     assert info.value.report.status == summary["status"] and "saved in" in info.value.message
+
+
+def _small_pendulum(tmp_path) -> Path:
+    text = (ROOT / "problems" / "benchmarks" / "pendulum_linear.toml").read_text()
+    path = tmp_path / "pendulum.toml"
+    path.write_text(text.replace("n_samples = 90000", "n_samples = 4000")
+                    .replace('run = ["sos", "interval", "robust", "volume"]', 'run = ["interval", "robust", "volume"]')
+                    .replace("[estimators.sos]", "[estimators.robust]\nmax_level = 0.5\ntolerance = 1.0\nn_starts = 4\n"
+                                                 "n_check_points = 2000\n\n[estimators.sos]"))
+    return path
+
+
+def _without_times(o):
+    if isinstance(o, dict):
+        return {k: _without_times(v) for k, v in o.items() if "time" not in k and k != "machine"}
+    return [_without_times(v) for v in o] if isinstance(o, list) else o
+
+
+def test_provers_run_in_worker_processes_with_jobs_and_give_the_same_files(tmp_path, monkeypatch):
+    from casroa import backends
+
+    problem = _small_pendulum(tmp_path)
+    one = casroa.run_problem(problem, tmp_path / "one", jobs=1)
+    pools = []
+    made = backends.ForkedWorkers.__init__
+
+    def counting(self, tasks, workers):
+        pools.append((len(tasks), workers))
+        made(self, tasks, workers)
+
+    monkeypatch.setattr(backends.ForkedWorkers, "__init__", counting)
+    two = casroa.run_problem(problem, tmp_path / "two", jobs=2)
+    assert pools == [(2, 2)]  # interval and robust: proven beside the run, in two workers
+    assert _without_times(two.summary) == _without_times(one.summary)
+    assert list(two.summary["estimates"]) == list(one.summary["estimates"])  # the same order in the file
+    assert [c.name for c in two.certificates[two.problem.main.name]] == \
+        [c.name for c in one.certificates[one.problem.main.name]]
+    # The volume estimator (after the provers, in the run) measured the workers' certificates.
+    measured = two.summary["estimates"]["volume"]["certificates"]
+    assert {"interval", "robust"} <= set(measured) and measured == one.summary["estimates"]["volume"]["certificates"]
+    assert (tmp_path / "two" / "table.md").read_text().count("proven") >= 2
+
+
+def test_a_worker_whose_proof_fails_is_proven_again_in_the_run_with_the_real_error(tmp_path, monkeypatch):
+    from casroa import run as run_module
+
+    problem = _small_pendulum(tmp_path)
+    real = run_module._run_part
+    failed = []  # filled in the run's process: the workers' task list was made (forked) with the patch in place
+    monkeypatch.setattr(run_module, "_run_part", lambda *a: ("failed", "RuntimeError: a worker lost")
+                        if a[2] == "interval" else real(*a))
+    monkeypatch.setattr(run_module.log, "info", lambda msg, *args: failed.append(args[1]) if "worker's proof failed"
+                        in msg else None)
+    report = casroa.run_problem(problem, tmp_path / "out", jobs=2, estimators=["interval", "robust"])
+    assert failed == ["interval"]
+    assert report.summary["estimates"]["interval"]["status"] == "proven"  # proven again here, not lost
+    assert report.summary["estimates"]["robust"]["status"] == "proven"

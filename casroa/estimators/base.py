@@ -106,6 +106,12 @@ class Estimator:
         It saves finished work to ``context.checkpoint`` (``--resume``).
     figure : FigureStyle or None
         How its certificates are drawn (estimators that prove).
+    parts : callable or None
+        ``parts(settings) -> list of settings``: its run as independent parts (the robust
+        certificate: one per model) that read only the problem and the variant, so a run with
+        ``--jobs`` > 1 proves them in worker processes beside the simulations; their results,
+        concatenated in order, are the estimator's.  None: it needs the simulator or the
+        certificates found before it, and runs in the run's own process.
     in_comparison : bool
         It has a column in the table comparing controllers (the SOS certificate has a section of its own).
     comparison_heading : str
@@ -125,5 +131,6 @@ class Estimator:
     per_slice: bool = False
     checkpoints: bool = False
     figure: FigureStyle | None = None
+    parts: Callable[[Any], list] | None = None
     in_comparison: bool = True
     comparison_heading: str = ""

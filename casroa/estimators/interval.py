@@ -27,7 +27,7 @@ def _cell(e, sc) -> str:
 
 ESTIMATOR = Estimator(
     name="interval", settings=IntervalCertificateSettings, run=_run, proves=True, cell=_cell,
-    area_cell=lambda e, sc: area(e["area"], sc),
+    area_cell=lambda e, sc: area(e["area"], sc), parts=lambda settings: [settings],
     figure=FigureStyle(title="interval certificate", colour="tab:orange", linestyle="-.", width=1.4, zorder=5.5,
                        short="interval"),
 )

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from casroa.certificates.certificate import CertificateStatus
 from casroa.certificates.converged_set import certificate_candidate
@@ -101,6 +101,7 @@ def _cell(e, sc) -> str:
 ESTIMATOR = Estimator(
     name="robust", settings=RobustSpec, run=_run, proves=True, cell=_cell, area_cell=lambda e, sc: area(e["area"], sc),
     validate=_validate, by_default=lambda settings: False,  # minutes in 6 states: asked for by name
+    parts=lambda spec: [replace(spec, models=(model,)) for model in spec.models],  # one proof per model
     figure=FigureStyle(title="robust SOS certificate", colour="tab:brown", linestyle=":", width=1.8, zorder=5.6,
                        short="robust SOS"),
 )

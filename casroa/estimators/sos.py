@@ -134,7 +134,7 @@ def sos_levels_note(e) -> str:
 
 ESTIMATOR = Estimator(
     name="sos", settings=SosSpec, run=_run, proves=True, cell=lambda e, sc: sos_cell(e), area_cell=sos_area_cell,
-    notes=lambda e, summary: [sos_levels_note(e)], read=_read,
+    notes=lambda e, summary: [sos_levels_note(e)], read=_read, parts=lambda settings: [settings],
     validate=lambda ctx: check_controllers(ctx, "sos"), in_comparison=False,
     figure=FigureStyle(title="SOS certified set", colour="tab:purple", linestyle="-", width=3.0, zorder=5.4, alpha=0.5,
                        short="SOS"),
