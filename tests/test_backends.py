@@ -9,6 +9,7 @@ import pytest
 from casroa.backends import (
     BackendError,
     DaskBackend,
+    ForkedWorkers,
     InProcess,
     ThreadPool,
     make_backend,
@@ -195,3 +196,32 @@ def test_a_truncated_grid_checkpoint_is_ignored_with_a_warning(tmp_path, caplog)
     with caplog.at_level(logging.WARNING):
         assert cp.load() == {}
     assert "ignoring unreadable checkpoint" in caplog.text
+
+
+_FORKED_SOLVE = r"""
+import numpy as np, cvxpy as cp
+from casroa.backends import ForkedWorkers
+from casroa.sdp.solve import solve
+
+def sdp(n):
+    X = cp.Variable((n, n), symmetric=True)
+    C = np.random.default_rng(0).normal(size=(n, n))
+    return cp.Problem(cp.Minimize(cp.trace((C + C.T) @ X)), [X >> 0, cp.trace(X) == 1])
+
+# A user's own solve with Clarabel's defaults starts its rayon pool in this process first.
+sdp(80).solve(solver="CLARABEL", direct_solve_method="faer")
+with ForkedWorkers([lambda: solve(sdp(80), "CLARABEL", direct_solve_method="faer")], 1) as workers:
+    print(workers.submit(0).get(timeout=90))
+"""
+
+
+@pytest.mark.skipif(not ForkedWorkers.available(), reason="forked workers are Linux only")
+def test_a_forked_worker_solves_a_large_sdp_after_the_parent_used_clarabel():
+    """Clarabel's faer solver runs on a rayon pool whose threads a forked child lacks; casroa's
+    solves ask for one thread, so a worker's large SDP does not wait for them forever."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _FORKED_SOLVE], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == "optimal"

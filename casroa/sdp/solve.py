@@ -16,6 +16,12 @@ def solve(problem, solver: str = "CLARABEL", **options) -> str:
     rests on the solver's own accuracy claim."""
     import cvxpy as cp
 
+    if solver == "CLARABEL":
+        # One thread: Clarabel's faer solver otherwise starts a rayon pool, whose threads a forked
+        # worker does not have (its next large solve then waits for them forever: measured, an
+        # 80 x 80 SDP after a fork), and whose split of the work made the last digits depend on
+        # the machine's core count.
+        options.setdefault("max_threads", 1)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
