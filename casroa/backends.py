@@ -14,7 +14,6 @@ import abc
 import concurrent.futures as cf
 import logging
 import multiprocessing
-import os
 import signal
 import sys
 from typing import Callable, Iterator, Sequence
@@ -191,7 +190,7 @@ class ForkedWorkers:
     Nothing of a task is pickled (a built problem holds compiled kernels and CasADi graphs), only
     its result, so a task may close over anything.  Pure-Python work (the exact proofs) then uses
     every core, which threads cannot give it.  Fork while no other thread of this process is busy;
-    the workers ignore SIGINT and are killed when the pool is closed.  Linux and macOS only (fork)."""
+    the workers ignore SIGINT and are killed when the pool is closed.  Linux only (fork)."""
 
     def __init__(self, tasks: Sequence[Callable], workers: int):
         self.workers = workers
@@ -200,7 +199,8 @@ class ForkedWorkers:
 
     @staticmethod
     def available() -> bool:
-        return "fork" in multiprocessing.get_all_start_methods() and os.name == "posix"
+        """Linux only: macOS offers fork, but its system libraries are not safe across one."""
+        return sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
 
     def submit(self, index: int):
         """An ``AsyncResult`` (``ready()``, ``wait(timeout)``, ``get()``) of task ``index``."""

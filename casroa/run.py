@@ -361,17 +361,21 @@ def _run_slice(problem: Problem, names, folder: ResultsFolder | None, *, started
     total = len(names) * len(problem.variants)  # a robust certificate per model counts as one more when it comes
     done = 0
     run.save(f"running: 0 of {total} estimates done")
+    # Closed on the way out whatever happens, so the provers' workers end with the run, not when
+    # the generator is collected (a traceback keeps it alive).
+    estimates = contextlib.closing(run_estimators(problem, names, jobs=jobs, backend=backend, progress=progress,
+                                                  checkpoint_dir=None if folder is None else folder.checkpoints,
+                                                  resume=resume))
     try:
-        for variant_name, result in run_estimators(problem, names, jobs=jobs, backend=backend, progress=progress,
-                                                   checkpoint_dir=None if folder is None else folder.checkpoints,
-                                                   resume=resume):
-            variant = next(v for v in problem.variants if v.name == variant_name)
-            run.results[variant_name].append(result)
-            run.estimates[variant_name][result.name] = _summary_of(result, variant)
-            done += 1
-            total = max(total, done)
-            run.save(f"running: {done} of {total} estimates done")
-            run.plot(trajectories=False)
+        with estimates as results:
+            for variant_name, result in results:
+                variant = next(v for v in problem.variants if v.name == variant_name)
+                run.results[variant_name].append(result)
+                run.estimates[variant_name][result.name] = _summary_of(result, variant)
+                done += 1
+                total = max(total, done)
+                run.save(f"running: {done} of {total} estimates done")
+                run.plot(trajectories=False)
         run.plot(trajectories=True)
         status = "complete"
         summary = run.save(status)

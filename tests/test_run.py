@@ -154,3 +154,25 @@ def test_a_worker_whose_proof_fails_is_proven_again_in_the_run_with_the_real_err
     assert failed == ["interval"]
     assert report.summary["estimates"]["interval"]["status"] == "proven"  # proven again here, not lost
     assert report.summary["estimates"]["robust"]["status"] == "proven"
+
+
+def test_a_run_that_fails_while_workers_prove_leaves_no_worker_behind(tmp_path, monkeypatch):
+    import os
+
+    from casroa import run as run_module
+
+    def children() -> set:
+        out = set()
+        for task in Path(f"/proc/{os.getpid()}/task").glob("*"):
+            out |= {int(c) for c in (task / "children").read_text().split()}
+        return out
+
+    if not Path("/proc/self/task").exists():
+        pytest.skip("reads the process tree from /proc")
+    before = children()
+    real = run_module._SliceRun.save
+    monkeypatch.setattr(run_module._SliceRun, "save", lambda self, status: real(self, status)
+                        if not status.startswith("running: 1 ") else (_ for _ in ()).throw(OSError(28, "disk full")))
+    with pytest.raises(OSError):
+        casroa.run_problem(_small_pendulum(tmp_path), tmp_path / "out", jobs=2)
+    assert children() - before == set()  # the workers went with the run, not at garbage collection
