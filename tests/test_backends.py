@@ -215,6 +215,7 @@ with ForkedWorkers([lambda: solve(sdp(80), "CLARABEL", direct_solve_method="faer
 """
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not ForkedWorkers.available(), reason="forked workers are Linux only")
 def test_a_forked_worker_solves_a_large_sdp_after_the_parent_used_clarabel():
     """Clarabel's faer solver runs on a rayon pool whose threads a forked child lacks; casroa's
