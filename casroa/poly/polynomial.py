@@ -10,6 +10,8 @@ from typing import Mapping
 
 import numpy as np
 
+from casroa.poly.monomials import add_exponents
+
 __all__ = ["Polynomial"]
 
 Exponent = tuple[int, ...]
@@ -101,7 +103,7 @@ class Polynomial:
                 k = k1 + k2
                 v = out.get(k)
                 if v is None:
-                    exponents[k] = tuple(a + b for a, b in zip(e1, e2))
+                    exponents[k] = add_exponents(e1, e2)
                     out[k] = 0 + c1 * c2
                 else:
                     out[k] = v + c1 * c2
