@@ -143,14 +143,14 @@ class IntervalFunction:
         shape = np.broadcast_shapes(*[np.shape(b) for arg in inputs for iv in arg for b in (iv.lo, iv.hi)])
         if len(shape) == 1 and shape[0] > 0:  # boxes in a row: the same rules, level by level (casroa.interval.levels)
             if self._plan is None:
-                self._plan = LevelPlan.of(self._program)
+                self._plan = LevelPlan.of(self._program, binary=frozenset(_BINARY) | {ca.OP_POW, ca.OP_CONSTPOW})
             return run_levels(self._plan, inputs, shape[0], _BINARY, _UNARY, _power, _CUTS, self.n_out)
+        # Any other shape (a point, boxes in a grid): the reference replay, one instruction at a time.
         return self._run_instructions(inputs, shape)
 
     def _run_instructions(self, inputs, shape) -> tuple[list[list[Interval]], np.ndarray]:
         zero = Interval.point(np.zeros(shape))
         work: dict[int, Interval] = {}
-        scalar: dict[int, float] = {}  # work slots holding a finite non-zero constant: products by it are cheaper
         out = [[zero] * n for n in self.n_out]
         cut = np.zeros(shape, dtype=bool)
         for op, i, o, const in self._program:
@@ -160,10 +160,6 @@ class IntervalFunction:
                 out[o[0]][o[1]] = work[i[0]]
             elif op == ca.OP_CONST:
                 work[o[0]] = Interval.point(np.full(shape, const))
-            elif op == ca.OP_MUL and (i[0] in scalar or i[1] in scalar) and \
-                    np.shape(work[i[1] if i[0] in scalar else i[0]].lo) == shape:
-                c, other = (scalar[i[0]], i[1]) if i[0] in scalar else (scalar[i[1]], i[0])
-                work[o[0]] = work[other].scaled(c)
             elif op in (ca.OP_POW, ca.OP_CONSTPOW):
                 work[o[0]] = _power(work[i[0]], work[i[1]])
             elif op in _BINARY:
@@ -172,11 +168,6 @@ class IntervalFunction:
                 work[o[0]] = _BINARY[op](work[i[0]], work[i[1]])
             else:
                 work[o[0]] = _UNARY[op](work[i[0]])
-            if op != ca.OP_OUTPUT:  # the slot now holds this instruction's result (slots are reused)
-                if op == ca.OP_CONST and const != 0 and np.isfinite(const):
-                    scalar[o[0]] = const
-                else:
-                    scalar.pop(o[0], None)
         return out, cut
 
     def off_cuts(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

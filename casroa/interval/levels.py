@@ -50,9 +50,10 @@ class LevelPlan:
     outputs: tuple[tuple[int, int, int], ...]
 
     @classmethod
-    def of(cls, program) -> LevelPlan:
+    def of(cls, program, *, binary: frozenset) -> LevelPlan:
         """``program``: ``(op, inputs, outputs, constant)`` per instruction (work slots reused), as
-        :class:`~casroa.interval.evaluate.IntervalFunction` holds it."""
+        :class:`~casroa.interval.evaluate.IntervalFunction` holds it; ``binary``: the operations
+        that read two arguments (the rest read one)."""
         writer: dict[int, int] = {}  # work slot -> value id now in it
         level: list[int] = []
         scalar: dict[int, float] = {}  # value id -> its finite non-zero constant
@@ -73,7 +74,7 @@ class LevelPlan:
                 if const != 0 and np.isfinite(const):
                     scalar[k] = const
             else:
-                args = tuple(writer[s] for s in i[:2 if op in _BINARY_OPS else 1])
+                args = tuple(writer[s] for s in i[:2 if op in binary else 1])
                 level.append(1 + max(level[a] for a in args))
                 if op == ca.OP_MUL and any(a in scalar for a in args):
                     c, other = (scalar[args[0]], args[1]) if args[0] in scalar else (scalar[args[1]], args[0])
@@ -96,12 +97,6 @@ class LevelPlan:
                    steps=tuple(steps), outputs=tuple(outputs))
 
 
-# The binary operations (the rest read one argument).
-_BINARY_OPS = frozenset({ca.OP_ADD, ca.OP_SUB, ca.OP_MUL, ca.OP_DIV, ca.OP_FMIN, ca.OP_FMAX, ca.OP_LT, ca.OP_LE,
-                         ca.OP_EQ, ca.OP_NE, ca.OP_AND, ca.OP_OR, ca.OP_IF_ELSE_ZERO, ca.OP_ATAN2, ca.OP_POW,
-                         ca.OP_CONSTPOW})
-
-
 def run_levels(plan: LevelPlan, inputs, n: int, binary: dict, unary: dict, power, cuts: dict, n_out: list[int]):
     """The outputs (``n_out[i]`` intervals of shape ``(n,)`` per output) and the cut mask, for
     inputs of shape ``(n,)`` each; the rules are the per-instruction replay's own."""
@@ -121,14 +116,15 @@ def run_levels(plan: LevelPlan, inputs, n: int, binary: dict, unary: dict, power
     hi[ids] = vals[:, None]
     cut = np.zeros(n, dtype=bool)
     for step in plan.steps:
-        a = Interval(lo[step.args[0]], hi[step.args[0]])
+        if step.scalars is not None or step.op in _GROUPED:
+            a = Interval(lo[step.args[0]], hi[step.args[0]])
         if step.scalars is not None:
             r = a.scaled(step.scalars)
         elif step.op in _GROUPED:
             r = binary[step.op](a, Interval(lo[step.args[1]], hi[step.args[1]])) if len(step.args) == 2 \
                 else unary[step.op](a)
         else:  # one instruction, on fresh 1-D arrays
-            x = Interval(np.array(a.lo[0]), np.array(a.hi[0]))
+            x = Interval(np.array(lo[step.args[0][0]]), np.array(hi[step.args[0][0]]))
             if len(step.args) == 2:
                 y = Interval(np.array(lo[step.args[1][0]]), np.array(hi[step.args[1][0]]))
                 if step.op in cuts:
