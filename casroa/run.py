@@ -163,13 +163,18 @@ def estimate(problem: Problem, name: str, variant: Variant | None = None, *, cer
     return results if isinstance(results, list) else [results]
 
 
+def _prove_part(problem: Problem, variant: Variant, name: str, settings) -> list:
+    """One part of a prover (:attr:`Estimator.parts`), as a list: it reads the problem and the variant only."""
+    results = ESTIMATORS[name].run(EstimationContext(problem=problem, variant=variant, settings=settings,
+                                                     simulator=None))
+    return results if isinstance(results, list) else [results]
+
+
 def _run_part(problem: Problem, variant: Variant, name: str, settings) -> tuple[str, object]:
-    """One part of a prover, in a worker process: ``("ok", pickled results)``, or ``("failed", why)``
+    """:func:`_prove_part` in a worker process: ``("ok", pickled results)``, or ``("failed", why)``
     (the part is then run again in the run's own process, where its error is raised as it is)."""
     try:
-        ctx = EstimationContext(problem=problem, variant=variant, settings=settings, simulator=None)
-        results = ESTIMATORS[name].run(ctx)
-        return "ok", pickle.dumps(results if isinstance(results, list) else [results])
+        return "ok", pickle.dumps(_prove_part(problem, variant, name, settings))
     except BaseException as exc:  # noqa: BLE001 - reported, and reproduced in the parent
         return "failed", f"{type(exc).__name__}: {exc}"
 
@@ -211,10 +216,8 @@ class _Provers:
                 out += pickle.loads(value)
                 continue
             log.info("%s / %s: the worker's proof failed (%s); proving it here", variant.name, name, value)
-            ctx = EstimationContext(problem=self.problem, variant=variant, settings=part, simulator=None)
             with reporting(hook):
-                results = ESTIMATORS[name].run(ctx)
-            out += results if isinstance(results, list) else [results]
+                out += _prove_part(self.problem, variant, name, part)
         return out
 
     def close(self) -> None:
