@@ -317,7 +317,8 @@ class _SliceRun:
     backend: Backend
     results: dict = field(init=False)  # variant -> results, as they finish
     estimates: dict = field(init=False)  # variant -> estimator -> its summary
-    last_plot: float = 0.0
+    last_plot: float = 0.0  # when the figure was last drawn, and how long that took
+    plot_time: float = 0.0
 
     def __post_init__(self):
         self.results = {v.name: [] for v in self.problem.variants}
@@ -335,15 +336,16 @@ class _SliceRun:
         return summary
 
     def plot(self, trajectories: bool) -> None:
-        # The figure follows the estimates as they finish, redrawn at most every 5 s (a comparison
-        # of four controllers takes about a second to draw); trajectories, simulated again for
-        # it, only on the final one.
+        # The figure follows the estimates as they finish, but costs at most a tenth of the run: it
+        # is redrawn once ten times its last drawing's time (at least 5 s) has passed since then
+        # (the run's process draws while the provers' workers need both cores); trajectories,
+        # simulated again for it, only on the final one.
         from casroa.plots.roa import plot_comparison, plot_roa
         from casroa.roa.figure_trajectories import figure_trajectories
 
-        if self.folder is None or (not trajectories and time.perf_counter() - self.last_plot < 5.0):
+        now = time.perf_counter()
+        if self.folder is None or (not trajectories and now - self.last_plot < max(5.0, 10 * self.plot_time)):
             return
-        self.last_plot = time.perf_counter()
         problem, spec = self.problem, self.problem.spec
         shown = {v.name: figure_trajectories(v, self.results[v.name], spec.simulation, spec.plot_trajectories)
                  for v in problem.variants if v.failure is None} if trajectories else {}
@@ -352,6 +354,8 @@ class _SliceRun:
                      trajectories=shown.get(problem.main.name, ()), title_prefix=spec.name)
         else:
             plot_comparison(problem, self.results, self.folder.figure, trajectories=shown)
+        self.last_plot = time.perf_counter()
+        self.plot_time = self.last_plot - now
 
 
 def _run_slice(problem: Problem, names, folder: ResultsFolder | None, *, started: float, jobs: int,

@@ -82,13 +82,21 @@ def _area_unit(system, sl) -> str:
     return area_unit([system.unit(n) for n in sl.state_names]) or "(area)"
 
 
+def _squares(cells: np.ndarray) -> np.ndarray:
+    """The corners of grid cells ``(x, y, side, ...)`` as one ``(N, 4, 2)`` array: a collection built
+    from it draws in one call (one ``Rectangle`` object per cell made the paper's figure take seconds)."""
+    x, y, s = cells[:, 0:1], cells[:, 1:2], cells[:, 2:3]
+    return np.stack([np.hstack([x, y]), np.hstack([x + s, y]), np.hstack([x + s, y + s]), np.hstack([x, y + s])],
+                    axis=1)
+
+
 def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTrajectory] = (),
              legend: bool = True) -> list:
     """Every estimator's boundary, sampled points by outcome, and the given trajectories with
     velocity arrows (see :func:`casroa.roa.figure_trajectories.figure_trajectories`); the certified
     sets that can be seen at this scale.  Returns those that cannot (the converged set among them):
     the certificates' panel draws them (:func:`casroa.plots.certificate_zoom.draw_certificate_zoom`)."""
-    from matplotlib.collections import PatchCollection
+    from matplotlib.collections import PolyCollection
     from matplotlib.patches import Circle, Rectangle
 
     sl = variant.slice
@@ -108,11 +116,11 @@ def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTra
     if grid is not None:
         inside = grid.cells[grid.cells[:, 3] == 4]
         mixed = grid.cells[(grid.cells[:, 3] > 0) & (grid.cells[:, 3] < 4)]
-        ax.add_collection(PatchCollection([Rectangle((x, y), s, s) for x, y, s, _ in inside],
-                                          facecolor="tab:green", alpha=0.12, edgecolor="none"))
+        ax.add_collection(PolyCollection(_squares(inside), closed=True, facecolor="tab:green", alpha=0.12,
+                                         edgecolor="none"))
         # With an edge: the finest cells are smaller than a pixel on a wide slice.
-        ax.add_collection(PatchCollection([Rectangle((x, y), s, s) for x, y, s, _ in mixed], facecolor="0.35",
-                                          edgecolor="0.35", linewidth=0.8, alpha=0.45, zorder=2.5))
+        ax.add_collection(PolyCollection(_squares(mixed), closed=True, facecolor="0.35", edgecolor="0.35",
+                                         linewidth=0.8, alpha=0.45, zorder=2.5))
         ax.plot([], [], "s", color="tab:green", alpha=0.3, label="grid: converged cells")
         ax.plot([], [], "s", color="0.35", alpha=0.45, label=f"grid: boundary cells ({grid.area:,.4g} {au})")
     shown = figure_points(results)
