@@ -138,15 +138,25 @@ def _simulator(problem: Problem, variant: Variant, *, jobs: int, backend: Backen
                                detail=str(exc)) from None
 
 
+def _translated(problem: Problem, variant: Variant, found: Mapping | None) -> dict:
+    """The context's ``translation`` and ``source_certificates``: the translation the variant's loop
+    is of an earlier variant's, and that variant's certificates found so far (by name)."""
+    translation = problem.translations.get(variant.name)
+    if translation is None or found is None:
+        return {}
+    return {"translation": translation, "source_certificates": dict(found.get(translation.source, {}))}
+
+
 def _context(problem: Problem, variant: Variant, name: str, sim, certificates, *, jobs: int,
-             backend: Backend | None, progress, checkpoint=None) -> EstimationContext:
+             backend: Backend | None, progress, checkpoint=None, found: Mapping | None = None) -> EstimationContext:
     def stopping_simulator(parts):
         return make_simulator(variant.closed_loop, UnionOfSets(parts=tuple(parts)), problem.spec.simulation,
                               jobs=jobs, backend=backend)
 
     return EstimationContext(problem=problem, variant=variant, settings=problem.spec.estimator_settings[name],
                              simulator=sim, progress=progress, certificates=tuple(certificates),
-                             stopping_simulator=stopping_simulator, checkpoint=checkpoint)
+                             stopping_simulator=stopping_simulator, checkpoint=checkpoint,
+                             **_translated(problem, variant, found))
 
 
 def estimate(problem: Problem, name: str, variant: Variant | None = None, *, certificates: Sequence = (),
@@ -163,10 +173,12 @@ def estimate(problem: Problem, name: str, variant: Variant | None = None, *, cer
     return results if isinstance(results, list) else [results]
 
 
-def _prove_part(problem: Problem, variant: Variant, name: str, settings) -> list:
-    """One part of a prover (:attr:`Estimator.parts`), as a list: it reads the problem and the variant only."""
+def _prove_part(problem: Problem, variant: Variant, name: str, settings, found: Mapping | None = None) -> list:
+    """One part of a prover (:attr:`Estimator.parts`), as a list: it reads the problem and the
+    variant only, and ``found``, the certificates of the earlier variants by variant and name (a
+    part that :attr:`Estimator.moves` takes them from there)."""
     results = ESTIMATORS[name].run(EstimationContext(problem=problem, variant=variant, settings=settings,
-                                                     simulator=None))
+                                                     simulator=None, **_translated(problem, variant, found)))
     return results if isinstance(results, list) else [results]
 
 
@@ -183,7 +195,9 @@ class _Provers:
     """The parts of the provers (:attr:`Estimator.parts`) of every variant, proven in worker
     processes forked after the build, the longest kinds first (robust, then interval, then sos,
     the registry's order reversed) so the last to finish is short; :meth:`results` waits for one
-    estimator's parts, showing a heartbeat on its bar."""
+    estimator's parts, showing a heartbeat on its bar.  A part that a translate takes, moved, from
+    an earlier variant (:attr:`Estimator.moves`) is not forked: :meth:`results` runs it, once the
+    earlier variant's are in."""
 
     def __init__(self, problem: Problem, variants, names, jobs: int, backend: Backend):
         self.problem = problem
@@ -193,19 +207,28 @@ class _Provers:
             return
         parts = [(v, name, part) for name in reversed(names) if ESTIMATORS[name].parts is not None
                  for v in variants for part in ESTIMATORS[name].parts(problem.spec.estimator_settings[name])]
-        if not parts:
+        moves = [ESTIMATORS[name].moves is not None and ESTIMATORS[name].moves(part) and v.name in problem.translations
+                 for v, name, part in parts]
+        forked = [p for p, m in zip(parts, moves) if not m]
+        if not forked:
             return
-        tasks = [functools.partial(_run_part, problem, v, name, part) for v, name, part in parts]
+        tasks = [functools.partial(_run_part, problem, v, name, part) for v, name, part in forked]
         self._workers = ForkedWorkers(tasks, min(jobs, len(tasks)))
-        for i, (v, name, part) in enumerate(parts):
-            self._handles.setdefault((v.name, name), []).append((part, self._workers.submit(i)))
+        submitted = iter(range(len(tasks)))
+        for (v, name, part), m in zip(parts, moves):
+            handle = None if m else self._workers.submit(next(submitted))
+            self._handles.setdefault((v.name, name), []).append((part, handle))
 
     def forked(self, variant: Variant, name: str) -> bool:
         return (variant.name, name) in self._handles
 
-    def results(self, variant: Variant, name: str, hook) -> list:
+    def results(self, variant: Variant, name: str, hook, found: Mapping) -> list:
         out = []
         for part, handle in self._handles.pop((variant.name, name)):
+            if handle is None:  # moved from an earlier variant's, here
+                with reporting(hook):
+                    out += _prove_part(self.problem, variant, name, part, found)
+                continue
             while not handle.ready():
                 check_interrupt()
                 with reporting(hook):
@@ -246,7 +269,9 @@ def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, bac
     order = [n for n in ESTIMATORS if n in names]
     provers = _Provers(problem, variants, order, jobs, backend)
     sims, certificates, later = {}, {}, {}
-    kw = dict(jobs=jobs, backend=backend, progress=progress, checkpoint_dir=checkpoint_dir, resume=resume)
+    found: dict[str, dict[str, Certificate]] = {}  # variant -> certificate name -> it, for its translates
+    kw = dict(jobs=jobs, backend=backend, progress=progress, checkpoint_dir=checkpoint_dir, resume=resume,
+              found=found)
     try:
         # First every variant's estimators up to its first one proven in a worker (the simulations),
         # while the workers prove; then the rest, variant by variant, in the registry's order.
@@ -268,7 +293,7 @@ def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, bac
 
 
 def _one_estimator(problem, variant, name, sim, certificates, provers: _Provers, *, jobs, backend, progress,
-                   checkpoint_dir, resume) -> Iterator[tuple[str, object]]:
+                   checkpoint_dir, resume, found) -> Iterator[tuple[str, object]]:
     est = ESTIMATORS[name]
     label = name if len(problem.variants) == 1 else f"{variant.name}/{name}"
     checkpoint = None
@@ -283,10 +308,10 @@ def _one_estimator(problem, variant, name, sim, certificates, provers: _Provers,
         hook.plan(None, label, unit="steps")
     check_interrupt()  # a signal recorded during the last estimator lands here at the latest
     if provers.forked(variant, name):
-        results = provers.results(variant, name, hook)
+        results = provers.results(variant, name, hook, found)
     else:
         ctx = _context(problem, variant, name, sim, certificates, jobs=jobs, backend=backend, checkpoint=checkpoint,
-                       progress=None if est.proves else hook)
+                       progress=None if est.proves else hook, found=found)
         with reporting(hook if est.proves else None):
             results = est.run(ctx)
     check_interrupt()
@@ -295,6 +320,7 @@ def _one_estimator(problem, variant, name, sim, certificates, provers: _Provers,
     for result in results if isinstance(results, list) else [results]:  # robust: one per model
         if isinstance(result, Certificate):
             log.info("%s / %s: %s in %.1f s", variant.name, result.name, result.status.value, result.wall_time)
+            found.setdefault(variant.name, {})[result.name] = result
             if result.of_plant and result.certified:  # measured by the volume estimator
                 certificates.append(result)
         else:

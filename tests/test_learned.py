@@ -53,6 +53,13 @@ def test_variants_and_their_designs(learned):
                     [ca.jacobian(problem.learned_model.rhs, problem.learned_model.u)])
     assert np.allclose(v["redesigned"].lqr.B, np.asarray(f(np.zeros(6), v["redesigned"].u_eq)), atol=1e-14)
     assert problem.learning.training["val_mse"][1] < problem.learning.training["label_variance"][1]
+    # The designs that keep the nominal K are the nominal loop moved (the plant ignores x and y):
+    # their proofs of the plant loop are the nominal's (casroa.certificates.translate).
+    assert {n: t.source for n, t in problem.translations.items()} == {"compensated": "nominal",
+                                                                     "oracle_compensated": "nominal"}
+    shift = [float(d) for d in problem.translations["compensated"].shift]
+    assert shift[2] == pytest.approx(v["compensated"].equilibrium.x_star[2] - v["nominal"].equilibrium.x_star[2],
+                                     abs=1e-9)
 
 
 @pytest.mark.slow

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
 from casroa.certificates.certificate import Certificate
+from casroa.certificates.translate import move_certificate
 from casroa.errors import ProblemFileError
 from casroa.progress import ProgressHook
 
@@ -25,7 +26,10 @@ class EstimationContext:
     ``certificates``: the certified sets found before it for this variant (the converged set
     first); ``stopping_simulator(sets)``: a simulator of the variant's closed loop that stops a
     trajectory in the first of ``sets`` (the converged set) or any other; ``checkpoint``: where a
-    resumable estimator saves finished work (None: it keeps none)."""
+    resumable estimator saves finished work (None: it keeps none); ``translation``: where the
+    variant's closed loop is an exact translate of an earlier variant's
+    (:mod:`casroa.certificates.translate`), and ``source_certificates`` that variant's certificates
+    by name, which :meth:`moved` reuses."""
 
     problem: Any
     variant: Any
@@ -35,6 +39,17 @@ class EstimationContext:
     certificates: tuple[Certificate, ...] = ()
     stopping_simulator: Callable | None = None
     checkpoint: Any = None
+    translation: Any = None
+    source_certificates: Mapping[str, Certificate] = field(default_factory=dict)
+
+    def moved(self, name: str, *, n_check_points: int, seed: int) -> Certificate | None:
+        """The earlier variant's certificate ``name`` of its plant loop, moved onto this variant's
+        (the same proof), or None where there is none to move: then it is proven here."""
+        source = self.source_certificates.get(name)
+        if self.translation is None or source is None or not source.of_plant or source.V is None:
+            return None
+        return move_certificate(source, self.translation, self.variant.closed_loop, self.variant.equilibrium.x_star,
+                                n_check_points=n_check_points, seed=seed)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -112,6 +127,11 @@ class Estimator:
         ``--jobs`` > 1 proves them in worker processes beside the simulations; their results,
         concatenated in order, are the estimator's.  None: it needs the simulator or the
         certificates found before it, and runs in the run's own process.
+    moves : callable or None
+        ``moves(part settings) -> bool``: that part's results are certificates of the plant loop
+        alone, which a variant whose loop is an exact translate of an earlier one's takes from it
+        (:meth:`EstimationContext.moved`) instead of proving them again; such a part runs in the
+        run's own process once the earlier variant's results are in.
     in_comparison : bool
         It has a column in the table comparing controllers (the SOS certificate has a section of its own).
     comparison_heading : str
@@ -132,5 +152,6 @@ class Estimator:
     checkpoints: bool = False
     figure: FigureStyle | None = None
     parts: Callable[[Any], list] | None = None
+    moves: Callable[[Any], bool] | None = None
     in_comparison: bool = True
     comparison_heading: str = ""

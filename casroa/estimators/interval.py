@@ -13,6 +13,9 @@ __all__ = ["ESTIMATOR"]
 
 
 def _run(ctx):
+    moved = ctx.moved("interval", n_check_points=ctx.settings.n_check_points, seed=ctx.settings.seed)
+    if moved is not None:  # the loop is an exact translate of one proven before: the same proof
+        return moved
     P, source = certificate_matrix(ctx.problem, ctx.variant)
     return prove_certificate(ctx.variant.closed_loop, ctx.variant.equilibrium.x_star, P, P_source=source,
                              settings=ctx.settings)
@@ -28,6 +31,7 @@ def _cell(e, sc) -> str:
 ESTIMATOR = Estimator(
     name="interval", settings=IntervalCertificateSettings, run=_run, proves=True, cell=_cell,
     area_cell=lambda e, sc: area(e["area"], sc), parts=lambda settings: [settings],
+    moves=lambda settings: True,
     figure=FigureStyle(title="interval certificate", colour="tab:orange", linestyle="-.", width=1.4, zorder=5.5,
                        short="interval"),
 )

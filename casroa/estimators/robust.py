@@ -78,6 +78,11 @@ def _run(ctx):
             log.info("%s / robust: the learned model is certified only under the designs that use it", variant.name)
             continue
         loop, eq = model_loop(problem, variant, model)
+        moved = None if model != "plant" else ctx.moved("robust", n_check_points=spec.settings.n_check_points,
+                                                        seed=spec.settings.seed)
+        if moved is not None:  # the loop is an exact translate of one proven before: the same proof
+            out.append(moved)
+            continue
         if model == "plant" or problem.spec.certificate_P is not None:
             P, source = certificate_matrix(problem, variant)
         else:
@@ -102,6 +107,7 @@ ESTIMATOR = Estimator(
     name="robust", settings=RobustSpec, run=_run, proves=True, cell=_cell, area_cell=lambda e, sc: area(e["area"], sc),
     validate=_validate, by_default=lambda settings: False,  # minutes in 6 states: asked for by name
     parts=lambda spec: [replace(spec, models=(model,)) for model in spec.models],  # one proof per model
+    moves=lambda spec: spec.models == ("plant",),
     figure=FigureStyle(title="robust SOS certificate", colour="tab:brown", linestyle=":", width=1.8, zorder=5.6,
                        short="robust SOS"),
 )

@@ -13,7 +13,7 @@ import dataclasses
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Mapping
 
 import numpy as np
 
@@ -29,6 +29,7 @@ from casroa.roa.slice import Slice2D
 from casroa.backends import Backend
 from casroa.certificates.certificate import Certificate
 from casroa.certificates.converged_set import prove_converged_set
+from casroa.certificates.translate import Translation, exact_translation
 from casroa.engines import make_simulator
 from casroa.simulate import BatchSimulator
 from casroa.systems.base import AdditiveTerm, ControlSystem
@@ -68,6 +69,9 @@ class Problem:
     variants: tuple[Variant, ...]
     learned_model: ControlSystem | None = None
     learning: object | None = None  # casroa.learning.pipeline.LearnedDisturbanceModel
+    # variant name -> how its closed loop is an exact translate of an earlier variant's (whose
+    # proofs of the plant loop it reuses, moved): casroa.certificates.translate
+    translations: Mapping[str, Translation] = dataclasses.field(default_factory=dict)
 
     # The first variant with a ROA stands for the problem where one is enough
     # (single-controller files, the top level of summary.json).
@@ -284,7 +288,21 @@ def build_problem(spec: ProblemSpec, *, cache_dir: Path | None = None, retrain: 
         raise ProblemFileError(spec.path, "compare.controllers", "at least one design with a stable equilibrium",
                                list(spec.controllers), detail="; ".join(f"{v.name}: {v.failure}" for v in variants))
     return Problem(spec=spec, model=model, plant=plant, variants=tuple(variants), learned_model=learned,
-                   learning=learning)
+                   learning=learning, translations=_translations(variants))
+
+
+def _translations(variants) -> dict[str, Translation]:
+    """Each variant whose closed loop is an exact translate of an earlier one's, with the first such."""
+    out = {}
+    usable = [v for v in variants if v.failure is None]
+    for k, v in enumerate(usable):
+        for source in usable[:k]:
+            t = exact_translation(source.closed_loop, v.closed_loop, source.name)
+            if t is not None:
+                log.info("%s: its closed loop is %s", v.name, t.describe(v.closed_loop.state_names))
+                out[v.name] = t
+                break
+    return out
 
 
 def on_slice(problem: Problem, index: int) -> Problem:

@@ -34,6 +34,25 @@ def learned_jacobian_error(blocks: Mapping, states, inputs) -> str:
             f"{b['lqr']['B'][k][m]:.3g}).")
 
 
+def _moved_notes(blocks: Mapping) -> list[str]:
+    """A line per controller whose certificates are an earlier one's proofs, moved (its loop is an
+    exact translate of that one's: casroa.certificates.translate)."""
+    lines = []
+    for name, b in blocks.items():
+        moved = {n: e for n, e in b["estimates"].items() if e.get("moved_from")}
+        if not moved:
+            continue
+        m = next(iter(moved.values()))["moved_from"]
+        shift = ", ".join(f"{n} {d:+.4g}" for n, d in zip(m["state_order"], m["shift"]) if abs(d) > 1e-9) or "0"
+        lost = max((1 - e["level"] / e["moved_from"]["level_before"] for e in moved.values()
+                    if e["moved_from"]["level_before"] > 0), default=0.0)
+        lines.append(f"- {name}: its closed loop is the {m['variant']} loop moved by {shift}, exactly (the plant "
+                     f"does not depend on {', '.join(m['invariant_states'])}; the trims differ by K times the shift): "
+                     f"its {', '.join(moved)} certificates are that loop's proofs, moved, not proven again (levels "
+                     f"lowered by {lost:.2g} of theirs, for the rounding of x*).")
+    return lines
+
+
 def comparison_table(summary: Mapping) -> str:
     """One row per controller design: where its gains and trim came from, x*, the areas, and K."""
     names = summary["equilibrium"]["state_names"]
@@ -59,6 +78,7 @@ def comparison_table(summary: Mapping) -> str:
         lines.append(f"| {name} | {r['gains']} | {r['trim']} | {off} | {cells} | {und} |")
     for name, b in blocks.items():
         lines += [f"- **Warning** ({name}): {w}." for w in b.get("warnings", [])]
+    lines += _moved_notes(blocks)
     sos = [(name, b["estimates"]["sos"]) for name, b in blocks.items() if "sos" in b["estimates"]]
     if sos:
         model = summary["settings"].get("sos_model", "plant")
