@@ -121,18 +121,25 @@ def test_training_settings_are_checked():
         TrainingSettings(activation="gelu")
 
 
-def test_training_sets_torch_threads_for_the_call_and_restores_them():
-    X = np.random.default_rng(0).normal(size=(64, 2))
-    Y = X[:, :1] ** 2
-    seen = []
+def test_training_runs_on_one_thread_whatever_torch_is_set_to_and_gives_the_same_bits():
+    # 20,000 samples: enough that one epoch on two threads differs from one thread in the last bits.
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-2, 2, size=(20_000, 5))
+    Y = np.column_stack([np.sin(X[:, 0]) * X[:, 1], X[:, 2] * np.abs(X[:, 3]) + X[:, 4]])
+    s = TrainingSettings(epochs=1, seed=0)
     before = torch.get_num_threads()
-    torch.set_num_threads(2)
+    nets = []
     try:
-        train_mlp(X, Y, TrainingSettings(hidden=(4,), epochs=2), threads=1,
-                  progress=lambda epoch, tl, vl: seen.append(torch.get_num_threads()))
-        assert seen == [1, 1] and torch.get_num_threads() == 2
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            seen = []
+            r = train_mlp(X, Y, s, progress=lambda epoch, tl, vl: seen.append(torch.get_num_threads()))
+            assert seen == [1] and torch.get_num_threads() == threads  # set for the call, restored after
+            nets.append(np.concatenate([np.ravel(getattr(layer, k)) for layer in r.mlp.layers
+                                        if layer.kind == "linear" for k in ("weight", "bias")]))
     finally:
         torch.set_num_threads(before)
+    assert np.array_equal(nets[0], nets[1])
 
 
 def test_progress_bar_shows_epochs_and_the_loss():

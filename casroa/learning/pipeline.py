@@ -76,6 +76,7 @@ def training_key(spec, model: ControlSystem, base_variant) -> str:
         "data": asdict(spec.learning.data),
         "training": asdict(spec.learning.training),
         "torch": torch.__version__,
+        "torch_threads": 1,  # the network's bits depend on it (casroa.nn.train); networks cached before it was pinned are not reused
         "casroa": __version__,
     }
     text = json.dumps(jsonable(payload), sort_keys=True)
@@ -124,7 +125,7 @@ def learn_disturbance(spec, model: ControlSystem, base_variant, *, cache_dir: Pa
             bar.plan(spec.learning.training.epochs, "training", unit="epochs")
             hook = lambda epoch, tl, vl: bar.advance(1, note=f"loss {tl:.3g} / val {vl:.3g}")  # noqa: E731
         result = train_mlp(dataset.features, dataset.labels, spec.learning.training, input_names=dataset.feature_names,
-                           output_names=dataset.label_names, progress=hook, threads=jobs)
+                           output_names=dataset.label_names, progress=hook)
         mlp = result.mlp
         training = jsonable({**result.summary(), "train_loss": result.train_loss, "val_loss": result.val_loss})
         if folder is not None:

@@ -112,14 +112,16 @@ def _std(a: np.ndarray) -> np.ndarray:
 
 
 def train_mlp(X, Y, settings: TrainingSettings = TrainingSettings(), *, input_names=(), output_names=(),
-              progress: Callable[[int, float, float], None] | None = None, threads: int = 1) -> TrainingResult:
-    """Fit ``Y ~ mlp(X)`` by Adam on minibatches of the normalised data, on ``threads`` torch threads
-    (set for the call and restored after: torch's default, one per core, oversubscribes a loaded
-    machine, and the 30- and 15-unit layers gain nothing from more than one or two)."""
+              progress: Callable[[int, float, float], None] | None = None) -> TrainingResult:
+    """Fit ``Y ~ mlp(X)`` by Adam on minibatches of the normalised data, on one torch thread (set for
+    the call and restored after).  One, whatever the machine or ``--jobs``: the network's bits depend
+    on torch's thread count (1 and 2 threads differ after one epoch of 20,000 samples, measured),
+    and the 30- and 15-unit layers train no faster on two (the paper's network: 24.6 s on one
+    thread, 25.5 s on two)."""
     import torch
 
     previous = torch.get_num_threads()
-    torch.set_num_threads(max(1, int(threads)))
+    torch.set_num_threads(1)
     try:
         return _train(torch, X, Y, settings, input_names, output_names, progress)
     finally:
