@@ -90,6 +90,28 @@ def test_rounding_is_outward_and_trig_extremes_are_inside():
     assert -1e-300 < z.lo <= 0 <= z.hi < 1e-300
 
 
+@pytest.mark.parametrize("shape", [(5400,), (10, 540), (540, 10), (7,)])
+def test_outward_rounding_is_nextafter_bit_for_bit(shape):
+    """round_up/round_down step the bits as integers on large arrays: the same bits as
+    np.nextafter everywhere, zeros, subnormals, the largest float, infinities and NaNs included."""
+    from casroa.interval.arithmetic import round_down, round_up
+
+    fmax, tiny = np.finfo(float).max, np.finfo(float).tiny
+    special = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, -np.nan, 5e-324, -5e-324, fmax, -fmax, tiny, -tiny,
+                        1.0, -1.0, np.frombuffer(np.int64(0x7FFFFFFFFFFFFFFF).tobytes(), dtype=float)[0]])
+    rng = np.random.default_rng(0)
+    n = int(np.prod(shape))
+    x = np.concatenate([np.tile(special, 40), rng.normal(size=n) * 10.0 ** rng.integers(-300, 300, size=n)])[:n]
+    rng.shuffle(x)
+    x = x.reshape(shape)
+    with np.errstate(over="ignore"):
+        for ours, towards in ((round_up, np.inf), (round_down, -np.inf)):
+            for arg in (x, x.T):  # contiguous and not
+                got, want = ours(arg), np.nextafter(arg, towards)
+                assert got.shape == want.shape
+                assert np.array_equal(got.view(np.int64), np.ascontiguousarray(want).view(np.int64))
+
+
 def test_sx_replay_matches_casadi_on_points_and_encloses_on_boxes():
     x = ca.SX.sym("x", 3)
     e = ca.vertcat(ca.sin(x[0]) * x[1] ** 2 - ca.tanh(x[2] / 3), ca.fabs(x[0] - x[1]) * x[2] + ca.exp(-x[0] ** 2),

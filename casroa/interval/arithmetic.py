@@ -28,12 +28,36 @@ ELEMENTARY_ULPS = 4
 _MINUS_INF, _PLUS_INF = np.array(-np.inf), np.array(np.inf)  # as arrays: nextafter skips a conversion per call
 
 
+# Below this many entries numpy's nextafter is as fast as the integer step.
+_SMALL = 256
+
+
+def _step(x, up: bool):
+    """``nextafter(x, +-inf)`` bit for bit, by stepping the IEEE bits as integers (about 6x faster
+    than ``np.nextafter`` on large arrays, where the interval replay spends its time): finite
+    nonzero ``x`` moves one unit in the last place away from or towards zero by its sign; where the
+    integer step is wrong or not a number (a zero stepped across, infinities, NaNs) ``np.nextafter``
+    decides."""
+    x = np.asarray(x, dtype=float)
+    if x.size < _SMALL:
+        return np.nextafter(x, _PLUS_INF if up else _MINUS_INF)
+    i = np.ascontiguousarray(x).view(np.int64)
+    sign = i >> 63  # -1 for a negative float (sign bit set), 0 otherwise
+    r = (i + ((sign | 1) if up else (~sign | 1))).view(np.float64).reshape(x.shape)
+    # A step that left the finite floats (from a zero towards the other sign, from an infinity, a
+    # NaN, or onto an infinity) or came from a NaN (whose bits may step onto a number).
+    special = ~np.isfinite(r) | np.isnan(x)
+    if special.any():
+        r[special] = np.nextafter(x[special], _PLUS_INF if up else _MINUS_INF)
+    return r
+
+
 def round_down(x):
-    return np.nextafter(x, _MINUS_INF)
+    return _step(x, False)
 
 
 def round_up(x):
-    return np.nextafter(x, _PLUS_INF)
+    return _step(x, True)
 
 
 def _widen(lo, hi, ulps: int):
