@@ -194,29 +194,40 @@ def _run_part(problem: Problem, variant: Variant, name: str, settings) -> tuple[
 class _Provers:
     """The parts of the provers (:attr:`Estimator.parts`) of every variant, proven in worker
     processes forked after the build, the longest kinds first (robust, then interval, then sos,
-    the registry's order reversed) so the last to finish is short; :meth:`results` waits for one
+    the registry's order reversed; within a kind by :attr:`Estimator.weight`) so the last to
+    finish is short; :meth:`results` waits for one
     estimator's parts, showing a heartbeat on its bar.  A part that a translate takes, moved, from
     an earlier variant (:attr:`Estimator.moves`) is not forked: :meth:`results` runs it, once the
     earlier variant's are in."""
 
-    def __init__(self, problem: Problem, variants, names, jobs: int, backend: Backend):
+    def __init__(self, problem: Problem, variants, names, workers: int, *, early: "_Provers | None" = None):
         self.problem = problem
-        self._handles: dict[tuple[str, str], list] = {}
+        self._handles: dict[tuple[str, str], list] = {} if early is None else dict(early._handles)
         self._workers = None
-        if jobs < 2 or isinstance(backend, DaskBackend) or not ForkedWorkers.available():
+        self._early = early
+        if workers < 1 or not ForkedWorkers.available():
             return
         parts = [(v, name, part) for name in reversed(names) if ESTIMATORS[name].parts is not None
-                 for v in variants for part in ESTIMATORS[name].parts(problem.spec.estimator_settings[name])]
+                 for v in variants if (v.name, name) not in self._handles
+                 for part in ESTIMATORS[name].parts(problem.spec.estimator_settings[name])]
         moves = [ESTIMATORS[name].moves is not None and ESTIMATORS[name].moves(part) and v.name in problem.translations
                  for v, name, part in parts]
         forked = [p for p, m in zip(parts, moves) if not m]
         if not forked:
             return
         tasks = [functools.partial(_run_part, problem, v, name, part) for v, name, part in forked]
-        self._workers = ForkedWorkers(tasks, min(jobs, len(tasks)))
+        self._workers = ForkedWorkers(tasks, min(workers, len(tasks)))
+        # Submitted longest first (by kind, then by the estimator's weight of the part: the learned
+        # model's robust proof before the plant's), so the last to start is short.
+        kinds = list(reversed(names))
+        weight = [ESTIMATORS[name].weight(problem, v, part) if ESTIMATORS[name].weight else 0.0
+                  for v, name, part in forked]
+        handles = {}
+        for i in sorted(range(len(tasks)), key=lambda i: (kinds.index(forked[i][1]), -weight[i], i)):
+            handles[i] = self._workers.submit(i)
         submitted = iter(range(len(tasks)))
         for (v, name, part), m in zip(parts, moves):
-            handle = None if m else self._workers.submit(next(submitted))
+            handle = None if m else handles[next(submitted)]
             self._handles.setdefault((v.name, name), []).append((part, handle))
 
     def forked(self, variant: Variant, name: str) -> bool:
@@ -243,14 +254,21 @@ class _Provers:
                 out += _prove_part(self.problem, variant, name, part)
         return out
 
+    @staticmethod
+    def workers(jobs: int, backend) -> int:
+        """How many worker processes prove beside the run: ``jobs``, none with one job or on Dask."""
+        return 0 if jobs < 2 or isinstance(backend, DaskBackend) or backend == "dask" else jobs
+
     def close(self) -> None:
         if self._workers is not None:
             self._workers.close()
+        if self._early is not None:
+            self._early.close()
 
 
 def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, backend: Backend | None = None,
                    progress: ProgressFactory | None = None, checkpoint_dir: Path | None = None,
-                   resume: bool = False) -> Iterator[tuple[str, object]]:
+                   resume: bool = False, early: "_Provers | None" = None) -> Iterator[tuple[str, object]]:
     """Yield ``(variant name, result)`` as each estimator finishes, variant by variant, in the
     registry's order (so a caller can save each one at once).
 
@@ -258,7 +276,8 @@ def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, bac
     processes from the start, beside the simulations; the results come in the same order, so the
     files are the same as a run with one job.  With ``checkpoint_dir`` a resumable estimator saves
     its finished work there (removed when it completes); ``resume`` continues from it instead of
-    starting afresh.
+    starting afresh.  ``early``: provers started while the problem was built (the first variant's,
+    during the training), whose parts are not forked again; closed with the rest.
     """
     variants = []
     for variant in problem.variants:
@@ -267,7 +286,7 @@ def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, bac
         else:
             variants.append(variant)
     order = [n for n in ESTIMATORS if n in names]
-    provers = _Provers(problem, variants, order, jobs, backend)
+    provers = _Provers(problem, variants, order, _Provers.workers(jobs, backend), early=early)
     sims, certificates, later = {}, {}, {}
     found: dict[str, dict[str, Certificate]] = {}  # variant -> certificate name -> it, for its translates
     kw = dict(jobs=jobs, backend=backend, progress=progress, checkpoint_dir=checkpoint_dir, resume=resume,
@@ -385,7 +404,7 @@ class _SliceRun:
 
 
 def _run_slice(problem: Problem, names, folder: ResultsFolder | None, *, started: float, jobs: int,
-               backend: Backend, progress: ProgressFactory | None, resume: bool) -> RunReport:
+               backend: Backend, progress: ProgressFactory | None, resume: bool, early=None) -> RunReport:
     """One slice's estimates, saved as each finishes; :class:`RunInterrupted` (what finished saved)
     on an interrupt."""
     run = _SliceRun(problem=problem, folder=folder, started=started, jobs=jobs, backend=backend)
@@ -398,7 +417,7 @@ def _run_slice(problem: Problem, names, folder: ResultsFolder | None, *, started
     # the generator is collected (a traceback keeps it alive).
     estimates = contextlib.closing(run_estimators(problem, names, jobs=jobs, backend=backend, progress=progress,
                                                   checkpoint_dir=None if folder is None else folder.checkpoints,
-                                                  resume=resume))
+                                                  resume=resume, early=early))
     try:
         with estimates as results:
             for variant_name, result in results:
@@ -554,13 +573,40 @@ def run_problem(problem: str | os.PathLike | ProblemSpec, out: str | os.PathLike
 
 def _build_and_run(spec, names, folder, *, started, jobs, backend, kind, scheduler, resume, retrain, cache_dir,
                    progress) -> RunReport:
+    early = []
+    workers = _Provers.workers(jobs, backend if isinstance(backend, Backend) else kind)
+
+    def prove_early(first: Problem) -> None:
+        # The first variant's proofs start in a worker while this process trains the network on
+        # one core (the proofs are the same wherever they run: results come in the same order).
+        # Only the longest kind (the first a pool proves): more would run on beside the full pool.
+        kinds = [n for n in ESTIMATORS if n in names and ESTIMATORS[n].parts is not None][-1:]
+        early.append(_Provers(first, first.variants, kinds, workers - 1))
+
     try:
         problem = build_problem(spec, cache_dir=Path(cache_dir) if cache_dir else network_cache_dir(),
-                                retrain=retrain, jobs=jobs, progress=progress)
+                                retrain=retrain, jobs=jobs, progress=progress,
+                                before_training=prove_early if workers > 1 else None)
     except KeyboardInterrupt as exc:
+        for provers in early:
+            provers.close()
         raise RunInterrupted(None, "interrupted while building the problem; no results written") from exc
+    except BaseException:
+        for provers in early:
+            provers.close()
+        raise
+    try:
+        return _run_built(problem, names, folder, started=started, jobs=jobs, backend=backend, kind=kind,
+                          scheduler=scheduler, resume=resume, progress=progress, early=early[0] if early else None)
+    finally:
+        for provers in early:
+            provers.close()
+
+
+def _run_built(problem, names, folder, *, started, jobs, backend, kind, scheduler, resume, progress,
+               early) -> RunReport:
     if folder is not None:  # everything a run can refuse has been checked: now it replaces what is there
-        folder.mark_superseded(spec.name)
+        folder.mark_superseded(problem.spec.name)
     for v in problem.variants:
         if v.equilibrium is not None:  # a design that failed has none
             log.info("%s: x* = %s (offset %s)", v.name, v.equilibrium.x_star, v.equilibrium.offset)
@@ -568,14 +614,14 @@ def _build_and_run(spec, names, folder, *, started, jobs, backend, kind, schedul
         folder.write_network(problem.learning)
     if isinstance(backend, Backend):
         return _run_all(problem, names, folder, started=started, jobs=jobs, backend=backend, progress=progress,
-                        resume=resume)
+                        resume=resume, early=early)
     with make_backend(kind, jobs=jobs, scheduler=scheduler) as made:
         return _run_all(problem, names, folder, started=started, jobs=jobs, backend=made, progress=progress,
-                        resume=resume)
+                        resume=resume, early=early)
 
 
-def _run_all(problem, names, folder, **kw) -> RunReport:
-    report = _run_slice(problem, names, folder, **kw)
+def _run_all(problem, names, folder, *, early, **kw) -> RunReport:
+    report = _run_slice(problem, names, folder, early=early, **kw)
     if problem.spec.more_slices:
         report = _run_more_slices(report, names, folder, **kw)
     return report

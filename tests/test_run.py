@@ -176,3 +176,30 @@ def test_a_run_that_fails_while_workers_prove_leaves_no_worker_behind(tmp_path, 
     with pytest.raises(OSError):
         casroa.run_problem(_small_pendulum(tmp_path), tmp_path / "out", jobs=2)
     assert children() - before == set()  # the workers went with the run, not at garbage collection
+
+
+@pytest.mark.slow
+def test_the_first_variants_proofs_start_before_the_training_and_change_nothing(tmp_path, monkeypatch,
+                                                                                 learned_problem):
+    """With --jobs 2 the nominal loop's proofs of the longest kind are forked while the network is
+    trained (here: reused from the session's cache), the rest after the build; the files are those
+    of a run with one job."""
+    from casroa import backends
+
+    data = ROOT / "tests" / "data" / "small_learned.toml"
+    cache = learned_problem[1]
+    one = casroa.run_problem(data, tmp_path / "one", jobs=1, estimators=["interval"], cache_dir=cache)
+    pools = []
+    made = backends.ForkedWorkers.__init__
+
+    def counting(self, tasks, workers):
+        pools.append((len(tasks), workers))
+        made(self, tasks, workers)
+
+    monkeypatch.setattr(backends.ForkedWorkers, "__init__", counting)
+    two = casroa.run_problem(data, tmp_path / "two", jobs=2, estimators=["interval"], cache_dir=cache)
+    # Before the training: the nominal interval proof, one worker (the run trains on the other
+    # core); after the build: redesigned and oracle_redesigned (the compensated designs are the
+    # nominal loop moved: casroa.certificates.translate), two workers.
+    assert pools == [(1, 1), (2, 2)]
+    assert _without_times(two.summary) == _without_times(one.summary)

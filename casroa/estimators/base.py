@@ -132,6 +132,9 @@ class Estimator:
         alone, which a variant whose loop is an exact translate of an earlier one's takes from it
         (:meth:`EstimationContext.moved`) instead of proving them again; such a part runs in the
         run's own process once the earlier variant's results are in.
+    weight : callable or None
+        ``weight(problem, variant, part settings) -> float``: how long a part takes beside the
+        estimator's others (a relative size, for the order in which workers take them only).
     in_comparison : bool
         It has a column in the table comparing controllers (the SOS certificate has a section of its own).
     comparison_heading : str
@@ -153,5 +156,6 @@ class Estimator:
     figure: FigureStyle | None = None
     parts: Callable[[Any], list] | None = None
     moves: Callable[[Any], bool] | None = None
+    weight: Callable[[Any, Any, Any], float] | None = None
     in_comparison: bool = True
     comparison_heading: str = ""

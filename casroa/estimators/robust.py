@@ -92,6 +92,13 @@ def _run(ctx):
     return out
 
 
+def _weight(problem, variant, spec) -> float:
+    """The part's closed loops' size in CasADi instructions: the learned model's (a tanh network
+    inside) takes longer than the plant's."""
+    return float(sum(model_loop(problem, variant, m)[0].function().n_instructions() for m in spec.models
+                     if m != "learned" or problem.learned_model is not None))
+
+
 def _cell(e, sc) -> str:
     if e["status"] != CertificateStatus.PROVEN:
         return f"no level: {e['message']}"
@@ -108,6 +115,7 @@ ESTIMATOR = Estimator(
     validate=_validate, by_default=lambda settings: False,  # minutes in 6 states: asked for by name
     parts=lambda spec: [replace(spec, models=(model,)) for model in spec.models],  # one proof per model
     moves=lambda spec: spec.models == ("plant",),
+    weight=_weight,
     figure=FigureStyle(title="robust SOS certificate", colour="tab:brown", linestyle=":", width=1.8, zorder=5.6,
                        short="robust SOS"),
 )

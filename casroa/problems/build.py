@@ -235,8 +235,11 @@ def build_variant(spec: ProblemSpec, name: str, models: DesignModels | None, pla
 
 
 def build_problem(spec: ProblemSpec, *, cache_dir: Path | None = None, retrain: bool = False, jobs: int = 1,
-                  progress: Callable | None = None) -> Problem:
-    """Build model, plant (model + disturbance), the learned model if any, and every variant."""
+                  progress: Callable | None = None, before_training: Callable | None = None) -> Problem:
+    """Build model, plant (model + disturbance), the learned model if any, and every variant.
+    ``before_training(problem)``: told of the problem as far as it is built before the network is
+    trained (model, plant and the nominal variant, whose loop gives the data), so its caller can
+    start that variant's work meanwhile."""
     model = build_component(spec.path, spec.model, BUILTIN_SYSTEMS, "system", ControlSystem)
     plant = model
     if spec.disturbance is not None:
@@ -276,6 +279,8 @@ def build_problem(spec: ProblemSpec, *, cache_dir: Path | None = None, retrain: 
 
         # SPEC.md: the training data come from the nominal controller, whatever is compared.
         built["nominal"] = variant("nominal", models)
+        if before_training is not None and built["nominal"].failure is None and "nominal" in spec.controllers:
+            before_training(Problem(spec=spec, model=model, plant=plant, variants=(built["nominal"],)))
         learning = learn_disturbance(spec, model, built["nominal"], cache_dir=cache_dir, retrain=retrain, jobs=jobs,
                                      progress=progress)
         learned = learning.model
