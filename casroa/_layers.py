@@ -23,6 +23,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("problems",),  # problem files -> specs -> built problems
     ("plots",),  # figures
     ("report",),  # summary.json, table.md, the results folder
+    ("provers",),  # proofs in forked worker processes; proofs moved onto a translate
     ("run",),  # run_problem, run_benchmarks, rewrite_table
     ("cli",),  # argv -> run -> exit code
 )

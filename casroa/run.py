@@ -11,19 +11,17 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import functools
 import hashlib
 import json
 import logging
 import os
-import pickle
 import platform
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Iterator, Mapping, Sequence
 
-from casroa.backends import Backend, DaskBackend, ForkedWorkers, make_backend
+from casroa.backends import Backend, DaskBackend, make_backend
 from casroa.cache_dirs import network_cache_dir
 from casroa.certificates.certificate import Certificate
 from casroa.compiled.build import CompileError
@@ -38,7 +36,7 @@ from casroa.problems.build import Problem, Variant, on_slice
 from casroa.problems.loader import check_estimators
 from casroa.problems.spec import ProblemSpec
 from casroa.progress import ProgressFactory, reporting
-from casroa.progress import step as report_step
+from casroa.provers import Provers, translated
 from casroa.report.bench import bench_rows, bench_table
 from casroa.report.results_folder import ResultsFolder
 from casroa.report.slices import (
@@ -138,15 +136,6 @@ def _simulator(problem: Problem, variant: Variant, *, jobs: int, backend: Backen
                                detail=str(exc)) from None
 
 
-def _translated(problem: Problem, variant: Variant, found: Mapping | None) -> dict:
-    """The context's ``translation`` and ``source_certificates``: the translation the variant's loop
-    is of an earlier variant's, and that variant's certificates found so far (by name)."""
-    translation = problem.translations.get(variant.name)
-    if translation is None or found is None:
-        return {}
-    return {"translation": translation, "source_certificates": dict(found.get(translation.source, {}))}
-
-
 def _context(problem: Problem, variant: Variant, name: str, sim, certificates, *, jobs: int,
              backend: Backend | None, progress, checkpoint=None, found: Mapping | None = None) -> EstimationContext:
     def stopping_simulator(parts):
@@ -156,7 +145,7 @@ def _context(problem: Problem, variant: Variant, name: str, sim, certificates, *
     return EstimationContext(problem=problem, variant=variant, settings=problem.spec.estimator_settings[name],
                              simulator=sim, progress=progress, certificates=tuple(certificates),
                              stopping_simulator=stopping_simulator, checkpoint=checkpoint,
-                             **_translated(problem, variant, found))
+                             **translated(problem, variant, found))
 
 
 def estimate(problem: Problem, name: str, variant: Variant | None = None, *, certificates: Sequence = (),
@@ -173,102 +162,9 @@ def estimate(problem: Problem, name: str, variant: Variant | None = None, *, cer
     return results if isinstance(results, list) else [results]
 
 
-def _prove_part(problem: Problem, variant: Variant, name: str, settings, found: Mapping | None = None) -> list:
-    """One part of a prover (:attr:`Estimator.parts`), as a list: it reads the problem and the
-    variant only, and ``found``, the certificates of the earlier variants by variant and name (a
-    part that :attr:`Estimator.moves` takes them from there)."""
-    results = ESTIMATORS[name].run(EstimationContext(problem=problem, variant=variant, settings=settings,
-                                                     simulator=None, **_translated(problem, variant, found)))
-    return results if isinstance(results, list) else [results]
-
-
-def _run_part(problem: Problem, variant: Variant, name: str, settings) -> tuple[str, object]:
-    """:func:`_prove_part` in a worker process: ``("ok", pickled results)``, or ``("failed", why)``
-    (the part is then run again in the run's own process, where its error is raised as it is)."""
-    try:
-        return "ok", pickle.dumps(_prove_part(problem, variant, name, settings))
-    except BaseException as exc:  # noqa: BLE001 - reported, and reproduced in the parent
-        return "failed", f"{type(exc).__name__}: {exc}"
-
-
-class _Provers:
-    """The parts of the provers (:attr:`Estimator.parts`) of every variant, proven in worker
-    processes forked after the build, the longest kinds first (robust, then interval, then sos,
-    the registry's order reversed; within a kind by :attr:`Estimator.weight`) so the last to
-    finish is short; :meth:`results` waits for one
-    estimator's parts, showing a heartbeat on its bar.  A part that a translate takes, moved, from
-    an earlier variant (:attr:`Estimator.moves`) is not forked: :meth:`results` runs it, once the
-    earlier variant's are in."""
-
-    def __init__(self, problem: Problem, variants, names, workers: int, *, early: "_Provers | None" = None):
-        self.problem = problem
-        self._handles: dict[tuple[str, str], list] = {} if early is None else dict(early._handles)
-        self._workers = None
-        self._early = early
-        if workers < 1 or not ForkedWorkers.available():
-            return
-        parts = [(v, name, part) for name in reversed(names) if ESTIMATORS[name].parts is not None
-                 for v in variants if (v.name, name) not in self._handles
-                 for part in ESTIMATORS[name].parts(problem.spec.estimator_settings[name])]
-        moves = [ESTIMATORS[name].moves is not None and ESTIMATORS[name].moves(part) and v.name in problem.translations
-                 for v, name, part in parts]
-        forked = [p for p, m in zip(parts, moves) if not m]
-        if not forked:
-            return
-        tasks = [functools.partial(_run_part, problem, v, name, part) for v, name, part in forked]
-        self._workers = ForkedWorkers(tasks, min(workers, len(tasks)))
-        # Submitted longest first (by kind, then by the estimator's weight of the part: the learned
-        # model's robust proof before the plant's), so the last to start is short.
-        kinds = list(reversed(names))
-        weight = [ESTIMATORS[name].weight(problem, v, part) if ESTIMATORS[name].weight else 0.0
-                  for v, name, part in forked]
-        handles = {}
-        for i in sorted(range(len(tasks)), key=lambda i: (kinds.index(forked[i][1]), -weight[i], i)):
-            handles[i] = self._workers.submit(i)
-        submitted = iter(range(len(tasks)))
-        for (v, name, part), m in zip(parts, moves):
-            handle = None if m else handles[next(submitted)]
-            self._handles.setdefault((v.name, name), []).append((part, handle))
-
-    def forked(self, variant: Variant, name: str) -> bool:
-        return (variant.name, name) in self._handles
-
-    def results(self, variant: Variant, name: str, hook, found: Mapping) -> list:
-        out = []
-        for part, handle in self._handles.pop((variant.name, name)):
-            if handle is None:  # moved from an earlier variant's, here
-                with reporting(hook):
-                    out += _prove_part(self.problem, variant, name, part, found)
-                continue
-            while not handle.ready():
-                check_interrupt()
-                with reporting(hook):
-                    report_step("in a worker process")
-                handle.wait(0.5)
-            status, value = handle.get()
-            if status == "ok":
-                out += pickle.loads(value)
-                continue
-            log.info("%s / %s: the worker's proof failed (%s); proving it here", variant.name, name, value)
-            with reporting(hook):
-                out += _prove_part(self.problem, variant, name, part)
-        return out
-
-    @staticmethod
-    def workers(jobs: int, backend) -> int:
-        """How many worker processes prove beside the run: ``jobs``, none with one job or on Dask."""
-        return 0 if jobs < 2 or isinstance(backend, DaskBackend) or backend == "dask" else jobs
-
-    def close(self) -> None:
-        if self._workers is not None:
-            self._workers.close()
-        if self._early is not None:
-            self._early.close()
-
-
 def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, backend: Backend | None = None,
                    progress: ProgressFactory | None = None, checkpoint_dir: Path | None = None,
-                   resume: bool = False, early: "_Provers | None" = None) -> Iterator[tuple[str, object]]:
+                   resume: bool = False, early: "Provers | None" = None) -> Iterator[tuple[str, object]]:
     """Yield ``(variant name, result)`` as each estimator finishes, variant by variant, in the
     registry's order (so a caller can save each one at once).
 
@@ -286,7 +182,7 @@ def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, bac
         else:
             variants.append(variant)
     order = [n for n in ESTIMATORS if n in names]
-    provers = _Provers(problem, variants, order, _Provers.workers(jobs, backend), early=early)
+    provers = Provers(problem, variants, order, Provers.workers(jobs, isinstance(backend, DaskBackend)), early=early)
     sims, certificates, later = {}, {}, {}
     found: dict[str, dict[str, Certificate]] = {}  # variant -> certificate name -> it, for its translates
     kw = dict(jobs=jobs, backend=backend, progress=progress, checkpoint_dir=checkpoint_dir, resume=resume,
@@ -311,7 +207,7 @@ def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, bac
         provers.close()
 
 
-def _one_estimator(problem, variant, name, sim, certificates, provers: _Provers, *, jobs, backend, progress,
+def _one_estimator(problem, variant, name, sim, certificates, provers: Provers, *, jobs, backend, progress,
                    checkpoint_dir, resume, found) -> Iterator[tuple[str, object]]:
     est = ESTIMATORS[name]
     label = name if len(problem.variants) == 1 else f"{variant.name}/{name}"
@@ -574,14 +470,17 @@ def run_problem(problem: str | os.PathLike | ProblemSpec, out: str | os.PathLike
 def _build_and_run(spec, names, folder, *, started, jobs, backend, kind, scheduler, resume, retrain, cache_dir,
                    progress) -> RunReport:
     early = []
-    workers = _Provers.workers(jobs, backend if isinstance(backend, Backend) else kind)
+    workers = Provers.workers(jobs, isinstance(backend, DaskBackend) or kind == "dask")
 
     def prove_early(first: Problem) -> None:
         # The first variant's proofs start in a worker while this process trains the network on
         # one core (the proofs are the same wherever they run: results come in the same order).
+        # The pool forked after the build then inherits this pool's idle helper threads (as it
+        # does the simulation pool's): its workers touch neither, and the locks that a fork must
+        # not copy held (the import lock, logging's, malloc's) are reset across fork.
         # Only the longest kind (the first a pool proves): more would run on beside the full pool.
         kinds = [n for n in ESTIMATORS if n in names and ESTIMATORS[n].parts is not None][-1:]
-        early.append(_Provers(first, first.variants, kinds, workers - 1))
+        early.append(Provers(first, first.variants, kinds, workers - 1))
 
     try:
         problem = build_problem(spec, cache_dir=Path(cache_dir) if cache_dir else network_cache_dir(),

@@ -141,14 +141,14 @@ def test_provers_run_in_worker_processes_with_jobs_and_give_the_same_files(tmp_p
 
 
 def test_a_worker_whose_proof_fails_is_proven_again_in_the_run_with_the_real_error(tmp_path, monkeypatch):
-    from casroa import run as run_module
+    from casroa import provers
 
     problem = _small_pendulum(tmp_path)
-    real = run_module._run_part
+    real = provers._run_part
     failed = []  # filled in the run's process: the workers' task list was made (forked) with the patch in place
-    monkeypatch.setattr(run_module, "_run_part", lambda *a: ("failed", "RuntimeError: a worker lost")
+    monkeypatch.setattr(provers, "_run_part", lambda *a: ("failed", "RuntimeError: a worker lost")
                         if a[2] == "interval" else real(*a))
-    monkeypatch.setattr(run_module.log, "info", lambda msg, *args: failed.append(args[1]) if "worker's proof failed"
+    monkeypatch.setattr(provers.log, "info", lambda msg, *args: failed.append(args[1]) if "worker's proof failed"
                         in msg else None)
     report = casroa.run_problem(problem, tmp_path / "out", jobs=2, estimators=["interval", "robust"])
     assert failed == ["interval"]

@@ -1,0 +1,144 @@
+"""The provers' parts in worker processes forked from the run, and the proofs a translate takes, moved.
+
+The provers (``sos``, ``interval``, ``robust`` one model at a time: :attr:`Estimator.parts`) are
+pure Python and exact arithmetic, which threads cannot spread over cores; :class:`Provers` runs
+their parts in processes forked from the built problem (nothing of a task is pickled; only the
+certificates come back), longest first, and hands them back in the registry's order, so the
+files are those of a run with one job.  A variant whose closed loop is an exact translate of an
+earlier one's (:mod:`casroa.certificates.translate`) takes that one's certificates, moved
+(:func:`translated`).
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import pickle
+from typing import Mapping
+
+from casroa.backends import ForkedWorkers
+from casroa.estimators import ESTIMATORS, EstimationContext
+from casroa.interrupts import check as check_interrupt
+from casroa.problems.build import Problem, Variant
+from casroa.progress import reporting
+from casroa.progress import step as report_step
+
+__all__ = ["Provers", "prove_part", "translated"]
+
+log = logging.getLogger(__name__)
+
+
+def translated(problem: Problem, variant: Variant, found: Mapping | None) -> dict:
+    """The context's ``translation`` and ``source_certificates``: the translation the variant's loop
+    is of an earlier variant's, and that variant's certificates found so far (by name)."""
+    translation = problem.translations.get(variant.name)
+    if translation is None or found is None:
+        return {}
+    return {"translation": translation, "source_certificates": dict(found.get(translation.source, {}))}
+
+
+def prove_part(problem: Problem, variant: Variant, name: str, settings, found: Mapping | None = None) -> list:
+    """One part of a prover (:attr:`Estimator.parts`), as a list: it reads the problem and the
+    variant only, and ``found``, the certificates of the earlier variants by variant and name (a
+    part that :attr:`Estimator.moves` takes them from there)."""
+    results = ESTIMATORS[name].run(EstimationContext(problem=problem, variant=variant, settings=settings,
+                                                     simulator=None, **translated(problem, variant, found)))
+    return results if isinstance(results, list) else [results]
+
+
+def _run_part(problem: Problem, variant: Variant, name: str, settings) -> tuple[str, object]:
+    """:func:`prove_part` in a worker process: ``("ok", pickled results)``, or ``("failed", why)``
+    (the part is then run again in the run's own process, where its error is raised as it is)."""
+    try:
+        return "ok", pickle.dumps(prove_part(problem, variant, name, settings))
+    except BaseException as exc:  # noqa: BLE001 - reported, and reproduced in the parent
+        return "failed", f"{type(exc).__name__}: {exc}"
+
+
+def _moved_here(problem: Problem, variant: Variant, name: str, part, variants: set) -> bool:
+    """Whether a part is taken, moved, from the earlier variant the loop is a translate of (then it
+    runs in the run's process, after that one's): only where that variant proves it too."""
+    est, translation = ESTIMATORS[name], problem.translations.get(variant.name)
+    if est.moves is None or translation is None or not est.moves(part) or translation.source not in variants:
+        return False
+    controllers = getattr(part, "controllers", ())  # an estimator limited to some controllers
+    return not controllers or translation.source in controllers
+
+
+class Provers:
+    """The parts of the provers (:attr:`Estimator.parts`) of every variant, proven in worker
+    processes forked after the build, the longest kinds first (robust, then interval, then sos,
+    the registry's order reversed; within a kind by :attr:`Estimator.weight`) so the last to
+    finish is short; :meth:`results` waits for one
+    estimator's parts, showing a heartbeat on its bar.  A part that a translate takes, moved, from
+    an earlier variant (:attr:`Estimator.moves`) is not forked: :meth:`results` runs it, once the
+    earlier variant's are in."""
+
+    def __init__(self, problem: Problem, variants, names, workers: int, *, early: "Provers | None" = None):
+        self.problem = problem
+        self._handles: dict[tuple[str, str], list] = {} if early is None else dict(early._handles)
+        self._workers = None
+        self._early = early
+        if workers < 1 or not ForkedWorkers.available():
+            return
+        parts = [(v, name, part) for name in reversed(names) if ESTIMATORS[name].parts is not None
+                 for v in variants if (v.name, name) not in self._handles
+                 for part in ESTIMATORS[name].parts(problem.spec.estimator_settings[name])]
+        names_here = {v.name for v in variants}
+        moves = [_moved_here(problem, v, name, part, names_here) for v, name, part in parts]
+        forked = [p for p, m in zip(parts, moves) if not m]
+        if not forked:
+            return
+        # Submitted longest first (by kind, then by the estimator's weight of the part: the learned
+        # model's robust proof before the plant's), so the last to start is short.  Weighed before
+        # the fork: nothing may fail between the fork and the handles that let close() end it.
+        kinds = list(reversed(names))
+        weight = [ESTIMATORS[name].weight(problem, v, part) if ESTIMATORS[name].weight else 0.0
+                  for v, name, part in forked]
+        order = sorted(range(len(forked)), key=lambda i: (kinds.index(forked[i][1]), -weight[i], i))
+        tasks = [functools.partial(_run_part, problem, v, name, part) for v, name, part in forked]
+        self._workers = ForkedWorkers(tasks, min(workers, len(tasks)))
+        try:
+            handles = {i: self._workers.submit(i) for i in order}
+        except BaseException:
+            self.close()
+            raise
+        submitted = iter(range(len(tasks)))
+        for (v, name, part), m in zip(parts, moves):
+            handle = None if m else handles[next(submitted)]
+            self._handles.setdefault((v.name, name), []).append((part, handle))
+
+    def forked(self, variant: Variant, name: str) -> bool:
+        return (variant.name, name) in self._handles
+
+    def results(self, variant: Variant, name: str, hook, found: Mapping) -> list:
+        out = []
+        for part, handle in self._handles.pop((variant.name, name)):
+            if handle is None:  # moved from an earlier variant's, here
+                with reporting(hook):
+                    out += prove_part(self.problem, variant, name, part, found)
+                continue
+            while not handle.ready():
+                check_interrupt()
+                with reporting(hook):
+                    report_step("in a worker process")
+                handle.wait(0.5)
+            status, value = handle.get()
+            if status == "ok":
+                out += pickle.loads(value)
+                continue
+            log.info("%s / %s: the worker's proof failed (%s); proving it here", variant.name, name, value)
+            with reporting(hook):
+                out += prove_part(self.problem, variant, name, part)
+        return out
+
+    @staticmethod
+    def workers(jobs: int, on_dask: bool) -> int:
+        """How many worker processes prove beside the run: ``jobs``, none with one job or on Dask."""
+        return 0 if jobs < 2 or on_dask else jobs
+
+    def close(self) -> None:
+        if self._workers is not None:
+            self._workers.close()
+        if self._early is not None:
+            self._early.close()
