@@ -90,7 +90,7 @@ def test_rounding_is_outward_and_trig_extremes_are_inside():
     assert -1e-300 < z.lo <= 0 <= z.hi < 1e-300
 
 
-@pytest.mark.parametrize("shape", [(5400,), (10, 540), (540, 10), (7,)])
+@pytest.mark.parametrize("shape", [(5400,), (10, 540), (540, 10), (7,), (900,)])
 def test_outward_rounding_is_nextafter_bit_for_bit(shape):
     """round_up/round_down step the bits as integers on large arrays: the same bits as
     np.nextafter everywhere, zeros, subnormals, the largest float, infinities and NaNs included."""
@@ -106,7 +106,7 @@ def test_outward_rounding_is_nextafter_bit_for_bit(shape):
     x = x.reshape(shape)
     with np.errstate(over="ignore"):
         for ours, towards in ((round_up, np.inf), (round_down, -np.inf)):
-            for arg in (x, x.T):  # contiguous and not
+            for arg in (x, x.T, x[::3]):  # contiguous and not
                 got, want = ours(arg), np.nextafter(arg, towards)
                 assert got.shape == want.shape
                 assert np.array_equal(got.view(np.int64), np.ascontiguousarray(want).view(np.int64))

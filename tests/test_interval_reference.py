@@ -9,6 +9,7 @@ hold the true value: the rule's interval must hold the whole ball, compared exac
 """
 
 import math
+import zlib
 
 import numpy as np
 import pytest
@@ -16,7 +17,10 @@ import pytest
 flint = pytest.importorskip("flint")
 from flint import arb, ctx  # noqa: E402
 
+import casadi as ca  # noqa: E402
+
 from casroa.interval.arithmetic import ELEMENTARY_ULPS, Interval  # noqa: E402
+from casroa.interval.evaluate import _UNARY  # noqa: E402  (the evaluator's own erf rule)
 
 ctx.prec = 160  # balls far thinner than an ulp of a double
 
@@ -60,7 +64,7 @@ RULES = {
     "sin": (Interval.sin, arb.sin, dict(lo_exp=-300, hi_exp=5.9, near=HALF_PI)),
     "cos": (Interval.cos, arb.cos, dict(lo_exp=-300, hi_exp=5.9, near=HALF_PI)),
     "tan": (Interval.tan, arb.tan, dict(lo_exp=-300, hi_exp=5.9, near=[p for p in HALF_PI if p % math.pi == 0])),
-    "erf": (lambda a: a.monotone(__import__("scipy").special.erf, clip=(-1.0, 1.0)), arb.erf,
+    "erf": (_UNARY[ca.OP_ERF], arb.erf,
             dict(lo_exp=-300, hi_exp=0.8, near=(0.0, 0.5, -0.5))),
 }
 
@@ -71,7 +75,7 @@ BOUNDED = {"tanh", "erf", "sin", "cos"}
 @pytest.mark.parametrize("name", sorted(RULES))
 def test_every_elementary_rule_holds_the_proven_value_at_a_dense_set_of_points(name):
     rule, exact, spec = RULES[name]
-    x = _arguments(np.random.default_rng(abs(hash(name)) % 2**32), 4000, **spec)
+    x = _arguments(np.random.default_rng(zlib.crc32(name.encode())), 4000, **spec)
     x = x[np.isfinite(x)]
     r = rule(Interval(x, x))  # one long contiguous array, as a proof's replay calls it
     bad = [(v, lo, hi) for v, lo, hi in zip(x, r.lo, r.hi)

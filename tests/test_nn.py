@@ -142,6 +142,24 @@ def test_training_runs_on_one_thread_whatever_torch_is_set_to_and_gives_the_same
     assert np.array_equal(nets[0], nets[1])
 
 
+def test_adams_foreach_step_gives_the_per_tensor_loops_bits(monkeypatch):
+    """train_mlp takes Adam's foreach step (faster); cached networks trained with the per-tensor
+    loop are reused, which is sound only while both give the same bits: checked here."""
+    rng = np.random.default_rng(1)
+    X = rng.uniform(-2, 2, size=(20_000, 5))
+    Y = np.column_stack([np.tanh(X[:, 0]) * X[:, 1], X[:, 2] ** 2 - X[:, 4]])
+    s = TrainingSettings(epochs=2, seed=3)
+    nets = []
+    adam = torch.optim.Adam
+    for foreach in (True, False):
+        monkeypatch.setattr(torch.optim, "Adam", lambda params, lr, foreach=None, _f=foreach: adam(params, lr=lr,
+                                                                                                   foreach=_f))
+        r = train_mlp(X, Y, s)
+        nets.append(np.concatenate([np.ravel(getattr(layer, k)) for layer in r.mlp.layers
+                                    if layer.kind == "linear" for k in ("weight", "bias")]))
+    assert np.array_equal(nets[0], nets[1])
+
+
 def test_progress_bar_shows_epochs_and_the_loss():
     import io
 

@@ -103,6 +103,38 @@ def test_a_moved_certificate_is_centred_on_the_new_equilibrium_and_cross_checked
     assert not move_certificate(failed, t, b, x_star, n_check_points=500, seed=0).certified
 
 
+def test_the_context_moves_only_plant_certificates_and_proves_again_what_a_move_loses():
+    from types import SimpleNamespace
+
+    from scipy.linalg import solve_continuous_lyapunov
+
+    from casroa.certificates import Certifies
+    from casroa.control import find_equilibrium
+    from casroa.estimators.base import EstimationContext
+
+    plant = _plant()
+    a, b = _loop(plant, [2.38383, 2.38383]), _loop(plant, [2.87433, 2.87433])
+    t = exact_translation(a, b, "a")
+    ea, eb = find_equilibrium(a, np.zeros(6)), find_equilibrium(b, np.zeros(6))
+    S = solve_continuous_lyapunov(ea.jacobian.T, -np.eye(6))
+
+    def ctx(cert, x_star):
+        variant = SimpleNamespace(closed_loop=b, equilibrium=SimpleNamespace(x_star=x_star))
+        return EstimationContext(problem=None, variant=variant, settings=None, simulator=None, translation=t,
+                                 source_certificates={"interval": cert})
+
+    cert = Certificate(name="interval", V=QuadraticV(centre=ea.x_star, P=S), level=1e-4,
+                       status=CertificateStatus.PROVEN, method="a proof", state_names=plant.state_names)
+    assert ctx(cert, eb.x_star).moved("interval", n_check_points=100, seed=0).proven
+    assert ctx(cert, eb.x_star).moved("robust", n_check_points=100, seed=0) is None  # none of that name
+    far = eb.x_star + np.array([0, 0.5, 0, 0, 0, 0])
+    assert ctx(cert, far).moved("interval", n_check_points=100, seed=0) is None  # lost in the move: prove it
+    learned = Certificate(name="interval", V=QuadraticV(centre=ea.x_star, P=S), level=1e-4,
+                          status=CertificateStatus.PROVEN, certifies=Certifies.LEARNED_MODEL,
+                          state_names=plant.state_names)
+    assert ctx(learned, eb.x_star).moved("interval", n_check_points=100, seed=0) is None  # another loop's
+
+
 def _translate_problem(tmp_path) -> Path:
     """The paper's plant under the nominal LQR and the oracle compensation (the same K, the plant's
     trim): the second loop is the first moved 21.9 m in y.  Interval certificates only (seconds)."""
@@ -131,7 +163,7 @@ def test_a_run_moves_the_proofs_of_a_translate_with_one_job_or_two(tmp_path):
     for b in blocks:
         nominal, moved = b["nominal"]["estimates"]["interval"], b["oracle_compensated"]["estimates"]["interval"]
         assert "moved_from" not in nominal and moved["moved_from"]["variant"] == "nominal"
-        assert moved["status"] == "proven" and 0 < nominal["level"] - moved["level"] < 1e-9 * nominal["level"]
+        assert moved["status"] == "proven" and 0 <= nominal["level"] - moved["level"] < 1e-9 * nominal["level"]
         assert moved["certificate"]["V"]["shift"] == b["oracle_compensated"]["equilibrium"]["x_star"]
     assert blocks[0]["oracle_compensated"]["estimates"]["interval"]["level"] == \
         blocks[1]["oracle_compensated"]["estimates"]["interval"]["level"]

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
-from casroa.certificates.certificate import Certificate
+from casroa.certificates.certificate import Certificate, Certifies
 from casroa.certificates.translate import move_certificate
 from casroa.errors import ProblemFileError
 from casroa.progress import ProgressHook
@@ -46,10 +46,12 @@ class EstimationContext:
         """The earlier variant's certificate ``name`` of its plant loop, moved onto this variant's
         (the same proof), or None where there is none to move: then it is proven here."""
         source = self.source_certificates.get(name)
-        if self.translation is None or source is None or not source.of_plant or source.V is None:
+        if self.translation is None or source is None or source.certifies is not Certifies.PLANT or source.V is None:
             return None
-        return move_certificate(source, self.translation, self.variant.closed_loop, self.variant.equilibrium.x_star,
-                                n_check_points=n_check_points, seed=seed)
+        moved = move_certificate(source, self.translation, self.variant.closed_loop, self.variant.equilibrium.x_star,
+                                 n_check_points=n_check_points, seed=seed)
+        # A set lost in the move (this x* far from where the proof lands) is proven here instead.
+        return None if source.certified and not moved.certified else moved
 
 
 @dataclass(frozen=True, kw_only=True)

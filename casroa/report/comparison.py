@@ -43,7 +43,7 @@ def _moved_notes(blocks: Mapping) -> list[str]:
         if not moved:
             continue
         m = next(iter(moved.values()))["moved_from"]
-        shift = ", ".join(f"{n} {d:+.4g}" for n, d in zip(m["state_order"], m["shift"]) if abs(d) > 1e-9) or "0"
+        shift = ", ".join(f"{n} {d:+.4g}" for n, d in zip(m["state_order"], m["shift"]) if d) or "0"
         lost = max((1 - e["level"] / e["moved_from"]["level_before"] for e in moved.values()
                     if e["moved_from"]["level_before"] > 0), default=0.0)
         lines.append(f"- {name}: its closed loop is the {m['variant']} loop moved by {shift}, exactly (the plant "
