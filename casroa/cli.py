@@ -323,11 +323,12 @@ def main(argv=None) -> int:
             os.environ["DASK_LOGGING__DISTRIBUTED"] = dask_logging or ("info" if verbose else "warning")
             check_interrupt()
             code = args.func(args)
-            if code == 0 and request is not None and request.signum is not None:
-                # The signal came after the last safe point: all is written, but it was not ignored.
-                print("casroa: interrupted after the work had finished; everything is written", file=sys.stderr)
-                return 128 + request.signum
-            return code
+        # Checked once the handlers are restored, so no signal falls between this test and them.
+        if code == 0 and request is not None and request.signum is not None:
+            # The signal came after the last safe point: all is written, but it was not ignored.
+            print("casroa: interrupted after the work had finished; everything is written", file=sys.stderr)
+            return 128 + request.signum
+        return code
     except CasroaError as exc:  # a ProblemFileError names the file and the key
         print(f"casroa: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -343,5 +344,41 @@ def main(argv=None) -> int:
             os.environ.pop("DASK_LOGGING__DISTRIBUTED", None)
 
 
+def _flush() -> None:
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+
+
+def _exit_on_late_signals() -> None:
+    """Before :func:`main` has anything to keep, or after it has returned and everything is
+    written: a signal then (the interpreter's start, or its shutdown: threads joined, worker pools
+    closed, modules torn down, a second or more) ends the process at once with 128 + the signal,
+    not by the default action (-15 for SIGTERM) and never ignored."""
+    def now(signum, frame):
+        _flush()
+        os._exit(128 + signum)
+
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, now)
+
+
+def entry() -> None:
+    """The ``casroa`` command: :func:`main`, then its exit code.  The handlers of
+    :func:`_exit_on_late_signals` are set first, so that outside :func:`main`'s own (which restore
+    them, not the default action) a signal still ends the process with 128 + the signal.  The
+    process ends with ``os._exit`` once the output is flushed: the interpreter's finalization
+    (which puts the default actions back while CasADi's and torch's libraries unload, a window in
+    which SIGINT ended a run with -2, measured) has nothing left to do, everything being written
+    and every worker ended by the run itself."""
+    _exit_on_late_signals()
+    code = main()
+    _flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    entry()

@@ -71,8 +71,15 @@ def test_thirty_random_kills_end_with_the_right_code_and_no_summary_left_running
     problem = tmp_path / "vdp.toml"
     problem.write_text(text.replace("n_samples = 90000", "n_samples = 20000"))
     cmd = [sys.executable, "-m", "casroa.cli", "run", str(problem), "--estimators", "rays,sos,interval,volume"]
+    # The kills land anywhere in a run: before 60 % of the time a whole run alone takes here (about
+    # 4.5 s today; two side by side are slower, and one whose partner was killed runs alone), so a
+    # faster casroa does not leave late kills after the end.
+    t0 = time.monotonic()
+    assert subprocess.run(cmd + ["--out", str(tmp_path / "whole")], stdout=subprocess.DEVNULL,
+                          stderr=subprocess.DEVNULL, timeout=300).returncode == 0
+    span = 0.6 * (time.monotonic() - t0)
     rng = np.random.default_rng(7)
-    kills = [(float(rng.uniform(0.2, 6.0)), (signal.SIGINT, signal.SIGTERM)[k % 2]) for k in range(30)]
+    kills = [(float(rng.uniform(0.2, span)), (signal.SIGINT, signal.SIGTERM)[k % 2]) for k in range(30)]
     outcomes = []
     for pair in range(0, len(kills), 2):  # two at a time: the machine's two cores
         procs = []
@@ -134,3 +141,20 @@ def test_an_interrupt_while_workers_prove_ends_them_too(tmp_path, sig):
     assert not alive, f"workers {alive} outlived the run"
     assert not (out / ".casroa.lock").exists()
     assert not json.loads((out / "summary.json").read_text())["status"].startswith("running")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_outside_the_run_ends_the_command_with_128_plus_it(sig):
+    """Before main() has anything to keep or after it has written everything (the interpreter's
+    start and shutdown), the command's handlers end it with 128 + the signal, not the default
+    action (-2, -15) and not ignored."""
+    code = ("import os, signal, time\n"
+            "from casroa.cli import _exit_on_late_signals\n"
+            "_exit_on_late_signals()\n"
+            f"os.kill(os.getpid(), {int(sig)})\n"
+            "time.sleep(30)\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 128 + sig, (p.returncode, p.stderr[-500:])
+    # The command itself ends with main()'s code, through os._exit once its output is flushed.
+    p = subprocess.run([sys.executable, "-m", "casroa.cli", "list"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and "van_der_pol_mu1" in p.stdout
