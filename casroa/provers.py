@@ -69,8 +69,8 @@ class Provers:
     """The parts of the provers (:attr:`Estimator.parts`) of every variant, proven in worker
     processes forked after the build, the longest kinds first (robust, then interval, then sos,
     the registry's order reversed; within a kind by :attr:`Estimator.weight`) so the last to
-    finish is short; :meth:`results` waits for one
-    estimator's parts, showing a heartbeat on its bar.  A part that a translate takes, moved, from
+    finish is short; :meth:`results` waits for one estimator's parts, showing a heartbeat on its
+    bar.  A part that a translate takes, moved, from
     an earlier variant (:attr:`Estimator.moves`) is not forked: :meth:`results` runs it, once the
     earlier variant's are in."""
 

@@ -115,11 +115,10 @@ def _without_times(o):
     return [_without_times(v) for v in o] if isinstance(o, list) else o
 
 
-def test_provers_run_in_worker_processes_with_jobs_and_give_the_same_files(tmp_path, monkeypatch):
+def _counted_pools(monkeypatch) -> list:
+    """From now on, each ForkedWorkers pool made is recorded as (tasks, workers)."""
     from casroa import backends
 
-    problem = _small_pendulum(tmp_path)
-    one = casroa.run_problem(problem, tmp_path / "one", jobs=1)
     pools = []
     made = backends.ForkedWorkers.__init__
 
@@ -128,6 +127,13 @@ def test_provers_run_in_worker_processes_with_jobs_and_give_the_same_files(tmp_p
         made(self, tasks, workers)
 
     monkeypatch.setattr(backends.ForkedWorkers, "__init__", counting)
+    return pools
+
+
+def test_provers_run_in_worker_processes_with_jobs_and_give_the_same_files(tmp_path, monkeypatch):
+    problem = _small_pendulum(tmp_path)
+    one = casroa.run_problem(problem, tmp_path / "one", jobs=1)
+    pools = _counted_pools(monkeypatch)
     two = casroa.run_problem(problem, tmp_path / "two", jobs=2)
     assert pools == [(2, 2)]  # interval and robust: proven beside the run, in two workers
     assert _without_times(two.summary) == _without_times(one.summary)
@@ -184,19 +190,10 @@ def test_the_first_variants_proofs_start_before_the_training_and_change_nothing(
     """With --jobs 2 the nominal loop's proofs of the longest kind are forked while the network is
     trained (here: reused from the session's cache), the rest after the build; the files are those
     of a run with one job."""
-    from casroa import backends
-
     data = ROOT / "tests" / "data" / "small_learned.toml"
     cache = learned_problem[1]
     one = casroa.run_problem(data, tmp_path / "one", jobs=1, estimators=["interval"], cache_dir=cache)
-    pools = []
-    made = backends.ForkedWorkers.__init__
-
-    def counting(self, tasks, workers):
-        pools.append((len(tasks), workers))
-        made(self, tasks, workers)
-
-    monkeypatch.setattr(backends.ForkedWorkers, "__init__", counting)
+    pools = _counted_pools(monkeypatch)
     two = casroa.run_problem(data, tmp_path / "two", jobs=2, estimators=["interval"], cache_dir=cache)
     # Before the training: the nominal interval proof, one worker (the run trains on the other
     # core); after the build: redesigned and oracle_redesigned (the compensated designs are the

@@ -76,16 +76,21 @@ def test_a_moved_level_keeps_the_stated_set_inside_the_moved_one_exactly():
     assert moved_level(1e-20, P, [rational(1)] * 3) == 0.0  # moved further than the set is wide
 
 
-def test_a_moved_certificate_is_centred_on_the_new_equilibrium_and_cross_checked_there():
+def _two_trims():
+    """The plant under one K with two trims: the plant, the second loop, the translation from the
+    first, both equilibria and a Lyapunov matrix of the first's linearisation."""
     from scipy.linalg import solve_continuous_lyapunov
 
     from casroa.control import find_equilibrium
 
     plant = _plant()
     a, b = _loop(plant, [2.38383, 2.38383]), _loop(plant, [2.87433, 2.87433])
-    t = exact_translation(a, b, "a")
     ea, eb = find_equilibrium(a, np.zeros(6)), find_equilibrium(b, np.zeros(6))
-    S = solve_continuous_lyapunov(ea.jacobian.T, -np.eye(6))
+    return plant, b, exact_translation(a, b, "a"), ea, eb, solve_continuous_lyapunov(ea.jacobian.T, -np.eye(6))
+
+
+def test_a_moved_certificate_is_centred_on_the_new_equilibrium_and_cross_checked_there():
+    plant, b, t, ea, eb, S = _two_trims()
     cert = Certificate(name="interval", V=QuadraticV(centre=ea.x_star, P=S), level=1e-4,
                        status=CertificateStatus.PROVEN, method="a proof", state_names=plant.state_names)
     moved = move_certificate(cert, t, b, eb.x_star, n_check_points=500, seed=0)
@@ -106,17 +111,10 @@ def test_a_moved_certificate_is_centred_on_the_new_equilibrium_and_cross_checked
 def test_the_context_moves_only_plant_certificates_and_proves_again_what_a_move_loses():
     from types import SimpleNamespace
 
-    from scipy.linalg import solve_continuous_lyapunov
-
     from casroa.certificates import Certifies
-    from casroa.control import find_equilibrium
     from casroa.estimators.base import EstimationContext
 
-    plant = _plant()
-    a, b = _loop(plant, [2.38383, 2.38383]), _loop(plant, [2.87433, 2.87433])
-    t = exact_translation(a, b, "a")
-    ea, eb = find_equilibrium(a, np.zeros(6)), find_equilibrium(b, np.zeros(6))
-    S = solve_continuous_lyapunov(ea.jacobian.T, -np.eye(6))
+    plant, b, t, ea, eb, S = _two_trims()
 
     def ctx(cert, x_star):
         variant = SimpleNamespace(closed_loop=b, equilibrium=SimpleNamespace(x_star=x_star))
