@@ -17,6 +17,7 @@ from casroa.estimators import (
     robust,
     sampling,
     sos,
+    validated,
     volume,
 )
 from casroa.estimators.base import EstimationContext, Estimator
@@ -26,7 +27,7 @@ __all__ = ["ESTIMATORS", "EstimationContext", "Estimator", "FileContext", "estim
 
 ESTIMATORS: dict[str, Estimator] = {e.name: e for e in (
     rays.ESTIMATOR, sampling.ESTIMATOR, grid.ESTIMATOR, sos.ESTIMATOR, interval.ESTIMATOR, robust.ESTIMATOR,
-    lyapunov.ESTIMATOR, volume.ESTIMATOR,
+    lyapunov.ESTIMATOR, validated.ESTIMATOR, volume.ESTIMATOR,
 )}
 
 

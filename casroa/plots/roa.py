@@ -18,6 +18,7 @@ from casroa.plots.certificate_zoom import (
     too_small,
 )
 from casroa.roa.figure_trajectories import FigureTrajectory, figure_points
+from casroa.roa.validated import CERTIFIED
 from casroa.simulate.settings import Outcome
 
 __all__ = ["plot_comparison", "plot_loss", "plot_roa"]
@@ -123,6 +124,13 @@ def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTra
                                          linewidth=0.8, alpha=0.45, zorder=2.5))
         ax.plot([], [], "s", color="tab:green", alpha=0.3, label="grid: converged cells")
         ax.plot([], [], "s", color="0.35", alpha=0.45, label=f"grid: boundary cells ({grid.area:,.4g} {au})")
+    validated = by_name.get("validated")
+    if validated is not None:
+        proven = validated.cells[validated.cells[:, 3] == CERTIFIED]
+        ax.add_collection(PolyCollection(_squares(proven), closed=True, facecolor="tab:cyan", alpha=0.35,
+                                         edgecolor="none", zorder=2.2))
+        ax.plot([], [], "s", color="tab:cyan", alpha=0.5,
+                label=f"validated: certified cells ({validated.area:,.4g} {au}, proven)")
     shown = figure_points(results)
     vol = by_name.get("volume")
     # The volume estimator's domain, cut by this slice (only a 2-state system's samples lie in it).

@@ -1,0 +1,557 @@
+"""Validated integration: where a whole set of initial states goes, proven, step after step.
+
+The set carried is a Lohner set ``X = {c + A u + Q v : |u|_inf <= 1, |v| <= rho}``: a centre, a
+linear image ``A`` of a box (``A`` is ``n x m``: the cell's ``m`` = 2 sides to start with), and a
+remainder box ``rho`` in an orthogonal frame ``Q`` (Lohner's QR method, as in CAPD's C1 Lohner
+algorithm).  One step of length ``h``, every bound in outward-rounded interval arithmetic
+(:mod:`casroa.interval.arithmetic`):
+
+1. **A priori enclosure** (Picard-Lindelof): a box ``B`` with ``X_box + [0, h] f(B) subset B`` holds every
+   trajectory from ``X`` over ``[0, h]``; the same for the single point ``c`` gives ``B_c``.  Where no
+   such box is found ``h`` is halved.
+2. **The centre**: ``phi_h(c) in c + h f(c) + h^2/2 [f' f](B_c)`` (Taylor's formula with the
+   remainder in integral form; ``f' f`` is CasADi's exact ``jtimes(f, x, f)``).
+3. **The flow's Jacobian over X** (the variational equation ``V' = J V``): for smooth loops
+   ``[V] = I + h [J](X) + h^2/2 ([J' f](B) + [J](B)^2) [V~]``, with ``[V~] = I + [-b, b]``,
+   ``b = e^(h |[J](B)|_inf) - 1`` (Gronwall); for loops with kinks (``|v|`` drag, ``fmin``/``fmax``
+   saturation) the first-order ``[V] = I + h [J](B) [V~]``, which needs only the interval Jacobian,
+   and that encloses Clarke's generalised one.  The mean-value theorem on the convex hull of ``X``
+   gives ``phi_h(x) - phi_h(c) in [V] (x - c)``.
+4. The new set: ``c'`` the middle of step 2's box, ``A' = M A`` (``M`` the middle of ``[V]``),
+   ``Q'`` from the QR factorisation of ``M Q``, and ``rho'`` bounding ``Q'^-1`` of everything else:
+   ``M Q v``, ``([V] - M)(x - c)``, step 2's half-width and the rounding of ``M A``.
+
+Why this method (rather than a ball in a fixed norm, which grows with the worst direction's stretch,
+or a Taylor-model flowpipe, which needs derivatives of every order and fails at kinks): the linear
+part of the flow is followed exactly (a cell far out is carried as the flow carries it, stretched
+one way and squeezed the other), only first and second derivatives are needed, and loops with kinks
+keep a sound, if wider, first-order step.  Discontinuous loops (``sign``, comparisons, ``if_else``)
+are refused; a box that ``atan2``'s cut may cross ends the cell's integration.
+
+Rigour rests on the interval rules (see ``docs/concepts.md``) and, as for the converged set's
+proof, on a relative margin (``linear_algebra_margin``) for the floating-point linear algebra: the
+departure of the computed ``Q`` from orthogonality is measured and bounded, the matrix products are
+bounded by the standard ``n eps |X| |Y|`` error terms, and the one eigenvalue a target's test uses
+carries the margin.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from casroa.errors import CasroaError, InvalidSetting
+from casroa.interrupts import check as check_interrupt
+from casroa.interval.arithmetic import Interval, round_down, round_up
+from casroa.interval.evaluate import IntervalFunction, smoothness
+from casroa.interval.kinks import with_abs_kinks
+
+__all__ = ["ExpressionTarget", "FlowOutcome", "FlowSettings", "LohnerSets", "QuadraticTarget", "UnsupportedFlow", "ValidatedFlow"]
+
+_EPS = np.finfo(float).eps
+
+
+class UnsupportedFlow(CasroaError, ValueError):
+    """The closed loop cannot be integrated rigorously here (a discontinuous operation)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class FlowSettings:
+    """How the sets are integrated.
+
+    Parameters
+    ----------
+    step : float
+        The first and largest step (s); a step whose a priori enclosure fails is halved, and a
+        step that succeeds lets the next grow by 1.25, up to this.
+    min_step : float
+        A set that needs a smaller step is given up ("enclosure").
+    horizon : float
+        Integration time after which a set not yet in a target is given up ("horizon").
+    max_growth : float
+        A set whose ``P``-norm radius exceeds this multiple of its initial one is given up ("growth").
+    order : int
+        The Taylor order of a step for smooth loops (loops with kinks use first order, the most
+        their derivatives allow): the step's error is of order ``h^(order + 1)``.
+    split_growth : float
+        A set whose linear part's ``P``-norm radius exceeds this multiple of its start is cut in two
+        (see :meth:`ValidatedFlow.integrate`).
+    max_pieces : int
+        A set cut into more pieces is given up ("pieces").
+    max_remainder : float
+        A set whose remainder's ``P``-norm radius exceeds this multiple of the largest linear part a
+        piece may have (``split_growth`` times the start's) is given up ("remainder"): the flow is
+        too nonlinear over it, a smaller cell does better.
+    linear_algebra_margin : float
+        Relative margin for the floating-point linear algebra (module docstring).
+    """
+
+    step: float = 0.05
+    min_step: float = 1e-5
+    horizon: float = 100.0
+    max_growth: float = 1e6
+    max_remainder: float = 1.0
+    order: int = 4
+    split_growth: float = 4.0
+    max_pieces: int = 256
+    linear_algebra_margin: float = 1e-9
+
+    def __post_init__(self):
+        for name in ("step", "min_step", "horizon", "max_growth", "max_remainder", "split_growth"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
+                raise InvalidSetting(name, "a positive finite number", v)
+        if self.min_step > self.step:
+            raise InvalidSetting("min_step", f"<= step ({self.step})", self.min_step)
+        if not self.max_growth > 1:
+            raise InvalidSetting("max_growth", "> 1", self.max_growth)
+        if not self.split_growth > 1:
+            raise InvalidSetting("split_growth", "> 1", self.split_growth)
+        if not (isinstance(self.max_pieces, int) and not isinstance(self.max_pieces, bool) and self.max_pieces >= 1):
+            raise InvalidSetting("max_pieces", "a positive integer", self.max_pieces)
+        if not (isinstance(self.order, int) and not isinstance(self.order, bool) and 1 <= self.order <= 8):
+            raise InvalidSetting("order", "an integer in [1, 8]", self.order)
+        if not 0 <= self.linear_algebra_margin < 1:
+            raise InvalidSetting("linear_algebra_margin", "in [0, 1)", self.linear_algebra_margin)
+
+
+@dataclass(kw_only=True, eq=False)
+class LohnerSets:
+    """Rows of Lohner sets ``c + A u + Q v``, ``|u|_inf <= 1``, ``|v| <= rho`` (module docstring)."""
+
+    c: np.ndarray  # (N, n)
+    A: np.ndarray  # (N, n, m)
+    Q: np.ndarray  # (N, n, n)
+    rho: np.ndarray  # (N, n), >= 0
+
+    @classmethod
+    def boxes(cls, centre: np.ndarray, half: np.ndarray, sides: tuple[int, ...], generators: int = 0) -> "LohnerSets":
+        """Boxes ``centre +- half`` whose only nonzero half-widths are in the states ``sides``, with room
+        for ``generators`` columns of ``A`` (at least ``len(sides)``; the rest start at zero)."""
+        N, n = centre.shape
+        A = np.zeros((N, n, max(generators, len(sides))))
+        for k, i in enumerate(sides):
+            A[:, i, k] = half[:, i]
+        return cls(c=centre.copy(), A=A, Q=np.broadcast_to(np.eye(n), (N, n, n)).copy(), rho=np.zeros((N, n)))
+
+    def take(self, rows) -> "LohnerSets":
+        return LohnerSets(c=self.c[rows], A=self.A[rows], Q=self.Q[rows], rho=self.rho[rows])
+
+    def put(self, rows, other: "LohnerSets") -> None:
+        self.c[rows], self.A[rows], self.Q[rows], self.rho[rows] = other.c, other.A, other.Q, other.rho
+
+    def _with(self, A: np.ndarray, rho: np.ndarray) -> "LohnerSets":
+        return LohnerSets(c=self.c, A=A, Q=self.Q, rho=rho)
+
+    def concat(self, other: "LohnerSets") -> "LohnerSets":
+        return LohnerSets(c=np.vstack([self.c, other.c]), A=np.concatenate([self.A, other.A]),
+                          Q=np.concatenate([self.Q, other.Q]), rho=np.vstack([self.rho, other.rho]))
+
+    def halves(self, P: np.ndarray) -> tuple["LohnerSets", "LohnerSets"]:
+        """Each set cut in two across the side of ``A`` longest in the ``P``-norm: ``u_k`` in ``[0, 1]``
+        and in ``[-1, 0]``, centres ``c +- A_k / 2``; their rounding goes to the remainder (through
+        ``Q^-1``, whose norm is below 1.01 for a frame that passed the step's orthogonality test)."""
+        N = self.c.shape[0]
+        # First the remainder into generators (a frame that passed the step's test has eta < 0.01),
+        # so that the cut halves it too.
+        self = LohnerSets(c=self.c, A=None, Q=self.Q, rho=None)._with(*_absorb(self.A, self.Q, self.rho, 0.01, P)) \
+            if self.A.shape[2] > 0 else self
+        col = np.sqrt(np.abs(np.einsum("nik,ij,njk->nk", self.A, P, self.A))).argmax(axis=1)
+        half = self.A[np.arange(N), :, col] * 0.5  # exact (a power of two)
+        A = self.A.copy()
+        A[np.arange(N), :, col] = half
+        up, down = self.c + half, self.c - half
+        err = np.linalg.norm(_EPS * (np.abs(self.c) + np.abs(half)), axis=1) * 1.1
+        rho = round_up(self.rho + err[:, None])
+        return (LohnerSets(c=up, A=A, Q=self.Q.copy(), rho=rho),
+                LohnerSets(c=down, A=A.copy(), Q=self.Q.copy(), rho=rho.copy()))
+
+    def half_widths(self) -> np.ndarray:
+        """Of the bounding box about ``c``: ``|A| 1 + |Q| rho``, rounded up."""
+        n = self.c.shape[1]
+        s = np.abs(self.A).sum(axis=2) + np.einsum("nij,nj->ni", np.abs(self.Q), self.rho)
+        return round_up(s * (1 + 2 * n * _EPS))
+
+    def radii(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Upper bounds of ``|A u|_P`` and ``|Q v|_P`` over the set: ``sqrt(1^T |A^T P A| 1)`` and
+        ``sqrt(rho^T |Q^T P Q| rho)``."""
+        n = self.c.shape[1]
+        grow = 1 + 4 * (n + 2) * _EPS * 4
+        AtPA = np.abs(np.einsum("nim,ij,njk->nmk", self.A, P, self.A))
+        err_a = 2 * (n + 2) * _EPS * np.einsum("nim,ij,njk->nmk", np.abs(self.A), np.abs(P), np.abs(self.A))
+        lin = np.sqrt((AtPA + err_a).sum(axis=(1, 2)) * grow)
+        # |Q^T P Q| bounded by |Q|^T |P| |Q| would lose the frame; its float value plus the error bound.
+        QtPQ = np.einsum("nim,ij,njk->nmk", self.Q, P, self.Q)
+        err = 2 * (n + 2) * _EPS * np.einsum("nim,ij,njk->nmk", np.abs(self.Q), np.abs(P), np.abs(self.Q))
+        rem = np.sqrt(np.einsum("ni,nij,nj->n", self.rho, np.abs(QtPQ) + err, self.rho) * grow)
+        return lin * (1 + 2 * _EPS), rem * (1 + 2 * _EPS)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class QuadraticTarget:
+    """A proven set ``{(x - centre)^T P (x - centre) <= level}``; a Lohner set lies in it when
+    ``|c - centre|_P + |A u|_P + |Q v|_P <= sqrt(level)`` (each term bounded above)."""
+
+    name: str
+    centre: np.ndarray
+    P: np.ndarray
+    level: float
+
+    def holds(self, sets: LohnerSets) -> np.ndarray:
+        c = sets.c
+        if not self.level > 0:
+            return np.zeros(c.shape[0], dtype=bool)
+        n = c.shape[1]
+        d = c - self.centre
+        e = _EPS * (np.abs(c) + np.abs(self.centre))  # the rounding of the difference itself
+        absP, ad = np.abs(self.P), np.abs(d)
+        with np.errstate(all="ignore"):
+            q = np.einsum("ni,ij,nj->n", d, self.P, d)
+            q_up = (q + 2 * (n + 2) * _EPS * np.einsum("ni,ij,nj->n", ad, absP, ad)
+                    + 2 * np.einsum("ni,ij,nj->n", ad, absP, e) + np.einsum("ni,ij,nj->n", e, absP, e))
+            dist = np.sqrt(np.maximum(q_up, 0.0)) * (1 + 2 * _EPS)
+            lin, rem = sets.radii(self.P)
+            total = round_up(round_up(dist + lin) + rem)
+            return total * (1 + 4 * _EPS) <= math.sqrt(self.level) * (1 - 2 * _EPS)
+
+
+class ExpressionTarget:
+    """A proven set ``{V(x) <= level}`` for any ``V`` CasADi can write (a polynomial ``V``): a Lohner set
+    lies in it when the mean-value bound ``V(c) + sum_k |[g] A_k| + |[g]| |Q| rho``, ``[g]`` the
+    interval gradient of ``V`` over the set's box, is at most ``level``."""
+
+    def __init__(self, name: str, V: ca.SX, x: ca.SX, level: float, *, within=None, slack: float = 0.0):
+        """``within``: ``(lo, hi)``, a box a set's box must lie in for the test to apply, and
+        ``slack`` what ``V`` may differ by from the proven one there (its coefficients' rounding)."""
+        self.name = name
+        self.level = float(level)
+        self.within = within
+        self.slack = float(slack)
+        self._V = IntervalFunction(ca.Function("target_V", [x], [V]))
+        self._g = IntervalFunction(ca.Function("target_grad", [x], [ca.densify(ca.gradient(V, x))]))
+
+    def holds(self, sets: LohnerSets) -> np.ndarray:
+        c = sets.c
+        if not self.level > 0 or not c.shape[0]:
+            return np.zeros(c.shape[0], dtype=bool)
+        w = sets.half_widths()
+        with np.errstate(all="ignore"):
+            v_hi = self._V.boxes(c, c)[1][:, 0]
+            glo, ghi = self._g.boxes(round_down(c - w), round_up(c + w))
+            gm, gr = 0.5 * (glo + ghi), round_up(0.5 * (ghi - glo))
+            ga = np.abs(gm) + gr
+            n, m = c.shape[1], sets.A.shape[2]
+            lin = (np.abs(np.einsum("ni,nik->nk", gm, sets.A)) + np.einsum("ni,nik->nk", gr, np.abs(sets.A))
+                   + (n + 2) * _EPS * np.einsum("ni,nik->nk", np.abs(gm), np.abs(sets.A))).sum(axis=1)
+            rem = np.einsum("ni,nij,nj->n", ga, np.abs(sets.Q), sets.rho)
+            total = round_up(round_up(v_hi + round_up(lin * (1 + (m + 2) * _EPS))) + round_up(rem * (1 + (2 * n + 2) * _EPS)))
+            ok = round_up(total + self.slack) <= self.level
+            if self.within is not None:
+                ok &= ((round_down(c - w) >= self.within[0]) & (round_up(c + w) <= self.within[1])).all(axis=1)
+            return ok
+
+
+@dataclass(frozen=True, kw_only=True)
+class FlowOutcome:
+    """Per set: ``entered`` the index of the target it entered (-1: none), ``time`` when (or how far
+    it got), ``why`` it stopped (``"target"``, ``"horizon"``, ``"growth"``, ``"remainder"``,
+    ``"enclosure"``, ``"pieces"``), the ``steps`` taken (all its pieces') and the ``pieces`` it was cut
+    into."""
+
+    entered: np.ndarray
+    time: np.ndarray
+    why: np.ndarray
+    steps: np.ndarray
+    pieces: np.ndarray
+
+
+def _mr_product(am, ar, bm, br):
+    """Midpoint-radius interval matrix product (stacks ``(N, n, k)`` by ``(N, k, m)``): a midpoint and
+    a radius that encloses every product, with the floating-point error of forming it (Rump)."""
+    k = am.shape[-1]
+    with np.errstate(all="ignore"):
+        mid = am @ bm
+        rad = np.abs(am) @ br + ar @ (np.abs(bm) + br)
+        rad = round_up((rad + (k + 2) * _EPS * (np.abs(am) @ np.abs(bm))) * (1 + (k + 2) * _EPS) + 1e-300)
+    return mid, rad
+
+
+def _absorb(A: np.ndarray, Q: np.ndarray, rho: np.ndarray, eta: np.ndarray, P: np.ndarray):
+    """The remainder turned into generators, so the flow carries it linearly from now on instead of
+    stretching its box (a zonotope's step): of the columns of ``[A, Q diag(rho)]`` the ``m`` longest
+    in the ``P``-norm stay in ``A``; the others (Girard's reduction), and the rounding of
+    ``Q diag(rho)``, go back into the remainder through ``Q^-1 = Q^T + D``, ``|D|_2 <= 2 eta``."""
+    N, n, m = A.shape
+    with np.errstate(all="ignore"):
+        G = np.concatenate([A, Q * rho[:, None, :]], axis=2)
+        norms = np.einsum("nik,ij,njk->nk", G, P, G)
+        order = np.argsort(-norms, axis=1, kind="stable")
+        G = np.take_along_axis(G, order[:, None, :], axis=2)
+        rest = np.abs(G[:, :, m:]).sum(axis=2) + 2 * _EPS * np.einsum("nij,nj->ni", np.abs(Q), rho)
+        rest = round_up(rest * (1 + (n + m + 2) * _EPS))
+        back = np.einsum("nji,nj->ni", np.abs(Q), rest) * (1 + (n + 2) * _EPS)
+        back = back + (2 * eta / (1 - eta) * (1 + eta) * np.linalg.norm(rest, axis=1))[:, None]
+    return G[:, :, :m].copy(), round_up(back * (1 + 4 * _EPS))
+
+
+class ValidatedFlow:
+    """Validated integration of ``x' = rhs(x)`` for Lohner sets (module docstring); ``P`` measures
+    the sets' size (the converged set's matrix)."""
+
+    def __init__(self, rhs: ca.SX, x: ca.SX, P: np.ndarray, settings: FlowSettings = FlowSettings()):
+        f = ca.Function("flow_f", [x], [rhs])
+        kind = smoothness(f)
+        if kind == "discontinuous":
+            raise UnsupportedFlow("the closed loop has a discontinuous operation (sign, a comparison, if_else, "
+                                  "floor or ceil): validated integration needs a Lipschitz right-hand side")
+        self.smooth = kind == "smooth"
+        self.n = x.numel()
+        self.settings = settings
+        self.P = 0.5 * (np.asarray(P, dtype=float) + np.asarray(P, dtype=float).T)
+        self.f = IntervalFunction(f)
+        if not self.smooth:  # derivatives that enclose Clarke's at the kinks (casroa.interval.kinks)
+            rhs = with_abs_kinks(rhs, x)
+        jac = ca.densify(ca.jacobian(rhs, x))
+        self.jac = IntervalFunction(ca.Function("flow_jac", [x], [jac]))
+        # The Taylor series of the flow in h: the Lie derivatives f^[k+1] = (f^[k])' f, exact (CasADi).
+        self.order = settings.order if self.smooth else 1
+        p = self.order
+        lie = [x, rhs]
+        for _ in range(p):
+            lie.append(ca.jtimes(lie[-1], x, rhs))
+        hs = ca.SX.sym("h")
+        series = sum((hs ** k / math.factorial(k) * lie[k] for k in range(1, p + 1)), lie[0])
+        self.series = IntervalFunction(ca.Function("flow_series", [x, hs], [series]))
+        self.remainder = IntervalFunction(ca.Function("flow_remainder", [x], [lie[p + 1]]))
+        # For smooth loops, the flow's Jacobian by the same series: its terms' Jacobians, and the remainder's.
+        self.series_jac = (IntervalFunction(ca.Function("flow_series_jac", [x, hs], [ca.densify(ca.jacobian(series, x))]))
+                           if self.smooth else None)
+        self.remainder_jac = (IntervalFunction(ca.Function("flow_remainder_jac", [x],
+                                                           [ca.densify(ca.jacobian(lie[p + 1], x))]))
+                              if self.smooth else None)
+
+    def _eval(self, fn: IntervalFunction, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        with np.errstate(all="ignore"):
+            return fn.boxes(lo, hi)
+
+    def _matrix(self, fn: IntervalFunction, lo: np.ndarray, hi: np.ndarray, h=None) -> tuple[np.ndarray, np.ndarray]:
+        """An n x n matrix function over boxes (and the steps ``h``, if it takes them), as midpoint and
+        radius stacks (CasADi is column-major)."""
+        n = self.n
+        a, b = self._eval(fn, lo, hi) if h is None else self._eval_h(fn, lo, hi, h)
+        a, b = a.reshape(-1, n, n, order="F"), b.reshape(-1, n, n, order="F")
+        with np.errstate(all="ignore"):
+            mid = 0.5 * (a + b)
+            return mid, round_up(np.maximum(b - mid, mid - a))
+
+    def _eval_h(self, fn: IntervalFunction, lo, hi, h) -> tuple[np.ndarray, np.ndarray]:
+        with np.errstate(all="ignore"):
+            out = fn([Interval(lo[:, j], hi[:, j]) for j in range(lo.shape[1])], [Interval.point(h)])[0]
+        return np.column_stack([o.lo for o in out]), np.column_stack([o.hi for o in out])
+
+    def _remainder_factor(self, h: np.ndarray) -> Interval:
+        """``h^(p+1) / (p+1)!``, enclosed."""
+        hh = Interval.point(h)
+        out = hh
+        for _ in range(self.order):
+            out = out * hh
+        return out / Interval.point(np.full(h.shape, float(math.factorial(self.order + 1))))
+
+    def _apriori(self, lo: np.ndarray, hi: np.ndarray, h: np.ndarray):
+        """Boxes holding every solution from ``[lo, hi]`` over ``[0, h]`` (rows), and where found."""
+        hcol = h[:, None]
+
+        def reach(blo, bhi):  # X + [0, h] f(B)
+            flo, fhi = self._eval(self.f, blo, bhi)
+            with np.errstate(all="ignore"):
+                return (round_down(lo + np.minimum(round_down(hcol * flo), 0.0)),
+                        round_up(hi + np.maximum(round_up(hcol * fhi), 0.0)))
+
+        glo, ghi = reach(lo, hi)
+        ok = np.zeros(lo.shape[0], dtype=bool)
+        out_lo, out_hi = glo.copy(), ghi.copy()
+        for _ in range(6):  # epsilon inflation (Rump): B = reach(B) widened, until it maps into itself
+            with np.errstate(all="ignore"):
+                mid, rad = 0.5 * (glo + ghi), 0.5 * (ghi - glo)
+                pad = 0.1 * rad + 1e-3 * rad.max(axis=1, keepdims=True) + 1e-12 * (np.abs(mid) + 1e-6)
+                glo, ghi = round_down(glo - pad), round_up(ghi + pad)
+            rlo, rhi = reach(glo, ghi)
+            inside = ((rlo >= glo) & (rhi <= ghi)).all(axis=1) & ~ok
+            if self.f.has_cuts:
+                inside &= self.f.off_cuts(glo, ghi)
+            out_lo[inside], out_hi[inside] = rlo[inside], rhi[inside]
+            ok |= inside
+            if ok.all():
+                break
+            glo, ghi = rlo, rhi
+        return out_lo, out_hi, ok
+
+    def _flow_jacobian(self, xlo, xhi, blo, bhi, h):
+        """``[V]``, an enclosure of the flow map's Jacobian over the box ``X`` for a step ``h`` whose
+        solutions stay in ``B`` (module docstring, step 3): midpoint and radius stacks."""
+        n = self.n
+        eye = np.broadcast_to(np.eye(n), (h.size, n, n))
+        hb = h[:, None, None]
+        Jm, Jr = self._matrix(self.jac, blo, bhi)
+        with np.errstate(all="ignore"):
+            norm = round_up((np.abs(Jm) + Jr).sum(axis=2).max(axis=1) * (1 + 2 * n * _EPS))
+            b = Interval.point(round_up(h * norm)).exp().hi - 1.0
+            b = round_up(b * (1 + 2 * _EPS))
+        Vm, Vr = eye, np.broadcast_to(b[:, None, None], (h.size, n, n))
+        if not self.smooth:  # I + h [J](B) [V~]
+            Pm, Pr = _mr_product(Jm, Jr, Vm, Vr)
+            with np.errstate(all="ignore"):
+                return eye + hb * Pm, round_up(hb * Pr * (1 + 4 * _EPS) + 2 * _EPS * (1 + hb * np.abs(Pm)))
+        # The series' Jacobian over X, and h^(p+1)/(p+1)! [D f^[p+1]](B) [V~] for the rest.
+        Sm, Sr = self._matrix(self.series_jac, xlo, xhi, h)
+        Dm, Dr = self._matrix(self.remainder_jac, blo, bhi)
+        Tm, Tr = _mr_product(Dm, Dr, Vm, Vr)
+        k = self._remainder_factor(h)
+        km, kr = 0.5 * (k.lo + k.hi), round_up(0.5 * (k.hi - k.lo))
+        with np.errstate(all="ignore"):
+            km, kr = km[:, None, None], kr[:, None, None]
+            mid = Sm + km * Tm
+            rad = (Sr + km * Tr + kr * (np.abs(Tm) + Tr)) * (1 + 8 * _EPS) + 4 * _EPS * (np.abs(Sm) + km * np.abs(Tm))
+        return mid, round_up(rad)
+
+    def step(self, sets: LohnerSets, h: np.ndarray) -> tuple[LohnerSets, np.ndarray]:
+        """One step of every set (steps ``h``): the new sets, and where the step holds (elsewhere the
+        set is returned unchanged and its step must shrink)."""
+        n, N = self.n, sets.c.shape[0]
+        c = sets.c
+        w = sets.half_widths()
+        xlo, xhi = round_down(c - w), round_up(c + w)
+        blo, bhi, ok = self._apriori(np.vstack([xlo, c]), np.vstack([xhi, c]), np.concatenate([h, h]))
+        ok = ok[:N] & ok[N:]
+        bclo, bchi = blo[N:], bhi[N:]
+        blo, bhi = blo[:N], bhi[:N]
+        # The centre (step 2): the series at c, and the remainder over B_c.
+        slo, shi = self._eval_h(self.series, c, c, h)
+        rlo, rhi = self._eval(self.remainder, bclo, bchi)
+        k = self._remainder_factor(h)
+        elo, ehi = np.empty_like(c), np.empty_like(c)
+        for j in range(n):
+            e = Interval(slo[:, j], shi[:, j]) + k * Interval(rlo[:, j], rhi[:, j])
+            elo[:, j], ehi[:, j] = e.lo, e.hi
+        with np.errstate(all="ignore"):
+            c_new = 0.5 * (elo + ehi)
+            z = np.maximum(round_up(ehi - c_new), round_up(c_new - elo))
+        # The linear part and the remainder (steps 3-4).
+        Vm, Vr = self._flow_jacobian(xlo, xhi, blo, bhi, h)
+        m = sets.A.shape[2]
+        with np.errstate(all="ignore"):
+            A_new = Vm @ sets.A
+            z = z + np.einsum("nij,nj->ni", Vr, w)  # ([V] - M)(x - c)
+            z = z + (m + 2) * _EPS * np.einsum("nij,njk->nik", np.abs(Vm), np.abs(sets.A)).sum(axis=2)  # M A rounded
+            MQ = Vm @ sets.Q
+            Q_new, R = np.linalg.qr(MQ)
+            # Keep the frame's orientation (R with a positive diagonal): deterministic, and Q^T M Q ~ R.
+            sign = np.where(np.diagonal(R, axis1=1, axis2=2) < 0, -1.0, 1.0)
+            Q_new = Q_new * sign[:, None, :]
+            QtMQ = np.swapaxes(Q_new, 1, 2) @ MQ
+            err = (2 * n + 4) * _EPS * (np.abs(np.swapaxes(Q_new, 1, 2)) @ (np.abs(Vm) @ np.abs(sets.Q)))
+            y = np.einsum("nij,nj->ni", np.abs(MQ) + err, sets.rho) + z  # |M Q v + z|, componentwise bound
+            rho = (np.einsum("nij,nj->ni", np.abs(QtMQ) + err, sets.rho)
+                   + np.einsum("nij,nj->ni", np.abs(Q_new).swapaxes(1, 2), z) * (1 + (n + 2) * _EPS))
+            # Q_new^-1 = Q_new^T + D, |D|_2 <= 2 eta for eta = |Q^T Q - I| (measured) well below 1.
+            eta = np.linalg.norm(np.swapaxes(Q_new, 1, 2) @ Q_new - np.eye(n), axis=(1, 2)) + 4 * n * n * _EPS
+            eta = eta * (1 + self.settings.linear_algebra_margin)
+            rho = rho + (2 * eta / (1 - eta) * (1 + eta) * np.linalg.norm(y, axis=1))[:, None]
+            rho = round_up(rho * (1 + 4 * _EPS))
+        ok &= (np.isfinite(c_new).all(axis=1) & np.isfinite(rho).all(axis=1) & np.isfinite(A_new).all(axis=(1, 2))
+               & (eta < 0.01))
+        new = LohnerSets(c=np.where(ok[:, None], c_new, c), A=np.where(ok[:, None, None], A_new, sets.A),
+                         Q=np.where(ok[:, None, None], Q_new, sets.Q), rho=np.where(ok[:, None], rho, sets.rho))
+        return new, ok
+
+    def integrate(self, sets: LohnerSets, targets: list, *, on_step=None) -> FlowOutcome:
+        """Integrate each set until it lies in one of ``targets`` or is given up
+        (:class:`FlowSettings`).  A set whose linear part grows past ``split_growth`` times its
+        start is cut in two across its longest side, each half integrated on from there (a cell
+        near the ROA's boundary is stretched along it, and one linearisation cannot follow it
+        whole); the set is in a target when every piece is.  ``on_step(n_active)`` is called after
+        every step."""
+        s = self.settings
+        m = sets.c.shape[0]
+        pieces = sets.take(np.arange(m))  # a copy: the caller's sets stay as they were
+        owner = np.arange(m)
+        lin0, rem0 = pieces.radii(self.P)
+        size0 = (lin0 + rem0).copy()
+        t, h = np.zeros(m), np.full(m, float(s.step))
+        steps = np.zeros(m, dtype=np.int64)
+        live = np.ones(m, dtype=bool)  # per piece
+        # per set
+        entered = np.full(m, -1, dtype=np.int64)
+        why = np.full(m, "", dtype=object)
+        when = np.zeros(m)
+        n_pieces = np.ones(m, dtype=np.int64)
+        open_pieces = np.ones(m, dtype=np.int64)
+        set_steps = np.zeros(m, dtype=np.int64)
+
+        def arrive(idx):
+            here = pieces.take(idx)
+            hit_target = np.full(idx.size, -1)
+            for k in range(len(targets) - 1, -1, -1):  # the first target that holds a piece names it
+                hit_target[targets[k].holds(here)] = k
+            done = idx[hit_target >= 0]
+            live[done] = False
+            for p_, k in zip(done, hit_target[hit_target >= 0]):
+                o = owner[p_]
+                open_pieces[o] -= 1
+                when[o] = max(when[o], t[p_])
+                if open_pieces[o] == 0 and not why[o]:
+                    entered[o], why[o] = k, "target"
+
+        def give_up(idx, reason):
+            for o in np.unique(owner[idx]):
+                if not why[o]:
+                    why[o] = reason
+                    when[o] = max(when[o], float(t[idx][owner[idx] == o].max()))
+            live[np.isin(owner, owner[idx])] = False
+
+        arrive(np.arange(m))
+        while live.any():
+            check_interrupt()
+            idx = np.flatnonzero(live)
+            hs = np.minimum(h[idx], s.horizon - t[idx])
+            new, ok = self.step(pieces.take(idx), hs)
+            pieces.put(idx, new)
+            good = idx[ok]
+            t[good] += hs[ok]
+            steps[good] += 1
+            np.add.at(set_steps, owner[good], 1)
+            h[good] = np.minimum(h[good] * 1.25, s.step)
+            h[idx[~ok]] *= 0.5
+            arrive(good)
+            good = good[live[good]]
+            lin, rem = pieces.take(good).radii(self.P)
+            for reason, stop in (("horizon", t[good] >= s.horizon), ("growth", lin + rem > s.max_growth * size0[owner[good]]),
+                                 ("remainder", rem > s.max_remainder * s.split_growth * lin0[owner[good]])):
+                if stop.any():
+                    give_up(good[stop], reason)
+            failed = idx[~ok][h[idx[~ok]] < s.min_step]
+            if failed.size:
+                give_up(failed, "enclosure")
+            wide = good[live[good] & (lin > s.split_growth * lin0[owner[good]])]
+            if wide.size:
+                more = np.bincount(owner[wide], minlength=m)
+                full = wide[n_pieces[owner[wide]] + more[owner[wide]] > s.max_pieces]
+                if full.size:
+                    give_up(full, "pieces")
+                wide = wide[live[wide]]
+                if wide.size:
+                    a, b = pieces.take(wide).halves(self.P)
+                    pieces.put(wide, a)
+                    pieces = pieces.concat(b)
+                    owner = np.concatenate([owner, owner[wide]])
+                    t, h = np.concatenate([t, t[wide]]), np.concatenate([h, h[wide]])
+                    steps = np.concatenate([steps, steps[wide]])
+                    live = np.concatenate([live, np.ones(wide.size, dtype=bool)])
+                    np.add.at(n_pieces, owner[wide], 1)
+                    np.add.at(open_pieces, owner[wide], 1)
+            if on_step is not None:
+                on_step(int(live.sum()))
+        return FlowOutcome(entered=entered, time=when, why=why.astype(str), steps=set_steps, pieces=n_pieces)

@@ -1,0 +1,349 @@
+"""Proven cells of a slice: a quadtree whose cells of initial states are integrated rigorously
+(:mod:`casroa.interval.flow`) into a proven certificate of the same closed loop.
+
+The slice around x* is cut into ``initial_cells`` squares per side, as the grid's.  Each cell (a
+2-D box of initial states, every other state at the slice's centre) is first screened by plain
+simulation of its corners and centre: a cell none of whose five points converges is left as
+*not converging* (simulated, not proven); one whose points disagree is split (it straddles the
+boundary), down to ``max_depth``.  A cell whose five points converge (every cell, with ``screen = false``) is integrated rigorously as
+a Lohner set (:mod:`casroa.interval.flow`) until the set lies inside a proven
+certificate (the converged set, or any proven quadratic certificate of this loop found before):
+then every initial state of the cell provably converges, and the cell is *certified*.  A set
+that grows too fast, whose remainder outgrows its linear part, or that needs too small a step, is split in four and its children tried afresh;
+one that reaches the horizon is *undecided*.  Nothing is proven outside: that needs a set proven
+to leave the ROA, which casroa does not build.
+
+Every certified cell is then sampled (``check_points`` random points per cell, the problem's
+seed) and simulated: a point that fails to converge there would contradict a proof, and is
+reported (``check_failures``), never hidden.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from casroa.errors import InvalidSetting
+from casroa.interrupts import check as check_interrupt
+from casroa.interval.arithmetic import round_down, round_up
+from casroa.interval.flow import ExpressionTarget, FlowSettings, LohnerSets, QuadraticTarget, ValidatedFlow
+from casroa.progress import ProgressHook
+from casroa.roa.slice import Slice2D
+from casroa.simulate.settings import Outcome, count_outcomes
+
+__all__ = ["CELL_STATES", "ValidatedSettings", "ValidatedResult", "certify_cells"]
+
+log = logging.getLogger(__name__)
+
+# A leaf cell's state, as stored in ``cells[:, 3]``.
+CERTIFIED, UNDECIDED, BOUNDARY, NOT_CONVERGING, CLIPPED = 1, 0, 2, -1, -2
+CELL_STATES = {CERTIFIED: "certified", UNDECIDED: "undecided", BOUNDARY: "boundary (simulated points disagree)",
+               NOT_CONVERGING: "not converging (simulated)", CLIPPED: "beyond clip_radius"}
+
+
+@dataclass(frozen=True, kw_only=True)
+class ValidatedSettings:
+    """The quadtree and the integration (``[estimators.validated]``).
+
+    Parameters
+    ----------
+    half_width, initial_cells, max_depth, clip_radius :
+        The quadtree, as the grid's: a square of half-width ``half_width`` around x*,
+        ``initial_cells`` per side, a cell split at most ``max_depth`` times; cells reaching past
+        ``clip_radius`` from x* are split, and dropped at the finest depth (absent: no clip).
+    step, min_step, max_growth, max_remainder, split_growth, max_pieces, order, linear_algebra_margin :
+        The integrator's (:class:`~casroa.interval.flow.FlowSettings`).
+    horizon : float or None
+        Integration time per cell; None: the problem's simulation horizon.
+    screen : bool
+        Simulate each cell's corners and centre first, and integrate only cells where all five
+        converge (false: every cell is integrated, and split where its integration fails).
+    check_points : int
+        Random points simulated in every certified cell, as a cross-check of the proof.
+    batch : int
+        Cells integrated at once.
+    seed : int
+        For the check points (the problem's seed).
+    controllers : list of str
+        Only these controllers (empty: all).
+    """
+
+    half_width: float = 400.0
+    initial_cells: int = 16
+    max_depth: int = 6
+    clip_radius: float | None = None
+    step: float = 0.05
+    min_step: float = 1e-5
+    max_growth: float = 1e6
+    max_remainder: float = 1.0
+    split_growth: float = 4.0
+    max_pieces: int = 256
+    order: int = 4
+    horizon: float | None = None
+    linear_algebra_margin: float = 1e-9
+    screen: bool = True
+    check_points: int = 16
+    batch: int = 4096
+    seed: int = 0
+    controllers: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        if not (self.half_width > 0 and math.isfinite(self.half_width)):
+            raise InvalidSetting("half_width", "a positive finite number", self.half_width)
+        if not (isinstance(self.initial_cells, int) and 1 <= self.initial_cells <= 1024):
+            raise InvalidSetting("initial_cells", "an integer in [1, 1024]", self.initial_cells)
+        if not (isinstance(self.max_depth, int) and 0 <= self.max_depth <= 16):
+            raise InvalidSetting("max_depth", "an integer in [0, 16]", self.max_depth)
+        if self.clip_radius is not None and not self.clip_radius > 0:
+            raise InvalidSetting("clip_radius", "> 0 or absent", self.clip_radius)
+        if self.horizon is not None and not (self.horizon > 0 and math.isfinite(self.horizon)):
+            raise InvalidSetting("horizon", "a positive finite number or absent", self.horizon)
+        for name in ("check_points", "batch"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= (0 if name == "check_points" else 1)):
+                raise InvalidSetting(name, "a non-negative integer" if name == "check_points" else "a positive integer",
+                                     v)
+        self.flow(1.0)  # its own checks, with the key's name
+
+    def flow(self, horizon: float) -> FlowSettings:
+        return FlowSettings(step=self.step, min_step=self.min_step, horizon=self.horizon or horizon,
+                            max_growth=self.max_growth, max_remainder=self.max_remainder,
+                            split_growth=self.split_growth, max_pieces=self.max_pieces, order=self.order,
+                            linear_algebra_margin=self.linear_algebra_margin)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class ValidatedResult:
+    """Leaf cells as rows ``(x_lo, y_lo, size, state, target, time)`` in slice coordinates (``state``
+    one of :data:`CELL_STATES`; ``target`` the index in ``targets`` a certified cell entered, else
+    -1; ``time`` when it entered, or how far its integration got), and the record of the work."""
+
+    settings: ValidatedSettings
+    slice: Slice2D
+    cells: np.ndarray
+    targets: tuple[str, ...]
+    flow: FlowSettings
+    outcomes: np.ndarray  # of every simulated point (screening and check)
+    check_failures: int
+    check_points: int
+    splits: int
+    integrated: int
+    flow_steps: int
+    why: dict
+    time_integrating: float
+    time_simulating: float
+    wall_time: float
+
+    name = "validated"
+
+    def _area(self, state: int) -> float:
+        rows = self.cells[:, 3] == state
+        return float((self.cells[rows, 2] ** 2).sum())
+
+    @property
+    def area(self) -> float:
+        """The certified area: an inner bound of the ROA's slice that is a proof."""
+        return self._area(CERTIFIED)
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return count_outcomes(self.outcomes)
+
+    def summary(self) -> dict:
+        c = self.cells
+        return {
+            "area": self.area,
+            "area_certified": self.area,
+            "area_undecided": self._area(UNDECIDED),
+            "area_boundary": self._area(BOUNDARY),
+            "area_not_converging": self._area(NOT_CONVERGING),
+            "proven_outside": None,
+            "proven_outside_why": "not attempted: no set proven to leave the ROA is built",
+            "n_cells": int(c.shape[0]),
+            "n_certified": int((c[:, 3] == CERTIFIED).sum()),
+            "n_integrated": self.integrated,
+            "splits": self.splits,
+            "finest_cell": 2 * self.settings.half_width / (self.settings.initial_cells * 2 ** self.settings.max_depth),
+            "targets": list(self.targets),
+            "entered": {name: int(((c[:, 3] == CERTIFIED) & (c[:, 4] == k)).sum())
+                        for k, name in enumerate(self.targets)},
+            "time_to_enter_max": float(c[c[:, 3] == CERTIFIED, 5].max()) if (c[:, 3] == CERTIFIED).any() else None,
+            "integration_time": self.flow.horizon,
+            "stopped": self.why,
+            "flow_steps": self.flow_steps,
+            "check_points": self.check_points,
+            "check_failures": self.check_failures,
+            "counts": self.counts,
+            "n_simulated": int(self.outcomes.size),
+            "time_integrating_s": self.time_integrating,
+            "time_simulating_s": self.time_simulating,
+            "cells_per_s": self.integrated / self.time_integrating if self.time_integrating > 0 else None,
+            "wall_time_s": self.wall_time,
+            "cells": {"columns": ["x_lo", "y_lo", "size", "state", "target", "time"], "states": CELL_STATES,
+                      "rows": c.tolist()},
+            "settings": {**asdict(self.settings), "controllers": list(self.settings.controllers)},
+        }
+
+
+def _targets(certificates, x) -> list:
+    """The proven certificates of the plant loop, as targets of the flow: quadratic ones tested
+    exactly, others (a polynomial V) by the interval mean-value bound of their ``V``."""
+    from casroa.certificates.certificate import Certifies, PolynomialV, QuadraticV
+
+    out = []
+    for cert in certificates:
+        if not (cert.proven and cert.certifies is Certifies.PLANT):
+            continue
+        if isinstance(cert.V, QuadraticV):
+            out.append(QuadraticTarget(name=cert.name, centre=np.asarray(cert.V.centre, dtype=float),
+                                       P=np.asarray(cert.V.P, dtype=float), level=cert.level))
+        elif isinstance(cert.V, PolynomialV):
+            out.append(_polynomial_target(cert, x))
+    return out
+
+
+def _polynomial_target(cert, x) -> ExpressionTarget:
+    """A polynomial ``V = p((x - centre) / scale)`` proven with rational coefficients: evaluated with
+    float ones, inside the box its proof holds the set in, where the coefficients' rounding moves
+    ``V`` by at most ``sum_a |c_a - fl(c_a)| box^a`` (exact, rounded up)."""
+    from fractions import Fraction
+
+    V = cert.V
+    box = [Fraction(float(b)) for b in V.box]
+    slack = Fraction(0)
+    for e, c in V.p.terms.items():
+        term = abs(Fraction(c) - Fraction(float(c)))
+        for b, k in zip(box, e):
+            term *= b ** k
+        slack += term
+    within = None
+    if slack:  # the bound on |w|^a holds in the proof's box: the set's box must lie in it
+        half = round_down(np.asarray(V.box, dtype=float) * np.asarray(V.scale, dtype=float))
+        within = (round_up(V.centre - half), round_down(V.centre + half))
+    return ExpressionTarget(cert.name, V.expression(x), x, cert.level, within=within,
+                            slack=float(slack) * (1 + 1e-12))
+
+
+def certify_cells(closed_loop, slice_: Slice2D, converged_set, certificates, simulator, settings: ValidatedSettings,
+                  *, horizon: float, progress: ProgressHook | None = None) -> ValidatedResult:
+    """The quadtree of the module docstring.  ``converged_set`` gives the flow's norm;
+    ``certificates`` (the converged set among them) the targets; ``simulator`` screens and checks."""
+    t0 = time.perf_counter()
+    s = settings
+    flow = ValidatedFlow(closed_loop.rhs, closed_loop.x, converged_set.V.P, s.flow(horizon))
+    targets = _targets(certificates, closed_loop.x)
+    i, j = slice_.indices
+    unit = 2 ** (s.max_depth + 1)  # fine lattice units per initial cell (centres of the finest cells on it)
+    h = 2 * s.half_width / (s.initial_cells * unit)
+    origin = slice_.centre2 - s.half_width
+    known: dict[tuple[int, int], int] = {}  # lattice point -> outcome
+    outcomes: list[int] = []
+    if progress is not None:
+        progress.plan(None, "validated", unit="cells")
+    times = {"integrating": 0.0, "simulating": 0.0}
+
+    def simulate(points: list[tuple[int, int]]) -> None:
+        new = sorted(set(points) - set(known))
+        if not new:
+            return
+        t = time.perf_counter()
+        P = origin + np.array(new, dtype=float) * h
+        res = simulator.run(slice_.lift(P))
+        known.update(zip(new, res.outcome.tolist()))
+        outcomes.extend(res.outcome.tolist())
+        times["simulating"] += time.perf_counter() - t
+
+    def clip_state(cell) -> int | None:
+        if s.clip_radius is None:
+            return None
+        a, b, sz = cell
+        lo = origin + np.array([a, b]) * h - slice_.centre2
+        hi = lo + sz * h
+        far = np.sqrt((np.maximum(np.abs(lo), np.abs(hi)) ** 2).sum())
+        near = np.sqrt((np.where(lo * hi <= 0, 0.0, np.minimum(np.abs(lo), np.abs(hi))) ** 2).sum())
+        return CLIPPED if near > s.clip_radius else (BOUNDARY if far > s.clip_radius else None)
+
+    g = np.arange(s.initial_cells) * unit
+    cells = [(int(a), int(b), unit) for a in g for b in g]
+    leaves: list[tuple] = []
+    splits = integrated = flow_steps = 0
+    why_counts: dict[str, int] = {}
+    five = ((0, 0), (1, 0), (0, 1), (1, 1), (0.5, 0.5))  # corners and centre, in cell sides
+    while cells:
+        check_interrupt()
+        if s.screen:
+            simulate([(a + int(da * sz), b + int(db * sz)) for a, b, sz in cells for da, db in five])
+        to_split, to_integrate = [], []
+        for cell in cells:
+            a, b, sz = cell
+            state = clip_state(cell)
+            conv = 5 if not s.screen else sum(known[(a + int(da * sz), b + int(db * sz))] == Outcome.CONVERGED
+                                              for da, db in five)
+            if state == CLIPPED:
+                leaves.append((*cell, CLIPPED, -1, 0.0))
+            elif state == BOUNDARY or 0 < conv < 5:
+                if sz > 2:
+                    to_split.append(cell)
+                else:
+                    leaves.append((*cell, BOUNDARY, -1, 0.0))
+            elif conv == 0:
+                leaves.append((*cell, NOT_CONVERGING, -1, 0.0))
+            else:
+                to_integrate.append(cell)
+        for k in range(0, len(to_integrate), s.batch):
+            part = to_integrate[k:k + s.batch]
+            t = time.perf_counter()
+            arr = np.array(part, dtype=float)
+            lo2 = origin + arr[:, :2] * h
+            side = arr[:, 2:3] * h
+            centre2 = lo2 + 0.5 * side
+            C = slice_.lift(centre2)
+            # The set holds the cell as its corners are written (lo2, lo2 + side), every rounding covered.
+            half = np.zeros_like(C)
+            half[:, [i, j]] = 0.5 * side * (1 + 1e-12) + 4 * np.finfo(float).eps * (np.abs(centre2) + np.abs(lo2) + side)
+            out = flow.integrate(LohnerSets.boxes(C, half, (i, j), generators=2 + 2 * C.shape[1]), targets)
+            times["integrating"] += time.perf_counter() - t
+            integrated += len(part)
+            flow_steps += int(out.steps.sum())
+            for cell, entered, when, why in zip(part, out.entered, out.time, out.why):
+                why_counts[why] = why_counts.get(why, 0) + 1
+                if entered >= 0:
+                    leaves.append((*cell, CERTIFIED, int(entered), float(when)))
+                elif why in ("growth", "remainder", "enclosure", "pieces") and cell[2] > 2:
+                    to_split.append(cell)
+                else:
+                    leaves.append((*cell, UNDECIDED, -1, float(when)))
+            if progress is not None:
+                progress.advance(len(part), f"{len(leaves)} cells done, depth {int(math.log2(unit // part[0][2]))}")
+        splits += len(to_split)
+        cells = [(a + da, b + db, sz // 2) for a, b, sz in to_split for da in (0, sz // 2) for db in (0, sz // 2)]
+    L = np.array(leaves, dtype=float).reshape(-1, 6)
+    cells_xy = np.column_stack([origin + L[:, :2] * h, L[:, 2] * h, L[:, 3:]])
+    failures, n_check = _check(cells_xy, slice_, simulator, s, times)
+    outcomes_all = np.concatenate([np.array(outcomes, dtype=np.int8), failures[1]])
+    if failures[0]:
+        log.error("validated: %d of %d simulated points in certified cells did not converge: a proof is wrong",
+                  failures[0], n_check)
+    return ValidatedResult(settings=s, slice=slice_, cells=cells_xy, targets=tuple(t.name for t in targets),
+                           flow=flow.settings, outcomes=outcomes_all, check_failures=failures[0], check_points=n_check,
+                           splits=splits, integrated=integrated, flow_steps=flow_steps, why=why_counts,
+                           time_integrating=times["integrating"], time_simulating=times["simulating"],
+                           wall_time=time.perf_counter() - t0)
+
+
+def _check(cells: np.ndarray, slice_: Slice2D, simulator, s: ValidatedSettings, times) -> tuple[tuple, int]:
+    """Simulate ``check_points`` random points of every certified cell: ``((failures, outcomes), n)``."""
+    cert = cells[cells[:, 3] == CERTIFIED]
+    if not s.check_points or not cert.shape[0]:
+        return (0, np.zeros(0, dtype=np.int8)), 0
+    t = time.perf_counter()
+    rng = np.random.default_rng(s.seed)
+    u = rng.random((cert.shape[0], s.check_points, 2))
+    pts = (cert[:, None, :2] + u * cert[:, None, 2:3]).reshape(-1, 2)
+    res = simulator.run(slice_.lift(pts))
+    times["simulating"] += time.perf_counter() - t
+    return (int((res.outcome != Outcome.CONVERGED).sum()), res.outcome.astype(np.int8)), int(pts.shape[0])

@@ -1,0 +1,234 @@
+"""Validated integration of cells (casroa.interval.flow, casroa.roa.validated): enclosures that hold,
+certified cells that never leave the true ROA, and a planted unsound step that the estimator's own
+check catches."""
+
+import json
+
+import casadi as ca
+import numpy as np
+import pytest
+import scipy.integrate
+import scipy.optimize
+import scipy.linalg
+
+from casroa import cli
+from casroa.errors import InvalidSetting, ProblemFileError
+from casroa.estimators import ESTIMATORS
+from casroa.interval.flow import FlowSettings, LohnerSets, QuadraticTarget, UnsupportedFlow, ValidatedFlow
+from casroa.problems import build_problem, load_problem
+from casroa.roa.validated import CERTIFIED, ValidatedSettings
+from casroa.run import estimate
+
+PROBLEM = """
+[problem]
+name = "{name}"
+seed = 0
+
+[model]
+states = ["x1", "x2"]
+equations = [{equations}]
+
+[controller]
+kind = "none"
+
+[simulation]
+dt = 0.01
+horizon = 40.0
+divergence_bound = 100.0
+
+[slice]
+states = ["x1", "x2"]
+
+[estimators]
+run = ["validated"]
+
+[estimators.validated]
+half_width = {half_width}
+initial_cells = 8
+max_depth = 3
+horizon = 20.0
+check_points = 8
+"""
+
+# Per coordinate x' = -x + x^3: the ROA of 0 is the open unit box (every point with a |x_i| >= 1
+# stays there or leaves to infinity).
+CUBIC = '"-x1 + x1**3", "-x2 + x2**3"'
+# x1' = -x1 (x1 - 1)(x1 - 2): a second attractor at x1 = 2, the ROA of 0 is x1 < 1.
+TWO_ATTRACTORS = '"-x1*(x1 - 1)*(x1 - 2)", "-x2"'
+
+
+def _problem(tmp_path, equations: str, half_width: float = 1.25, name: str = "cells", extra: str = "",
+             max_depth: int = 3):
+    path = tmp_path / f"{name}.toml"
+    text = PROBLEM.format(name=name, equations=equations, half_width=half_width)
+    path.write_text(text.replace("max_depth = 3", f"max_depth = {max_depth}") + extra + "\n")
+    return build_problem(load_problem(path))
+
+
+def _cells(tmp_path, equations, **kw):
+    problem = _problem(tmp_path, equations, **kw)
+    (result,) = estimate(problem, "validated")
+    return result
+
+
+def test_certified_cells_stay_inside_the_open_unit_box_and_cover_most_of_it(tmp_path):
+    result = _cells(tmp_path, CUBIC)
+    cert = result.cells[result.cells[:, 3] == CERTIFIED]
+    assert cert.shape[0] > 0 and result.check_failures == 0 and result.check_points == 8 * cert.shape[0]
+    # No certified cell reaches the true ROA's boundary |x_i| = 1 ...
+    assert (cert[:, 0] >= -1).all() and (cert[:, 1] >= -1).all()
+    assert (cert[:, 0] + cert[:, 2] <= 1).all() and (cert[:, 1] + cert[:, 2] <= 1).all()
+    # ... yet most of the box is proven (cells of 0.3125 down to 0.039 near its edge).
+    assert result.area > 0.75 * 4.0
+    s = result.summary()
+    json.dumps(s, allow_nan=False)  # strict JSON
+    assert s["n_certified"] == cert.shape[0] and s["proven_outside"] is None
+
+
+def test_a_second_attractor_is_never_certified(tmp_path):
+    result = _cells(tmp_path, TWO_ATTRACTORS, half_width=3.0)
+    cert = result.cells[result.cells[:, 3] == CERTIFIED]
+    assert cert.shape[0] > 0 and result.check_failures == 0
+    assert (cert[:, 0] + cert[:, 2] <= 1).all()  # x1 < 1 is the ROA of 0
+    assert (result.cells[:, 0] >= 1.5).any()  # cells about x1 = 2 were looked at, and none certified
+
+
+def test_a_planted_unsound_step_is_caught_by_the_cells_own_check(tmp_path, monkeypatch):
+    honest = ValidatedFlow.step
+
+    def shrunk(self, sets, h):  # an enclosure shrunk by a factor: no longer a proof
+        new, ok = honest(self, sets, h)
+        return LohnerSets(c=new.c, A=new.A * 0.8, Q=new.Q, rho=new.rho * 0.8), ok
+
+    monkeypatch.setattr(ValidatedFlow, "step", shrunk)
+    # Unscreened: cells across the ROA's boundary are integrated too (the box is convex, so a cell whose
+    # corners all converge lies in it, and screened cells could not show the broken step).
+    (result,) = estimate(_problem(tmp_path, CUBIC, half_width=2.2, extra="screen = false", max_depth=1), "validated")
+    cert = result.cells[result.cells[:, 3] == CERTIFIED]
+    outside = (cert[:, 0] + cert[:, 2] > 1) | (cert[:, 1] + cert[:, 2] > 1) | (cert[:, 0] < -1) | (cert[:, 1] < -1)
+    assert outside.any()  # the broken step certifies what is not in the ROA ...
+    assert result.check_failures > 0  # ... and the simulated points in those cells say so
+    assert "did not converge" in ESTIMATORS["validated"].notes(
+        result.summary(), {"estimates": {}})[0]
+
+
+def _flow_and_box(rhs, x, P, centre, half, **settings):
+    flow = ValidatedFlow(rhs, x, P, FlowSettings(**settings))
+    sets = LohnerSets.boxes(np.array([centre], dtype=float), np.array([half], dtype=float), (0, 1), generators=6)
+    return flow, sets
+
+
+def _scale(sets: LohnerSets, X) -> float:
+    """The least ``s`` with every row of ``X`` in ``c + s (A [-1, 1]^m + Q [-rho, rho])`` (a linear
+    program per point): at most 1 where the set encloses them, near 1 where it is also tight."""
+    c, A, Q, rho = sets.c[0], sets.A[0], sets.Q[0], sets.rho[0]
+    n, m = A.shape
+    worst = 0.0
+    for x in X:  # variables u (m), v (n), s: x - c = A u + Q v, |u| <= s, |v| <= s rho
+        eq = np.hstack([A, Q, np.zeros((n, 1))])
+        ub = np.vstack([np.hstack([np.eye(m), np.zeros((m, n)), -np.ones((m, 1))]),
+                        np.hstack([-np.eye(m), np.zeros((m, n)), -np.ones((m, 1))]),
+                        np.hstack([np.zeros((n, m)), np.eye(n), -rho[:, None]]),
+                        np.hstack([np.zeros((n, m)), -np.eye(n), -rho[:, None]])])
+        res = scipy.optimize.linprog(np.r_[np.zeros(m + n), 1.0], A_ub=ub, b_ub=np.zeros(2 * (m + n)), A_eq=eq,
+                                     b_eq=x - c, bounds=[(None, None)] * (m + n) + [(0, None)], method="highs")
+        assert res.status == 0
+        worst = max(worst, res.x[-1])
+    return worst
+
+
+def test_a_linear_flow_is_followed_exactly_and_encloses_every_solution():
+    A = np.array([[-0.5, 2.0], [-2.0, -0.5]])  # a stable focus: boxes would wrap, the Lohner set does not
+    x = ca.SX.sym("x", 2)
+    P = scipy.linalg.solve_continuous_lyapunov(A.T, -np.eye(2))
+    flow, sets = _flow_and_box(ca.mtimes(ca.DM(A), x), x, P, [1.0, 0.5], [0.05, 0.02])
+    rng = np.random.default_rng(0)
+    X0 = sets.c[0] + (rng.random((40, 2)) * 2 - 1) * [0.05, 0.02]
+    X0 = np.vstack([X0, sets.c[0] + np.array([[s1 * 0.05, s2 * 0.02] for s1 in (-1, 1) for s2 in (-1, 1)])])
+    t, h = 0.0, 0.1
+    for k in range(60):
+        sets, ok = flow.step(sets, np.array([h]))
+        assert ok[0]
+        t += h
+        if k % 10 == 9:
+            filled = _scale(sets, X0 @ scipy.linalg.expm(A * t).T)
+            assert 0.99 < filled <= 1.0, (t, filled)  # enclosed, and tightly
+    # The linear part is the flow's own, to the series' order (h^5 / 5! per step); the remainder holds
+    # that and the rounding: no wrapping (a box about the rotating set would have grown ~e^(2t) here).
+    exact = scipy.linalg.expm(A * t) @ np.diag([0.05, 0.02])
+    assert np.allclose(sets.A[0][:, :2], exact, rtol=1e-4, atol=0)
+    lin, rem = sets.radii(P)
+    assert rem[0] < 1e-2 * lin[0]
+
+
+@pytest.mark.parametrize("kind", ["smooth", "kinks"])
+def test_nonlinear_flows_enclose_every_sampled_solution(kind):
+    x = ca.SX.sym("x", 2)
+    if kind == "smooth":  # the reversed Van der Pol oscillator
+        rhs = ca.vertcat(-x[1], x[0] + (x[0] ** 2 - 1) * x[1])
+    else:  # |v| drag and a saturated feedback: Lipschitz, with kinks (the first-order step)
+        rhs = ca.vertcat(x[1], -ca.fmin(ca.fmax(x[0] + x[1], -0.6), 0.6) - 0.3 * ca.fabs(x[1]) * x[1])
+    P = np.eye(2)
+    d = 0.1  # a cell large enough for the step's nonlinear terms to matter
+    flow, sets = _flow_and_box(rhs, x, P, [0.8, -0.4], [d, d], step=0.05)
+    assert flow.smooth is (kind == "smooth")
+    fun = ca.Function("f", [x], [rhs])
+    rng = np.random.default_rng(1)
+    X0 = sets.c[0] + (rng.random((40, 2)) * 2 - 1) * d
+    X0 = np.vstack([X0, sets.c[0] + np.array([[s1, s2] for s1 in (-d, d) for s2 in (-d, d)])])  # the corners
+    t, h, done, filled = 0.0, 0.05, 0, []
+    while done < 10:
+        new, ok = flow.step(sets, np.array([h]))
+        if not ok[0]:  # no a priori enclosure for this step: a shorter one (as integrate does)
+            h /= 2
+            assert h > 1e-4
+            continue
+        sets, t, done = new, t + h, done + 1
+        if done % 2 == 0:
+            X = np.array([scipy.integrate.solve_ivp(lambda _, z: np.array(fun(z)).ravel(), (0, t), z0, rtol=1e-11,
+                                                    atol=1e-12).y[:, -1] for z0 in X0])
+            filled.append(_scale(sets, X))
+    # Every solution inside; and tight enough at first that a step missing its nonlinear term (or,
+    # smooth, a remainder shrunk by 30 %) would put the corners outside (both tried: 1.002-1.09).
+    assert max(filled) <= 1.0 and filled[0] > 0.95, filled
+
+
+def test_targets_hold_only_sets_inside_them():
+    P = np.array([[2.0, 0.3], [0.3, 1.0]])
+    target = QuadraticTarget(name="t", centre=np.zeros(2), P=P, level=1.0)
+    near = LohnerSets.boxes(np.array([[0.2, 0.1]]), np.array([[0.05, 0.05]]), (0, 1))
+    far = LohnerSets.boxes(np.array([[0.6, 0.0]]), np.array([[0.2, 0.2]]), (0, 1))
+    assert target.holds(near)[0] and not target.holds(far)[0]
+    # a sampled corner of the far box is outside, so no test may accept it
+    corner = np.array([0.8, 0.2])
+    assert corner @ P @ corner > 1.0
+
+
+def test_discontinuous_loops_and_bad_settings_are_refused(tmp_path):
+    x = ca.SX.sym("x", 2)
+    with pytest.raises(UnsupportedFlow, match="discontinuous"):
+        ValidatedFlow(ca.vertcat(-ca.sign(x[0]), -x[1]), x, np.eye(2))
+    with pytest.raises(InvalidSetting, match="max_depth"):
+        ValidatedSettings(max_depth=-1)
+    with pytest.raises(InvalidSetting, match="min_step"):
+        ValidatedSettings(step=0.01, min_step=0.1)
+    path = tmp_path / "bad.toml"
+    path.write_text(PROBLEM.format(name="bad", equations=CUBIC, half_width=1.0).replace("max_depth = 3",
+                                                                                       "max_depth = 3\norder = 0"))
+    with pytest.raises(ProblemFileError, match="estimators.validated.order"):
+        load_problem(path)
+
+
+def test_the_estimator_runs_from_the_cli_and_draws_its_cells(tmp_path):
+    path = tmp_path / "cubic.toml"
+    path.write_text(PROBLEM.format(name="cubic", equations=CUBIC, half_width=1.25).replace(
+        'run = ["validated"]', 'run = ["rays", "validated"]'))
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "out")]) == 0
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text(),
+                         parse_constant=lambda c: pytest.fail(f"not strict JSON: {c}"))
+    v = summary["estimates"]["validated"]
+    assert v["n_certified"] > 0 and v["check_failures"] == 0
+    assert len(v["cells"]["rows"]) == v["n_cells"] and v["cells"]["columns"][:4] == ["x_lo", "y_lo", "size", "state"]
+    table = (tmp_path / "out" / "table.md").read_text()
+    assert "validated: certified area" in table and "% of the rays area" in table
+    assert (tmp_path / "out" / "roa.png").stat().st_size > 10_000
