@@ -170,8 +170,12 @@ def test_nonlinear_flows_enclose_every_sampled_solution(kind):
         rhs = ca.vertcat(x[1], -ca.fmin(ca.fmax(x[0] + x[1], -0.6), 0.6) - 0.3 * ca.fabs(x[1]) * x[1])
     P = np.eye(2)
     d = 0.1  # a cell large enough for the step's nonlinear terms to matter
-    flow, sets = _flow_and_box(rhs, x, P, [0.8, -0.4], [d, d], step=0.05)
+    centre = [0.8, -0.4] if kind == "smooth" else [0.8, 0.0]  # the second about the |x2| kink
+    flow, sets = _flow_and_box(rhs, x, P, centre, [d, d], step=0.05)
     assert flow.smooth is (kind == "smooth")
+    if kind == "kinks":  # first order across the kink, the series' order away from it
+        assert not flow.kink_free(sets.c - d, sets.c + d)[0]
+        assert flow.kink_free(sets.c - d + [0, 0.3], sets.c + d + [0, 0.3])[0]
     fun = ca.Function("f", [x], [rhs])
     rng = np.random.default_rng(1)
     X0 = sets.c[0] + (rng.random((40, 2)) * 2 - 1) * d
@@ -232,3 +236,13 @@ def test_the_estimator_runs_from_the_cli_and_draws_its_cells(tmp_path):
     table = (tmp_path / "out" / "table.md").read_text()
     assert "validated: certified area" in table and "% of the rays area" in table
     assert (tmp_path / "out" / "roa.png").stat().st_size > 10_000
+
+
+def test_cells_do_not_depend_on_the_backend_or_the_batches(tmp_path):
+    problem = _problem(tmp_path, CUBIC)
+    (one,) = estimate(problem, "validated", jobs=1)
+    (two,) = estimate(problem, "validated", jobs=2)  # a thread pool: batches integrated side by side
+    small = _problem(tmp_path, CUBIC, name="small", extra="batch = 7")
+    (batched,) = estimate(small, "validated", jobs=2)
+    assert np.array_equal(one.cells, two.cells) and np.array_equal(one.cells, batched.cells)
+    assert one.flow_steps == two.flow_steps == batched.flow_steps

@@ -16,7 +16,9 @@ algorithm).  One step of length ``h``, every bound in outward-rounded interval a
    ``b = e^(h |[J](B)|_inf) - 1`` (Gronwall); for loops with kinks (``|v|`` drag, ``fmin``/``fmax``
    saturation) the first-order ``[V] = I + h [J](B) [V~]``, which needs only the interval Jacobian,
    and that encloses Clarke's generalised one.  The mean-value theorem on the convex hull of ``X``
-   gives ``phi_h(x) - phi_h(c) in [V] (x - c)``.
+   gives ``phi_h(x) - phi_h(c) in [V] (x - c)``.  A loop with kinks takes the smooth step where
+   the a priori boxes keep every kink's argument of one strict sign (it is smooth there,
+   :mod:`casroa.interval.kinks`), the first-order one where they meet a kink.
 4. The new set: ``c'`` the middle of step 2's box, ``A' = M A`` (``M`` the middle of ``[V]``),
    ``Q'`` from the QR factorisation of ``M Q``, and ``rho'`` bounding ``Q'^-1`` of everything else:
    ``M Q v``, ``([V] - M)(x - c)``, step 2's half-width and the rounding of ``M A``.
@@ -24,8 +26,10 @@ algorithm).  One step of length ``h``, every bound in outward-rounded interval a
 Why this method (rather than a ball in a fixed norm, which grows with the worst direction's stretch,
 or a Taylor-model flowpipe, which needs derivatives of every order and fails at kinks): the linear
 part of the flow is followed exactly (a cell far out is carried as the flow carries it, stretched
-one way and squeezed the other), only first and second derivatives are needed, and loops with kinks
-keep a sound, if wider, first-order step.  Discontinuous loops (``sign``, comparisons, ``if_else``)
+one way and squeezed the other), the derivatives it needs (to order ``p + 1``) are CasADi's exact
+ones, and loops with kinks keep a sound, if wider, first-order step where a kink is met.  A set
+stretched too far is cut in two in flight (:meth:`ValidatedFlow.integrate`), its remainder first
+folded into generators so that the cut halves it too.  Discontinuous loops (``sign``, comparisons, ``if_else``)
 are refused; a box that ``atan2``'s cut may cross ends the cell's integration.
 
 Rigour rests on the interval rules (see ``docs/concepts.md``) and, as for the converged set's
@@ -47,7 +51,7 @@ from casroa.errors import CasroaError, InvalidSetting
 from casroa.interrupts import check as check_interrupt
 from casroa.interval.arithmetic import Interval, round_down, round_up
 from casroa.interval.evaluate import IntervalFunction, smoothness
-from casroa.interval.kinks import with_abs_kinks
+from casroa.interval.kinks import kink_arguments, with_abs_kinks
 
 __all__ = ["ExpressionTarget", "FlowOutcome", "FlowSettings", "LohnerSets", "QuadraticTarget", "UnsupportedFlow", "ValidatedFlow"]
 
@@ -297,6 +301,36 @@ def _absorb(A: np.ndarray, Q: np.ndarray, rho: np.ndarray, eta: np.ndarray, P: n
     return G[:, :, :m].copy(), round_up(back * (1 + 4 * _EPS))
 
 
+class _Series:
+    """The Taylor step of one order: the series of the flow in ``h`` (the Lie derivatives
+    ``f^[k+1] = (f^[k])' f``, exact in CasADi), the remainder's ``f^[p+1]``, and for the flow's
+    Jacobian their Jacobians (``jacobian=False``: the first-order form, from ``[J]`` alone)."""
+
+    def __init__(self, rhs: ca.SX, x: ca.SX, order: int, *, jacobian: bool):
+        self.order = order
+        lie = [x, rhs]
+        for _ in range(order):
+            lie.append(ca.jtimes(lie[-1], x, rhs))
+        hs = ca.SX.sym("h")
+        series = sum((hs ** k / math.factorial(k) * lie[k] for k in range(1, order + 1)), lie[0])
+        self.series = IntervalFunction(ca.Function("flow_series", [x, hs], [series]))
+        self.remainder = IntervalFunction(ca.Function("flow_remainder", [x], [lie[order + 1]]))
+        self.series_jac = self.remainder_jac = None
+        if jacobian:
+            self.series_jac = IntervalFunction(ca.Function("flow_series_jac", [x, hs],
+                                                           [ca.densify(ca.jacobian(series, x))]))
+            self.remainder_jac = IntervalFunction(ca.Function("flow_remainder_jac", [x],
+                                                              [ca.densify(ca.jacobian(lie[order + 1], x))]))
+
+    def factor(self, h: np.ndarray) -> Interval:
+        """``h^(p+1) / (p+1)!``, enclosed."""
+        hh = Interval.point(h)
+        out = hh
+        for _ in range(self.order):
+            out = out * hh
+        return out / Interval.point(np.full(h.shape, float(math.factorial(self.order + 1))))
+
+
 class ValidatedFlow:
     """Validated integration of ``x' = rhs(x)`` for Lohner sets (module docstring); ``P`` measures
     the sets' size (the converged set's matrix)."""
@@ -312,26 +346,21 @@ class ValidatedFlow:
         self.settings = settings
         self.P = 0.5 * (np.asarray(P, dtype=float) + np.asarray(P, dtype=float).T)
         self.f = IntervalFunction(f)
-        if not self.smooth:  # derivatives that enclose Clarke's at the kinks (casroa.interval.kinks)
-            rhs = with_abs_kinks(rhs, x)
-        jac = ca.densify(ca.jacobian(rhs, x))
-        self.jac = IntervalFunction(ca.Function("flow_jac", [x], [jac]))
-        # The Taylor series of the flow in h: the Lie derivatives f^[k+1] = (f^[k])' f, exact (CasADi).
-        self.order = settings.order if self.smooth else 1
-        p = self.order
-        lie = [x, rhs]
-        for _ in range(p):
-            lie.append(ca.jtimes(lie[-1], x, rhs))
-        hs = ca.SX.sym("h")
-        series = sum((hs ** k / math.factorial(k) * lie[k] for k in range(1, p + 1)), lie[0])
-        self.series = IntervalFunction(ca.Function("flow_series", [x, hs], [series]))
-        self.remainder = IntervalFunction(ca.Function("flow_remainder", [x], [lie[p + 1]]))
-        # For smooth loops, the flow's Jacobian by the same series: its terms' Jacobians, and the remainder's.
-        self.series_jac = (IntervalFunction(ca.Function("flow_series_jac", [x, hs], [ca.densify(ca.jacobian(series, x))]))
-                           if self.smooth else None)
-        self.remainder_jac = (IntervalFunction(ca.Function("flow_remainder_jac", [x],
-                                                           [ca.densify(ca.jacobian(lie[p + 1], x))]))
-                              if self.smooth else None)
+        clarke = rhs if self.smooth else with_abs_kinks(rhs, x)  # casroa.interval.kinks
+        self.jac = IntervalFunction(ca.Function("flow_jac", [x], [ca.densify(ca.jacobian(clarke, x))]))
+        # Order p where the loop is smooth over the step's boxes (everywhere, without kinks); first
+        # order, from the Clarke-safe form, on boxes that meet a kink.
+        self.high = _Series(rhs, x, settings.order, jacobian=True)
+        self.low = None if self.smooth else _Series(clarke, x, 1, jacobian=False)
+        kinks = kink_arguments(rhs, x)
+        self.kinks = None if kinks is None else IntervalFunction(ca.Function("flow_kinks", [x], [kinks]))
+
+    def kink_free(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Per box: every kink's argument keeps one strict sign over it (the loop is smooth there)."""
+        if self.kinks is None:
+            return np.ones(lo.shape[0], dtype=bool)
+        a, b = self._eval(self.kinks, lo, hi)
+        return ((a > 0) | (b < 0)).all(axis=1)
 
     def _eval(self, fn: IntervalFunction, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         with np.errstate(all="ignore"):
@@ -351,14 +380,6 @@ class ValidatedFlow:
         with np.errstate(all="ignore"):
             out = fn([Interval(lo[:, j], hi[:, j]) for j in range(lo.shape[1])], [Interval.point(h)])[0]
         return np.column_stack([o.lo for o in out]), np.column_stack([o.hi for o in out])
-
-    def _remainder_factor(self, h: np.ndarray) -> Interval:
-        """``h^(p+1) / (p+1)!``, enclosed."""
-        hh = Interval.point(h)
-        out = hh
-        for _ in range(self.order):
-            out = out * hh
-        return out / Interval.point(np.full(h.shape, float(math.factorial(self.order + 1))))
 
     def _apriori(self, lo: np.ndarray, hi: np.ndarray, h: np.ndarray):
         """Boxes holding every solution from ``[lo, hi]`` over ``[0, h]`` (rows), and where found."""
@@ -389,9 +410,9 @@ class ValidatedFlow:
             glo, ghi = rlo, rhi
         return out_lo, out_hi, ok
 
-    def _flow_jacobian(self, xlo, xhi, blo, bhi, h):
+    def _flow_jacobian(self, xlo, xhi, blo, bhi, h, series: "_Series"):
         """``[V]``, an enclosure of the flow map's Jacobian over the box ``X`` for a step ``h`` whose
-        solutions stay in ``B`` (module docstring, step 3): midpoint and radius stacks."""
+        solutions stay in ``B`` (module docstring, step 3), by ``series``: midpoint and radius stacks."""
         n = self.n
         eye = np.broadcast_to(np.eye(n), (h.size, n, n))
         hb = h[:, None, None]
@@ -401,21 +422,49 @@ class ValidatedFlow:
             b = Interval.point(round_up(h * norm)).exp().hi - 1.0
             b = round_up(b * (1 + 2 * _EPS))
         Vm, Vr = eye, np.broadcast_to(b[:, None, None], (h.size, n, n))
-        if not self.smooth:  # I + h [J](B) [V~]
+        if series.series_jac is None:  # first order: I + h [J](B) [V~]
             Pm, Pr = _mr_product(Jm, Jr, Vm, Vr)
             with np.errstate(all="ignore"):
                 return eye + hb * Pm, round_up(hb * Pr * (1 + 4 * _EPS) + 2 * _EPS * (1 + hb * np.abs(Pm)))
         # The series' Jacobian over X, and h^(p+1)/(p+1)! [D f^[p+1]](B) [V~] for the rest.
-        Sm, Sr = self._matrix(self.series_jac, xlo, xhi, h)
-        Dm, Dr = self._matrix(self.remainder_jac, blo, bhi)
+        Sm, Sr = self._matrix(series.series_jac, xlo, xhi, h)
+        Dm, Dr = self._matrix(series.remainder_jac, blo, bhi)
         Tm, Tr = _mr_product(Dm, Dr, Vm, Vr)
-        k = self._remainder_factor(h)
+        k = series.factor(h)
         km, kr = 0.5 * (k.lo + k.hi), round_up(0.5 * (k.hi - k.lo))
         with np.errstate(all="ignore"):
             km, kr = km[:, None, None], kr[:, None, None]
             mid = Sm + km * Tm
             rad = (Sr + km * Tr + kr * (np.abs(Tm) + Tr)) * (1 + 8 * _EPS) + 4 * _EPS * (np.abs(Sm) + km * np.abs(Tm))
         return mid, round_up(rad)
+
+    def _centre(self, c, bclo, bchi, h, series: "_Series"):
+        """An enclosure of ``phi_h(c)`` (step 2): the series at ``c``, the remainder over ``B_c``."""
+        n = self.n
+        slo, shi = self._eval_h(series.series, c, c, h)
+        rlo, rhi = self._eval(series.remainder, bclo, bchi)
+        k = series.factor(h)
+        elo, ehi = np.empty_like(c), np.empty_like(c)
+        for j in range(n):
+            e = Interval(slo[:, j], shi[:, j]) + k * Interval(rlo[:, j], rhi[:, j])
+            elo[:, j], ehi[:, j] = e.lo, e.hi
+        return elo, ehi
+
+    def _by_smoothness(self, smooth: np.ndarray, fn, *rows):
+        """``fn(*rows, series)`` on the smooth rows with the high order, on the others with the first,
+        put back together in the rows' order."""
+        if smooth.all() or self.low is None:
+            return fn(*rows, self.high)
+        if not smooth.any():
+            return fn(*rows, self.low)
+        a = fn(*(r[smooth] for r in rows), self.high)
+        b = fn(*(r[~smooth] for r in rows), self.low)
+        out = []
+        for x_a, x_b in zip(a, b):
+            x = np.empty((smooth.size,) + x_a.shape[1:])
+            x[smooth], x[~smooth] = x_a, x_b
+            out.append(x)
+        return tuple(out)
 
     def step(self, sets: LohnerSets, h: np.ndarray) -> tuple[LohnerSets, np.ndarray]:
         """One step of every set (steps ``h``): the new sets, and where the step holds (elsewhere the
@@ -428,19 +477,14 @@ class ValidatedFlow:
         ok = ok[:N] & ok[N:]
         bclo, bchi = blo[N:], bhi[N:]
         blo, bhi = blo[:N], bhi[:N]
-        # The centre (step 2): the series at c, and the remainder over B_c.
-        slo, shi = self._eval_h(self.series, c, c, h)
-        rlo, rhi = self._eval(self.remainder, bclo, bchi)
-        k = self._remainder_factor(h)
-        elo, ehi = np.empty_like(c), np.empty_like(c)
-        for j in range(n):
-            e = Interval(slo[:, j], shi[:, j]) + k * Interval(rlo[:, j], rhi[:, j])
-            elo[:, j], ehi[:, j] = e.lo, e.hi
+        # The centre (step 2), order p where the loop is smooth over both a priori boxes.
+        smooth = self.kink_free(blo, bhi) & self.kink_free(bclo, bchi)
+        elo, ehi = self._by_smoothness(smooth, self._centre, c, bclo, bchi, h)
         with np.errstate(all="ignore"):
             c_new = 0.5 * (elo + ehi)
             z = np.maximum(round_up(ehi - c_new), round_up(c_new - elo))
         # The linear part and the remainder (steps 3-4).
-        Vm, Vr = self._flow_jacobian(xlo, xhi, blo, bhi, h)
+        Vm, Vr = self._by_smoothness(smooth, self._flow_jacobian, xlo, xhi, blo, bhi, h)
         m = sets.A.shape[2]
         with np.errstate(all="ignore"):
             A_new = Vm @ sets.A

@@ -294,19 +294,21 @@ def certify_cells(closed_loop, slice_: Slice2D, converged_set, certificates, sim
                 leaves.append((*cell, NOT_CONVERGING, -1, 0.0))
             else:
                 to_integrate.append(cell)
-        for k in range(0, len(to_integrate), s.batch):
-            part = to_integrate[k:k + s.batch]
-            t = time.perf_counter()
-            arr = np.array(part, dtype=float)
-            lo2 = origin + arr[:, :2] * h
-            side = arr[:, 2:3] * h
-            centre2 = lo2 + 0.5 * side
-            C = slice_.lift(centre2)
-            # The set holds the cell as its corners are written (lo2, lo2 + side), every rounding covered.
-            half = np.zeros_like(C)
-            half[:, [i, j]] = 0.5 * side * (1 + 1e-12) + 4 * np.finfo(float).eps * (np.abs(centre2) + np.abs(lo2) + side)
-            out = flow.integrate(LohnerSets.boxes(C, half, (i, j), generators=2 + 2 * C.shape[1]), targets)
-            times["integrating"] += time.perf_counter() - t
+        # Cells are independent: batches go to the simulator's backend (threads, processes, Dask),
+        # and are taken back in order, so the files do not depend on it.
+        workers = simulator.backend.workers
+        size = min(s.batch, max(16, -(-len(to_integrate) // (2 * workers))))
+        parts = [to_integrate[k:k + size] for k in range(0, len(to_integrate), size)]
+        t = time.perf_counter()
+        results: dict[int, object] = {}
+        for k, out in simulator.backend.imap(_integrate_cells, (flow, targets, origin, h, slice_),
+                                             [np.array(p_, dtype=float) for p_ in parts]):
+            results[k] = out
+            if progress is not None:
+                progress.advance(len(parts[k]), f"depth {int(math.log2(unit // parts[k][0][2]))}")
+        times["integrating"] += time.perf_counter() - t
+        for k, part in enumerate(parts):
+            out = results[k]
             integrated += len(part)
             flow_steps += int(out.steps.sum())
             for cell, entered, when, why in zip(part, out.entered, out.time, out.why):
@@ -317,8 +319,6 @@ def certify_cells(closed_loop, slice_: Slice2D, converged_set, certificates, sim
                     to_split.append(cell)
                 else:
                     leaves.append((*cell, UNDECIDED, -1, float(when)))
-            if progress is not None:
-                progress.advance(len(part), f"{len(leaves)} cells done, depth {int(math.log2(unit // part[0][2]))}")
         splits += len(to_split)
         cells = [(a + da, b + db, sz // 2) for a, b, sz in to_split for da in (0, sz // 2) for db in (0, sz // 2)]
     L = np.array(leaves, dtype=float).reshape(-1, 6)
@@ -333,6 +333,21 @@ def certify_cells(closed_loop, slice_: Slice2D, converged_set, certificates, sim
                            splits=splits, integrated=integrated, flow_steps=flow_steps, why=why_counts,
                            time_integrating=times["integrating"], time_simulating=times["simulating"],
                            wall_time=time.perf_counter() - t0)
+
+
+def _integrate_cells(payload, cells: np.ndarray):
+    """Integrate lattice cells ``(i, j, size)`` (rows) from their boxes (module-level, so a backend
+    can ship it)."""
+    flow, targets, origin, h, slice_ = payload
+    i, j = slice_.indices
+    lo2 = origin + cells[:, :2] * h
+    side = cells[:, 2:3] * h
+    centre2 = lo2 + 0.5 * side
+    C = slice_.lift(centre2)
+    # The set holds the cell as its corners are written (lo2, lo2 + side), every rounding covered.
+    half = np.zeros_like(C)
+    half[:, [i, j]] = 0.5 * side * (1 + 1e-12) + 4 * np.finfo(float).eps * (np.abs(centre2) + np.abs(lo2) + side)
+    return flow.integrate(LohnerSets.boxes(C, half, (i, j), generators=2 + 2 * C.shape[1]), targets)
 
 
 def _check(cells: np.ndarray, slice_: Slice2D, simulator, s: ValidatedSettings, times) -> tuple[tuple, int]:

@@ -1,0 +1,99 @@
+"""What validated integration costs beside plain simulation, and what stops it, in one run.
+
+For each closed loop, 64 small cells of the slice around x* (side ``cell``, centres on a ring at
+``offset`` in the slice's states) are integrated for ``T`` seconds as Lohner sets
+(:mod:`casroa.interval.flow`, no target, so every cell runs the whole time), and their centres are
+simulated by the problem's own simulator (the compiled RK4 kernel, 2 threads).  Printed per loop:
+microseconds per set-step and per trajectory-step and their ratio; the mean step the a priori
+enclosure allowed; and, at the end, the remainder's size beside the linear part's (what ends a
+cell's integration: ``max_remainder``).  Writes results/validated_cost.md.  Not a test.
+
+    python benchmarks/validated_flow.py
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from casroa.atomic import write_text_atomic
+from casroa.interval.flow import FlowSettings, LohnerSets, ValidatedFlow
+from casroa.problems import build_problem, load_problem
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# problem file, ring radius, cell side, integration time (s), largest step (s)
+LOOPS = [
+    ("van_der_pol_reversed.toml", 1.5, 0.01, 2.0, 0.05),
+    ("planar_quadrotor_nominal.toml", 0.5, 0.04, 2.0, 0.01),
+    ("planar_quadrotor_payload_exact.toml", 0.5, 0.04, 2.0, 0.01),
+]
+
+
+def measure(name: str, offset: float, cell: float, T: float, step: float) -> dict:
+    problem = build_problem(load_problem(ROOT / "problems" / name))
+    v = problem.main
+    i, j = v.slice.indices
+    angles = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    C = np.tile(v.equilibrium.x_star, (64, 1))
+    C[:, i] += offset * np.cos(angles)
+    C[:, j] += offset * np.sin(angles)
+    half = np.zeros_like(C)
+    half[:, [i, j]] = cell / 2
+    flow = ValidatedFlow(v.closed_loop.rhs, v.closed_loop.x, v.converged_set.V.P,
+                         FlowSettings(step=step, horizon=T, max_growth=1e12, max_remainder=1e12,
+                                      split_growth=1e12, max_pieces=1))
+    sets = LohnerSets.boxes(C, half, (i, j), generators=2 + 2 * C.shape[1])
+    t0 = time.perf_counter()
+    out = flow.integrate(sets, [])
+    validated = time.perf_counter() - t0
+    done = out.why == "horizon"
+    sim = v.simulator(problem.spec.simulation, jobs=2)
+    sim.run(C[:2])  # the kernel built and loaded outside the timing
+    t0 = time.perf_counter()
+    res = sim.run(C)
+    plain = time.perf_counter() - t0
+    # The sizes at the end: one more integration of a few cells, kept.
+    few = LohnerSets.boxes(C[:4], half[:4], (i, j), generators=2 + 2 * C.shape[1])
+    t, h = 0.0, np.full(4, step)
+    while t < T:
+        new, ok = flow.step(few, np.minimum(h, T - t))
+        if ok.all():
+            few, t = new, t + float(np.minimum(h, T - t).min())
+        else:
+            h = h / 2
+            if h.min() < 1e-6:
+                break
+    lin, rem = few.radii(flow.P)
+    return {"loop": name.removesuffix(".toml"), "smooth": flow.smooth, "cells": 64,
+            "done": int(done.sum()), "set_steps": int(out.steps.sum()),
+            "us_per_set_step": 1e6 * validated / max(int(out.steps.sum()), 1),
+            "mean_step": T * done.sum() / max(int(out.steps[done].sum()), 1),
+            "traj_steps": int(res.steps.sum()), "us_per_traj_step": 1e6 * plain / max(int(res.steps.sum()), 1),
+            "rem_over_lin": float((rem / lin).max()), "T": T, "cell": cell}
+
+
+def main() -> None:
+    rows = [measure(*loop) for loop in LOOPS]
+    lines = ["# Validated integration beside plain simulation",
+             "",
+             "`python benchmarks/validated_flow.py`: 64 cells per loop on a ring around x*, integrated as Lohner sets "
+             "(order 4 for smooth loops, 1 with kinks) for T seconds; their centres simulated by the compiled RK4 "
+             "kernel (2 threads). One run, one machine.",
+             "",
+             "| loop | step order | cell side | T (s) | cells reaching T | mean step (s) | us per set-step | "
+             "us per trajectory-step | ratio | remainder / linear part at T |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['loop']} | {4 if r['smooth'] else 1} | {r['cell']:g} | {r['T']:g} | {r['done']} of "
+                     f"{r['cells']} | {r['mean_step']:.3g} | {r['us_per_set_step']:.1f} | {r['us_per_traj_step']:.3g} | "
+                     f"{r['us_per_set_step'] / r['us_per_traj_step']:,.0f} | {r['rem_over_lin']:.3g} |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    write_text_atomic(ROOT / "results" / "validated_cost.md", text)
+
+
+if __name__ == "__main__":
+    main()
