@@ -85,6 +85,9 @@ class FlowSettings:
         (see :meth:`ValidatedFlow.integrate`).
     max_pieces : int
         A set cut into more pieces is given up ("pieces").
+    max_steps : int
+        A set whose pieces together tried more steps is given up ("steps"): a work budget, so a
+        result never depends on how fast the machine is.
     max_remainder : float
         A set whose remainder's ``P``-norm radius exceeds this multiple of the largest linear part a
         piece may have (``split_growth`` times the start's) is given up ("remainder"): the flow is
@@ -101,6 +104,7 @@ class FlowSettings:
     order: int = 4
     split_growth: float = 4.0
     max_pieces: int = 256
+    max_steps: int = 50_000
     linear_algebra_margin: float = 1e-9
 
     def __post_init__(self):
@@ -114,8 +118,10 @@ class FlowSettings:
             raise InvalidSetting("max_growth", "> 1", self.max_growth)
         if not self.split_growth > 1:
             raise InvalidSetting("split_growth", "> 1", self.split_growth)
-        if not (isinstance(self.max_pieces, int) and not isinstance(self.max_pieces, bool) and self.max_pieces >= 1):
-            raise InvalidSetting("max_pieces", "a positive integer", self.max_pieces)
+        for name in ("max_pieces", "max_steps"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+                raise InvalidSetting(name, "a positive integer", v)
         if not (isinstance(self.order, int) and not isinstance(self.order, bool) and 1 <= self.order <= 8):
             raise InvalidSetting("order", "an integer in [1, 8]", self.order)
         if not 0 <= self.linear_algebra_margin < 1:
@@ -262,7 +268,7 @@ class ExpressionTarget:
 class FlowOutcome:
     """Per set: ``entered`` the index of the target it entered (-1: none), ``time`` when (or how far
     it got), ``why`` it stopped (``"target"``, ``"horizon"``, ``"growth"``, ``"remainder"``,
-    ``"enclosure"``, ``"pieces"``), the ``steps`` taken (all its pieces') and the ``pieces`` it was cut
+    ``"enclosure"``, ``"pieces"``, ``"steps"``), the ``steps`` taken (all its pieces') and the ``pieces`` it was cut
     into."""
 
     entered: np.ndarray
@@ -534,6 +540,7 @@ class ValidatedFlow:
         n_pieces = np.ones(m, dtype=np.int64)
         open_pieces = np.ones(m, dtype=np.int64)
         set_steps = np.zeros(m, dtype=np.int64)
+        attempts = np.zeros(m, dtype=np.int64)  # steps tried by all of a set's pieces, the work budget
 
         def arrive(idx):
             here = pieces.take(idx)
@@ -579,6 +586,10 @@ class ValidatedFlow:
             failed = idx[~ok][h[idx[~ok]] < s.min_step]
             if failed.size:
                 give_up(failed, "enclosure")
+            np.add.at(attempts, owner[idx], 1)
+            spent = idx[live[idx] & (attempts[owner[idx]] > s.max_steps)]
+            if spent.size:
+                give_up(spent, "steps")
             wide = good[live[good] & (lin > s.split_growth * lin0[owner[good]])]
             if wide.size:
                 more = np.bincount(owner[wide], minlength=m)

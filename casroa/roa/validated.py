@@ -27,6 +27,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from casroa.backends import InProcess, ThreadPool
 from casroa.errors import InvalidSetting
 from casroa.interrupts import check as check_interrupt
 from casroa.interval.arithmetic import round_down, round_up
@@ -55,7 +56,7 @@ class ValidatedSettings:
         The quadtree, as the grid's: a square of half-width ``half_width`` around x*,
         ``initial_cells`` per side, a cell split at most ``max_depth`` times; cells reaching past
         ``clip_radius`` from x* are split, and dropped at the finest depth (absent: no clip).
-    step, min_step, max_growth, max_remainder, split_growth, max_pieces, order, linear_algebra_margin :
+    step, min_step, max_growth, max_remainder, split_growth, max_pieces, max_steps, order, linear_algebra_margin :
         The integrator's (:class:`~casroa.interval.flow.FlowSettings`).
     horizon : float or None
         Integration time per cell; None: the problem's simulation horizon.
@@ -82,6 +83,7 @@ class ValidatedSettings:
     max_remainder: float = 1.0
     split_growth: float = 4.0
     max_pieces: int = 256
+    max_steps: int = 50_000
     order: int = 4
     horizon: float | None = None
     linear_algebra_margin: float = 1e-9
@@ -112,7 +114,8 @@ class ValidatedSettings:
     def flow(self, horizon: float) -> FlowSettings:
         return FlowSettings(step=self.step, min_step=self.min_step, horizon=self.horizon or horizon,
                             max_growth=self.max_growth, max_remainder=self.max_remainder,
-                            split_growth=self.split_growth, max_pieces=self.max_pieces, order=self.order,
+                            split_growth=self.split_growth, max_pieces=self.max_pieces, max_steps=self.max_steps,
+                            order=self.order,
                             linear_algebra_margin=self.linear_algebra_margin)
 
 
@@ -294,14 +297,17 @@ def certify_cells(closed_loop, slice_: Slice2D, converged_set, certificates, sim
                 leaves.append((*cell, NOT_CONVERGING, -1, 0.0))
             else:
                 to_integrate.append(cell)
-        # Cells are independent: batches go to the simulator's backend (threads, processes, Dask),
-        # and are taken back in order, so the files do not depend on it.
-        workers = simulator.backend.workers
+        # Cells are independent: batches go to the simulator's backend (processes, Dask) and are taken
+        # back in order, so the files do not depend on it.  Not to threads: the replay's numpy calls
+        # are too short to let go of the GIL for long (the reversed Van der Pol: 76 s on two
+        # threads, 47 s on one).
+        backend = InProcess() if isinstance(simulator.backend, ThreadPool) else simulator.backend
+        workers = backend.workers
         size = min(s.batch, max(16, -(-len(to_integrate) // (2 * workers))))
         parts = [to_integrate[k:k + size] for k in range(0, len(to_integrate), size)]
         t = time.perf_counter()
         results: dict[int, object] = {}
-        for k, out in simulator.backend.imap(_integrate_cells, (flow, targets, origin, h, slice_),
+        for k, out in backend.imap(_integrate_cells, (flow, targets, origin, h, slice_),
                                              [np.array(p_, dtype=float) for p_ in parts]):
             results[k] = out
             if progress is not None:
@@ -315,7 +321,7 @@ def certify_cells(closed_loop, slice_: Slice2D, converged_set, certificates, sim
                 why_counts[why] = why_counts.get(why, 0) + 1
                 if entered >= 0:
                     leaves.append((*cell, CERTIFIED, int(entered), float(when)))
-                elif why in ("growth", "remainder", "enclosure", "pieces") and cell[2] > 2:
+                elif why in ("growth", "remainder", "enclosure", "pieces", "steps") and cell[2] > 2:
                     to_split.append(cell)
                 else:
                     leaves.append((*cell, UNDECIDED, -1, float(when)))
