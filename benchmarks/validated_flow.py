@@ -80,14 +80,14 @@ def main() -> None:
     lines = ["# Validated integration beside plain simulation",
              "",
              "`python benchmarks/validated_flow.py`: 64 cells per loop on a ring around x*, integrated as Lohner sets "
-             "(order 4 for smooth loops, 1 with kinks) for T seconds; their centres simulated by the compiled RK4 "
+             "(order 4, 1 on a step whose boxes meet a kink) for T seconds; their centres simulated by the compiled RK4 "
              "kernel (2 threads). One run, one machine.",
              "",
              "| loop | step order | cell side | T (s) | cells reaching T | mean step (s) | us per set-step | "
              "us per trajectory-step | ratio | remainder / linear part at T |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['loop']} | {4 if r['smooth'] else 1} | {r['cell']:g} | {r['T']:g} | {r['done']} of "
+        lines.append(f"| {r['loop']} | {'4' if r['smooth'] else '4, 1 at a kink'} | {r['cell']:g} | {r['T']:g} | {r['done']} of "
                      f"{r['cells']} | {r['mean_step']:.3g} | {r['us_per_set_step']:.1f} | {r['us_per_traj_step']:.3g} | "
                      f"{r['us_per_set_step'] / r['us_per_traj_step']:,.0f} | {r['rem_over_lin']:.3g} |")
     text = "\n".join(lines) + "\n"
