@@ -238,6 +238,7 @@ def test_the_estimator_runs_from_the_cli_and_draws_its_cells(tmp_path):
     assert (tmp_path / "out" / "roa.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_cells_do_not_depend_on_the_backend_or_the_batches(tmp_path):
     problem = _problem(tmp_path, CUBIC)
     (one,) = estimate(problem, "validated", jobs=1)

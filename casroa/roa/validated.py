@@ -52,14 +52,36 @@ class ValidatedSettings:
 
     Parameters
     ----------
-    half_width, initial_cells, max_depth, clip_radius :
-        The quadtree, as the grid's: a square of half-width ``half_width`` around x*,
-        ``initial_cells`` per side, a cell split at most ``max_depth`` times; cells reaching past
-        ``clip_radius`` from x* are split, and dropped at the finest depth (absent: no clip).
-    step, min_step, max_growth, max_remainder, split_growth, max_pieces, max_steps, order, linear_algebra_margin :
-        The integrator's (:class:`~casroa.interval.flow.FlowSettings`).
+    half_width : float
+        Half the side of the square, around x*, in the slice's units (as the grid's).
+    initial_cells : int
+        Cells per side before any split (at most 1024).
+    max_depth : int
+        Times a cell is split in four at most (the finest cell is ``2 half_width / (initial_cells
+        2^(max_depth))``).
+    clip_radius : float
+        Cells reaching past this distance from x* are split, and dropped at the finest depth
+        (absent: no clip).
+    step : float
+        The integrator's first and largest step (s).
+    min_step : float
+        A cell needing a smaller step is given up (split).
+    max_growth : float
+        A cell whose set outgrows this multiple of its start is given up (split).
+    max_remainder : float
+        A cell whose remainder outgrows this multiple of the largest piece allowed is given up (split).
+    split_growth : float
+        A set whose linear part outgrows this multiple of its start is cut in two in flight.
+    max_pieces : int
+        A cell cut into more pieces in flight is given up (split).
+    max_steps : int
+        Steps a cell's pieces may try together (a work budget, not a time limit).
+    order : int
+        Taylor order of a step where the loop is smooth (1 to 8).
     horizon : float or None
         Integration time per cell; None: the problem's simulation horizon.
+    linear_algebra_margin : float
+        Relative margin for the floating-point linear algebra (:mod:`casroa.interval.flow`).
     screen : bool
         Simulate each cell's corners and centre first, and integrate only cells where all five
         converge (false: every cell is integrated, and split where its integration fails).
@@ -307,7 +329,16 @@ def certify_cells(closed_loop, slice_: Slice2D, converged_set, certificates, sim
         parts = [to_integrate[k:k + size] for k in range(0, len(to_integrate), size)]
         t = time.perf_counter()
         results: dict[int, object] = {}
-        for k, out in backend.imap(_integrate_cells, (flow, targets, origin, h, slice_),
+        note = None
+        if progress is not None and isinstance(backend, InProcess):  # a hook cannot travel to a worker
+            depth = int(math.log2(unit // to_integrate[0][2])) if to_integrate else 0
+            last = [time.monotonic()]
+
+            def note(n_live: int) -> None:
+                if time.monotonic() - last[0] > 1.0:  # the integration's own steps, named on the bar
+                    last[0] = time.monotonic()
+                    progress.advance(0, f"depth {depth}: {n_live} pieces integrating")
+        for k, out in backend.imap(_integrate_cells, (flow, targets, origin, h, slice_, note),
                                              [np.array(p_, dtype=float) for p_ in parts]):
             results[k] = out
             if progress is not None:
@@ -344,7 +375,7 @@ def certify_cells(closed_loop, slice_: Slice2D, converged_set, certificates, sim
 def _integrate_cells(payload, cells: np.ndarray):
     """Integrate lattice cells ``(i, j, size)`` (rows) from their boxes (module-level, so a backend
     can ship it)."""
-    flow, targets, origin, h, slice_ = payload
+    flow, targets, origin, h, slice_, on_step = payload
     i, j = slice_.indices
     lo2 = origin + cells[:, :2] * h
     side = cells[:, 2:3] * h
@@ -353,7 +384,8 @@ def _integrate_cells(payload, cells: np.ndarray):
     # The set holds the cell as its corners are written (lo2, lo2 + side), every rounding covered.
     half = np.zeros_like(C)
     half[:, [i, j]] = 0.5 * side * (1 + 1e-12) + 4 * np.finfo(float).eps * (np.abs(centre2) + np.abs(lo2) + side)
-    return flow.integrate(LohnerSets.boxes(C, half, (i, j), generators=2 + 2 * C.shape[1]), targets)
+    return flow.integrate(LohnerSets.boxes(C, half, (i, j), generators=2 + 2 * C.shape[1]), targets,
+                          on_step=on_step)
 
 
 def _check(cells: np.ndarray, slice_: Slice2D, simulator, s: ValidatedSettings, times) -> tuple[tuple, int]:
