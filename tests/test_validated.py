@@ -232,7 +232,9 @@ def test_the_estimator_runs_from_the_cli_and_draws_its_cells(tmp_path):
                          parse_constant=lambda c: pytest.fail(f"not strict JSON: {c}"))
     v = summary["estimates"]["validated"]
     assert v["n_certified"] > 0 and v["check_failures"] == 0
-    assert len(v["cells"]["rows"]) == v["n_cells"] and v["cells"]["columns"][:4] == ["x_lo", "y_lo", "size", "state"]
+    assert len(v["cells"]["rows"]) == v["n_certified"] and v["cells"]["columns"][:3] == ["x_lo", "y_lo", "size"]
+    assert sum(r[2] ** 2 for r in v["cells"]["rows"]) == pytest.approx(v["area_certified"])
+    assert sum(v["n_cells_by_state"].values()) == v["n_cells"]
     table = (tmp_path / "out" / "table.md").read_text()
     assert "validated: certified area" in table and "% of the rays area" in table
     assert (tmp_path / "out" / "roa.png").stat().st_size > 10_000

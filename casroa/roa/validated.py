@@ -208,8 +208,11 @@ class ValidatedResult:
             "time_simulating_s": self.time_simulating,
             "cells_per_s": self.integrated / self.time_integrating if self.time_integrating > 0 else None,
             "wall_time_s": self.wall_time,
-            "cells": {"columns": ["x_lo", "y_lo", "size", "state", "target", "time"], "states": CELL_STATES,
-                      "rows": c.tolist()},
+            # The certified cells (the others are counted above): corners, the target entered (an
+            # index in "targets"), and when.
+            "cells": {"columns": ["x_lo", "y_lo", "size", "target", "time"],
+                      "rows": c[c[:, 3] == CERTIFIED][:, [0, 1, 2, 4, 5]].tolist()},
+            "n_cells_by_state": {name: int((c[:, 3] == code).sum()) for code, name in CELL_STATES.items()},
             "settings": {**asdict(self.settings), "controllers": list(self.settings.controllers)},
         }
 
