@@ -153,9 +153,6 @@ class LohnerSets:
     def put(self, rows, other: "LohnerSets") -> None:
         self.c[rows], self.A[rows], self.Q[rows], self.rho[rows] = other.c, other.A, other.Q, other.rho
 
-    def _with(self, A: np.ndarray, rho: np.ndarray) -> "LohnerSets":
-        return LohnerSets(c=self.c, A=A, Q=self.Q, rho=rho)
-
     def concat(self, other: "LohnerSets") -> "LohnerSets":
         return LohnerSets(c=np.vstack([self.c, other.c]), A=np.concatenate([self.A, other.A]),
                           Q=np.concatenate([self.Q, other.Q]), rho=np.vstack([self.rho, other.rho]))
@@ -167,15 +164,13 @@ class LohnerSets:
         N = self.c.shape[0]
         # First the remainder into generators (a frame that passed the step's test has eta < 0.01),
         # so that the cut halves it too.
-        self = LohnerSets(c=self.c, A=None, Q=self.Q, rho=None)._with(*_absorb(self.A, self.Q, self.rho, 0.01, P)) \
-            if self.A.shape[2] > 0 else self
-        col = np.sqrt(np.abs(np.einsum("nik,ij,njk->nk", self.A, P, self.A))).argmax(axis=1)
-        half = self.A[np.arange(N), :, col] * 0.5  # exact (a power of two)
-        A = self.A.copy()
+        A, rho = _absorb(self.A, self.Q, self.rho, 0.01, P)
+        col = np.sqrt(np.abs(np.einsum("nik,ij,njk->nk", A, P, A))).argmax(axis=1)
+        half = A[np.arange(N), :, col] * 0.5  # exact (a power of two)
         A[np.arange(N), :, col] = half
         up, down = self.c + half, self.c - half
         err = np.linalg.norm(_EPS * (np.abs(self.c) + np.abs(half)), axis=1) * 1.1
-        rho = round_up(self.rho + err[:, None])
+        rho = round_up(rho + err[:, None])
         return (LohnerSets(c=up, A=A, Q=self.Q.copy(), rho=rho),
                 LohnerSets(c=down, A=A.copy(), Q=self.Q.copy(), rho=rho.copy()))
 

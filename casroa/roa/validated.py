@@ -23,7 +23,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
@@ -99,16 +99,17 @@ class ValidatedSettings:
     initial_cells: int = 16
     max_depth: int = 6
     clip_radius: float | None = None
-    step: float = 0.05
-    min_step: float = 1e-5
-    max_growth: float = 1e6
-    max_remainder: float = 1.0
-    split_growth: float = 4.0
-    max_pieces: int = 256
-    max_steps: int = 50_000
-    order: int = 4
+    # The integrator's keys, with its defaults (flow() hands them on by name).
+    step: float = FlowSettings.step
+    min_step: float = FlowSettings.min_step
+    max_growth: float = FlowSettings.max_growth
+    max_remainder: float = FlowSettings.max_remainder
+    split_growth: float = FlowSettings.split_growth
+    max_pieces: int = FlowSettings.max_pieces
+    max_steps: int = FlowSettings.max_steps
+    order: int = FlowSettings.order
     horizon: float | None = None
-    linear_algebra_margin: float = 1e-9
+    linear_algebra_margin: float = FlowSettings.linear_algebra_margin
     screen: bool = True
     check_points: int = 16
     batch: int = 4096
@@ -134,11 +135,9 @@ class ValidatedSettings:
         self.flow(1.0)  # its own checks, with the key's name
 
     def flow(self, horizon: float) -> FlowSettings:
-        return FlowSettings(step=self.step, min_step=self.min_step, horizon=self.horizon or horizon,
-                            max_growth=self.max_growth, max_remainder=self.max_remainder,
-                            split_growth=self.split_growth, max_pieces=self.max_pieces, max_steps=self.max_steps,
-                            order=self.order,
-                            linear_algebra_margin=self.linear_algebra_margin)
+        """The integrator's settings: its keys of this table, the horizon defaulting to ``horizon``."""
+        shared = {f.name: getattr(self, f.name) for f in fields(FlowSettings) if f.name != "horizon"}
+        return FlowSettings(**shared, horizon=self.horizon or horizon)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
