@@ -240,6 +240,9 @@ def _one_estimator(problem, variant, name, sim, certificates, provers: Provers, 
                 certificates.append(result)
         else:
             log.info("%s / %s: area %.6g in %.1f s", variant.name, name, result.area, result.wall_time)
+            proven_cells = getattr(result, "certificate", None)  # validated cells spanning the state
+            if proven_cells is not None and proven_cells.certified:
+                certificates.append(proven_cells)
         yield variant.name, result
 
 

@@ -249,3 +249,39 @@ def test_cells_do_not_depend_on_the_backend_or_the_batches(tmp_path):
     (batched,) = estimate(small, "validated", jobs=2)
     assert np.array_equal(one.cells, two.cells) and np.array_equal(one.cells, batched.cells)
     assert one.flow_steps == two.flow_steps == batched.flow_steps
+
+
+def test_certified_cells_of_a_two_state_loop_are_a_certificate_the_volume_estimator_measures(tmp_path):
+    path = tmp_path / "cubic.toml"
+    path.write_text(PROBLEM.format(name="cubic", equations=CUBIC, half_width=1.25).replace(
+        'run = ["validated"]', 'run = ["validated", "volume"]')
+        + "\n[estimators.volume]\ndomain = [[-1.25, 1.25], [-1.25, 1.25]]\nn_samples = 4000\n")
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "out")]) == 0
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    area = summary["estimates"]["validated"]["area_certified"]
+    measured = summary["estimates"]["volume"]["certificates"]["validated"]
+    assert measured["proven"] and measured["samples_inside_not_converged"] == 0
+    # The samples inside the cells are their area's share of the domain (6.25), to sampling error.
+    assert measured["fraction_of_domain"] == pytest.approx(area / 6.25, abs=0.03)
+    assert "| validated |" in (tmp_path / "out" / "table.md").read_text()
+
+
+def test_a_union_of_cells_holds_exactly_the_points_of_its_float_boxes():
+    from casroa.certificates.cell_union import CellUnionV
+
+    origin, h = np.array([-1.0, 0.1]), 0.1
+    V = CellUnionV(centre=np.zeros(2), indices=(0, 1), origin=origin, h=h,
+                   corners=np.array([[0, 0], [4, 0], [4, 2], [8, 8]]), sizes=np.array([4, 2, 2, 1]))
+    lo, hi = V.lo, V.hi
+    inside = np.vstack([lo, hi, 0.5 * (lo + hi)])
+    below = np.nextafter(lo, -np.inf)  # a float past each cell's lower corner, where no cell holds it
+    assert (V.values(inside) <= 1).all()
+    assert V.cell_of(below[[0, 3]]).tolist() == [-1, -1]
+    assert not (V.values([[origin[0] + 6.5 * h, origin[1] + 6.5 * h], [np.nan, 0.0], [0.0, np.inf]]) <= 1).any()
+    rng = np.random.default_rng(1)
+    X = rng.uniform(-1.2, 0.2, (20_000, 2))
+    brute = np.any(np.all((X[:, None, :] >= lo) & (X[:, None, :] <= hi), axis=2), axis=1)
+    assert np.array_equal(V.values(X) <= 1, brute)
+    assert V.volume(1.0) == pytest.approx((16 + 4 + 4 + 1) * h * h)
+    with pytest.raises(ValueError, match="do not span"):
+        CellUnionV(centre=np.zeros(3), indices=(0, 1), origin=origin, h=h, corners=V.corners, sizes=V.sizes)

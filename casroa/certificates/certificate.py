@@ -7,8 +7,9 @@ figures, the report, the compiled stopping test):
 
 - ``V`` behind a small protocol, :class:`LevelFunction`: a quadratic form
   (:class:`QuadraticV`) and a polynomial in scaled coordinates (:class:`PolynomialV`); any set
-  that can evaluate a function of points and write it as a CasADi expression fits it (a union of
-  proven cells would be ``min_k`` of box norms at level 1: not written yet);
+  that can evaluate a function of points fits it; one with a CasADi expression
+  (``has_expression``) can also stop a simulation (a union of proven cells,
+  :class:`casroa.certificates.cell_union.CellUnionV`, has none);
 - ``level``, with the floating-point margin :data:`MARGIN` applied once, here, by
   :func:`certified_level`: what is certified is ``{V <= level}``;
 - what it certifies (:class:`Certifies`) and its :class:`CertificateStatus`;
@@ -80,6 +81,7 @@ class LevelFunction(Protocol):
     """What a certificate needs of its ``V``.  ``centre``: the point the slice cuts pass through."""
 
     centre: np.ndarray
+    has_expression: bool  # ``expression`` gives a CasADi expression (else None: not a stopping test)
 
     def values(self, X) -> np.ndarray: ...
 
@@ -102,6 +104,7 @@ class QuadraticV:
 
     centre: np.ndarray
     P: np.ndarray
+    has_expression = True
 
     def values(self, X) -> np.ndarray:
         D = np.atleast_2d(np.asarray(X, dtype=float)) - self.centre
@@ -165,6 +168,7 @@ class PolynomialV:
     scale: np.ndarray
     p: Any
     box: tuple[float, ...]
+    has_expression = True
     _areas: dict = field(default_factory=dict, repr=False)  # 160,000 evaluations of p per slice and level
 
     def values(self, X) -> np.ndarray:

@@ -15,7 +15,7 @@ def _run(ctx):
     """``ctx.certificates`` are measured (the converged set first); the proven ones among the others
     join the converged set as the converged test of a second pass over the same samples."""
     measured = ctx.certificates
-    proven = [c for c in measured[1:] if c.proven]
+    proven = [c for c in measured[1:] if c.proven and c.V.has_expression]  # a union of cells cannot stop a kernel
     stopping = ctx.stopping_simulator((measured[0], *proven)) if proven else None
     return estimate_volume(ctx.simulator, ctx.variant.slice, ctx.settings, progress=ctx.progress,
                            certificates=measured, stopping=stopping)

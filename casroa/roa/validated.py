@@ -161,6 +161,7 @@ class ValidatedResult:
     time_integrating: float
     time_simulating: float
     wall_time: float
+    lattice: tuple  # (origin, h, rows (i, j, size, state) in lattice units): the cells as integrated
 
     name = "validated"
 
@@ -176,6 +177,29 @@ class ValidatedResult:
     @property
     def counts(self) -> dict[str, int]:
         return count_outcomes(self.outcomes)
+
+    @property
+    def certificate(self):
+        """The certified cells as a full-state certificate (a union of boxes), measured by the
+        volume estimator, where the slice spans every state; None otherwise (slice cells have no
+        volume in more states) or where nothing is certified."""
+        from casroa.certificates.cell_union import CellUnionV
+        from casroa.certificates.certificate import Certificate, CertificateStatus, Certifies
+
+        origin, h, L = self.lattice
+        rows = L[:, 3] == CERTIFIED
+        if self.slice.centre.size != 2 or not rows.any():
+            return None
+        V = CellUnionV(centre=self.slice.centre, indices=self.slice.indices, origin=origin, h=h,
+                       corners=L[rows, :2].astype(np.int64), sizes=L[rows, 2].astype(np.int64))
+        status, level = CertificateStatus.PROVEN, 1.0
+        if self.check_failures:
+            status, level = CertificateStatus.CONTRADICTED, 0.0
+        return Certificate(name=self.name, V=V, level=level, status=status, certifies=Certifies.PLANT,
+                           method="validated integration of every cell into " + ", ".join(self.targets),
+                           message="" if level else f"{self.check_failures} simulated points did not converge",
+                           wall_time=self.wall_time,
+                           state_names=tuple(n for _, n in sorted(zip(self.slice.indices, self.slice.state_names))))
 
     def summary(self) -> dict:
         c = self.cells
@@ -371,7 +395,7 @@ def certify_cells(closed_loop, slice_: Slice2D, converged_set, certificates, sim
                            flow=flow.settings, outcomes=outcomes_all, check_failures=failures[0], check_points=n_check,
                            splits=splits, integrated=integrated, flow_steps=flow_steps, why=why_counts,
                            time_integrating=times["integrating"], time_simulating=times["simulating"],
-                           wall_time=time.perf_counter() - t0)
+                           wall_time=time.perf_counter() - t0, lattice=(origin, h, L[:, :4].astype(np.int64)))
 
 
 def _integrate_cells(payload, cells: np.ndarray):
