@@ -149,8 +149,10 @@ def test_the_automatic_degree_stops_at_its_budget_and_an_explicit_list_is_kept()
     P = lyapunov_matrix(eq.jacobian)
     one = certify_roa(cl, eq.x_star, P, SosSettings(time_budget_s=1e-6, n_starts=5))
     assert [lv.lambda_degree for lv in one.details.levels] == [1]  # the next degree would pass the budget
+    assert one.details.summary()["time_limited"] is True  # ... and the record says a clock decided it
     listed = certify_roa(cl, eq.x_star, P, SosSettings(lambda_degrees=(3, 1), n_starts=5))
     assert [lv.lambda_degree for lv in listed.details.levels] == [3, 1]
+    assert listed.details.summary()["time_limited"] is False
 
 
 @pytest.mark.slow

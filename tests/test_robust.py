@@ -13,6 +13,7 @@ from casroa.certificates.robust import (
     prove_robust_level,
 )
 from casroa.certificates.sampled_check import sample_check
+from casroa.errors import InvalidSetting
 from casroa.certificates.upper_bound import level_upper_bound
 from casroa.control import close_loop
 from casroa.control.controllers import NoInput
@@ -149,3 +150,25 @@ def test_a_matrix_that_is_not_positive_definite_is_a_result_not_an_error():
     loop = _pendulum()
     res = certify_robust(loop, np.zeros(2), np.diag([1.0, -1.0]), P_source="test", settings=RobustSosSettings())
     assert res.status == "no_level" and "not positive definite" in res.message and res.level == 0.0
+
+
+def test_the_shells_stop_at_their_work_budget_and_a_time_limit_is_flagged():
+    from casroa.report.warnings import WarningKind, consistency_warnings
+
+    sys = system_from_equations(name="kinked", states=["x1", "x2"], inputs=[],
+                                equations=["x2", "-fmin(fmax(2*x1 + x2, -1), 1) - 0.2*tanh(3*x2) - 0.3*x2*abs(x2)"])
+    loop = close_loop(sys, NoInput())
+    P = _lyapunov(loop, np.zeros(2))
+    two = certify_robust(loop, np.zeros(2), P, P_source="test", settings=RobustSosSettings(n_check_points=100,
+                                                                                          max_shells=2))
+    proof = two.details.proof
+    assert proof.stopped == "2 shell programs tried (max_shells)" and len(proof.shells) <= 2
+    assert not proof.time_limited
+    clock = certify_robust(loop, np.zeros(2), P, P_source="test",
+                           settings=RobustSosSettings(n_check_points=100, time_budget_s=1e-9))
+    assert clock.details.proof.time_limited and not clock.details.proof.shells
+    estimates = {"robust": clock.summary(), "other": two.summary()}
+    kinds = [w for w in consistency_warnings(estimates) if w.kind is WarningKind.TIME_LIMITED]
+    assert len(kinds) == 1 and kinds[0].text.startswith("robust: stopped by its time limit")
+    with pytest.raises(InvalidSetting, match="max_shells"):
+        RobustSosSettings(max_shells=0)

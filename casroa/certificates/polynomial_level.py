@@ -66,7 +66,7 @@ class PolynomialProofSettings:
     bits: int = 40
     pieces: int = 1
     n_box_samples: int = 200_000
-    time_budget_s: float = 120.0  # no further level is tried past it
+    time_budget_s: float | None = None  # a time limit: no further level is tried past it (time_limited)
     seed: int = 0
 
     def __post_init__(self):
@@ -97,6 +97,7 @@ class PolynomialLevelProof:
     identity_degree: int
     time_s: float
     failures: tuple[str, ...] = field(default=())
+    time_limited: bool = False  # the levels stopped at ``time_budget_s``, not at ``min_fraction``
 
     @property
     def method(self) -> str:
@@ -187,11 +188,14 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
     Dq = [rational(float(d)) for d in D]
     failures: list[str] = []
 
+    limited = [False]
+
     def result(level, inner=0.0, local=0.0, box=(), regions=0, rem=None, basis=0, deg=0):
         return Vq, PolynomialLevelProof(level=level, candidate_level=1.0, inner_level=inner, local_level=local,
                                         box=tuple(float(b) for b in box), regions=regions, remainder=rem or {},
                                         basis_size=basis, order=st.order, identity_degree=deg,
-                                        time_s=time.perf_counter() - t0, failures=tuple(failures[-5:]))
+                                        time_s=time.perf_counter() - t0, failures=tuple(failures[-5:]),
+                                        time_limited=limited[0])
 
     # 1. Contraction of q = w^T H w, i.e. (x - x*)^T P (x - x*) with P = D^-1 H D^-1.
     H = quadratic_matrix(Vq)
@@ -246,8 +250,9 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
         k += 1
         if frac < st.min_fraction - 1e-12:
             break
-        if time.perf_counter() - t0 > st.time_budget_s:
-            failures.append(f"time budget ({st.time_budget_s:g} s) spent")
+        if st.time_budget_s is not None and time.perf_counter() - t0 > st.time_budget_s:
+            failures.append(f"time limit ({st.time_budget_s:g} s) reached")
+            limited[0] = True
             break
         level = rational(fractions.Fraction(frac).limit_denominator(1000))  # mpq has no limit_denominator
         if level <= rational(c0):

@@ -78,8 +78,13 @@ class RobustSosSettings:
         ``delta`` as a fraction of the shell's outer level: the proven rate of decrease of ``V``.
     max_level : float
         The search stops there.
-    time_budget_s : float
-        No shell is started past it.
+    max_shells : int
+        Shell programs tried at most, proven or not (a work budget: the result does not depend on
+        the machine's speed).
+    time_budget_s : float or None
+        A time limit (s); absent by default.  No shell is started past it, and a search it stops
+        says so (``time_limited``), with a warning in the table: such a result depends on how
+        fast and how busy the machine is.
     solver : {"CLARABEL", "SCS"}
         The SDP solver.
     bits : int
@@ -99,7 +104,8 @@ class RobustSosSettings:
     tolerance: float = 0.02
     decrease: float = 1e-6
     max_level: float = 1e6
-    time_budget_s: float = 600.0
+    max_shells: int = 100
+    time_budget_s: float | None = None
     solver: str = "CLARABEL"
     bits: int = 40
     n_check_points: int = 100_000
@@ -118,6 +124,10 @@ class RobustSosSettings:
             raise InvalidSetting("decrease", "in (0, 1)", self.decrease)
         if not self.max_memory_gb >= 0:
             raise InvalidSetting("max_memory_gb", ">= 0 (0: half this machine's memory)", self.max_memory_gb)
+        if not (isinstance(self.max_shells, int) and not isinstance(self.max_shells, bool) and self.max_shells >= 1):
+            raise InvalidSetting("max_shells", "a positive integer", self.max_shells)
+        if self.time_budget_s is not None and not self.time_budget_s > 0:
+            raise InvalidSetting("time_budget_s", "> 0 or absent", self.time_budget_s)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -146,6 +156,7 @@ class RobustLevelProof:
     order: int
     time_s: float
     failures: tuple[str, ...] = field(default=())
+    time_limited: bool = False  # stopped by ``time_budget_s``, not by the work it was given
 
     @property
     def method(self) -> str:
@@ -162,7 +173,8 @@ class RobustLevelProof:
 
     def summary(self) -> dict:
         return {"level": self.level, "local_level": self.local_level, "order": self.order, "stopped": self.stopped,
-                "time_s": self.time_s, "method": self.method, "shells": [asdict(s) for s in self.shells],
+                "time_limited": self.time_limited, "time_s": self.time_s, "method": self.method,
+                "shells": [asdict(s) for s in self.shells],
                 "failures": list(self.failures)}
 
 
@@ -247,15 +259,20 @@ def prove_robust_level(closed_loop, x_star, S, settings: RobustSosSettings = Rob
     shells, failures = [], []
     growth = settings.growth
     stopped = ""
+    tried, time_limited = 0, False
     while True:
         check_interrupt()
         report_step(f"shell from level {level:.4g}")
         if level >= settings.max_level:
             stopped = "max_level reached"
             break
-        if time.perf_counter() - t0 > settings.time_budget_s:
-            stopped = f"time budget ({settings.time_budget_s:.0f} s) spent"
+        if tried >= settings.max_shells:
+            stopped = f"{tried} shell programs tried (max_shells)"
             break
+        if settings.time_budget_s is not None and time.perf_counter() - t0 > settings.time_budget_s:
+            stopped, time_limited = f"time limit ({settings.time_budget_s:.0f} s) reached", True
+            break
+        tried += 1
         outer = min(level * growth, settings.max_level)
         ok, why, shell = shells_proof.prove(level, outer)
         if ok:
@@ -272,7 +289,8 @@ def prove_robust_level(closed_loop, x_star, S, settings: RobustSosSettings = Rob
                 break
             growth = max(math.sqrt(growth), 1 + settings.tolerance)
     return RobustLevelProof(level=level, local_level=local.local_level, shells=tuple(shells), stopped=stopped,
-                             order=shells_proof.order, time_s=time.perf_counter() - t0, failures=tuple(failures[-5:]))
+                             order=shells_proof.order, time_s=time.perf_counter() - t0, failures=tuple(failures[-5:]),
+                             time_limited=time_limited)
 
 
 # Which closed loop a robust certificate is about, by the model its controller is closed around.

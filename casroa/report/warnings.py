@@ -19,6 +19,7 @@ class WarningKind(str, enum.Enum):
     CERTIFICATE_CONTRADICTED = "certificate_contradicted"
     MANY_UNDECIDED = "many_undecided"
     INTEGRATOR_FAILED = "integrator_failed"
+    TIME_LIMITED = "time_limited"
 
 
 @dataclass(frozen=True)
@@ -34,8 +35,22 @@ def rays_and_grid_disagree(estimates: Mapping[str, Mapping]) -> bool:
     return r is not None and g is not None and (r["area_upper"] < g["area_lower"] or g["area_upper"] < r["area_lower"])
 
 
+def _time_limited(record, depth: int = 3) -> bool:
+    """Whether a time limit (``time_budget_s``) stopped some part of an estimate (its record's
+    ``time_limited`` flags, in the estimate or in the parts it reports)."""
+    if not isinstance(record, Mapping) or depth < 0:
+        return False
+    return record.get("time_limited") is True or any(_time_limited(v, depth - 1) for v in record.values())
+
+
 def consistency_warnings(estimates: Mapping[str, Mapping]) -> list[RunWarning]:
     out = []
+    for name, e in estimates.items():
+        if _time_limited(e):
+            out.append(RunWarning(WarningKind.TIME_LIMITED,
+                                  f"{name}: stopped by its time limit (time_budget_s), not by the work it was given: "
+                                  "this result depends on how fast and how busy the machine was; without the limit "
+                                  "(the default) it repeats on any machine"))
     if rays_and_grid_disagree(estimates):
         r, g = estimates["rays"], estimates["grid"]
         out.append(RunWarning(WarningKind.RAYS_AND_GRID_DISAGREE,

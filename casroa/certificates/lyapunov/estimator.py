@@ -67,8 +67,12 @@ class LyapunovSettings:
     domain : list
         One ``[low, high]`` per state where the training samples are drawn (absent: the volume
         estimator's domain).
-    time_budget_s : float
-        For the search, and again for the proof (checked between levels).
+    time_budget_s : float or None
+        A time limit (s) for the search, and again for the proof (checked between steps and
+        levels); absent by default: the search ends by its work (``fit_rounds``,
+        ``max_iterations``, the coverage gain) and the proof by ``level_step``.  A result a time
+        limit stopped says so (``time_limited``), with a warning in the table: it depends on how
+        fast and how busy the machine is.
     level_step : float
         The proof tries levels ``1, 1 - level_step, ...`` of the candidate's.
     train_on : {"domain", "slice"}
@@ -94,7 +98,7 @@ class LyapunovSettings:
     pieces: int = 0
     n_samples: int = 20_000
     domain: tuple[tuple[float, float], ...] | None = None
-    time_budget_s: float = 60.0
+    time_budget_s: float | None = None
     level_step: float = 0.02
     train_on: str = "domain"
     fit_rounds: int = 4
@@ -117,8 +121,8 @@ class LyapunovSettings:
             raise InvalidSetting("model_degree", "an integer in 1..9", self.model_degree)
         if not (isinstance(self.n_samples, int) and 100 <= self.n_samples <= 10**7):
             raise InvalidSetting("n_samples", "an integer in [100, 1e7]", self.n_samples)
-        if not self.time_budget_s > 0:
-            raise InvalidSetting("time_budget_s", "> 0", self.time_budget_s)
+        if self.time_budget_s is not None and not self.time_budget_s > 0:
+            raise InvalidSetting("time_budget_s", "> 0 or absent", self.time_budget_s)
         if self.train_on not in ("domain", "slice"):
             raise InvalidSetting("train_on", "'domain' or 'slice'", self.train_on)
         if not 0 < self.level_step < 0.5:
@@ -153,7 +157,7 @@ class LyapunovProof:
             "search_model": self.search_model,
             "search": None if s is None else {
                 "path": s.path, "covered": s.covered, "degree": s.degree, "multiplier_degree": s.multiplier_degree,
-                "stopped": s.stopped, "time_s": s.time_s, "iterations": [asdict(it) for it in s.iterations]},
+                "stopped": s.stopped, "time_limited": s.time_limited, "time_s": s.time_s, "iterations": [asdict(it) for it in s.iterations]},
             "proof": None if self.proof is None else self.proof.summary(),
             "training": self.training,
             "settings": asdict(self.settings),

@@ -119,6 +119,7 @@ class SearchResult:
     eps: float
     time_s: float
     stopped: str
+    time_limited: bool = False  # stopped by ``time_budget_s``, not by the work it was given
 
 
 def _ok(status) -> bool:
@@ -314,7 +315,7 @@ def _violations(V: Polynomial, f, l: Polynomial, box: np.ndarray, n: int, rng) -
 def search_lyapunov(f: list[Polynomial], V0: Polynomial, *, degree: int, converged: np.ndarray,
                     diverged: np.ndarray, label: Callable[[np.ndarray], np.ndarray] | None, box: np.ndarray,
                     multiplier_degree: int | None = None, eps: float = 1e-3, fit_rounds: int = 4,
-                    max_iterations: int = 40, min_gain: float = 1e-4, time_budget_s: float = 60.0,
+                    max_iterations: int = 40, min_gain: float = 1e-4, time_budget_s: float | None = None,
                     n_objective: int = 3000, n_violation_points: int = 40_000, seed: int = 0) -> SearchResult:
     """The search of the module docstring.  ``converged``, ``diverged``: simulated samples (rows, in
     ``w``) that converge and that do not;
@@ -341,8 +342,11 @@ def search_lyapunov(f: list[Polynomial], V0: Polynomial, *, degree: int, converg
         _, hi = _violations(V, f, progs.l, box, n_violation_points, rng)
         return progs.level_step(V, max(hi, 1e-9), backoff=backoff)
 
-    def over_budget() -> bool:
-        return time.perf_counter() - t_start > time_budget_s
+    limited = [False]
+
+    def over_budget() -> bool:  # only where a time limit is asked for: the result then depends on the machine
+        limited[0] = limited[0] or (time_budget_s is not None and time.perf_counter() - t_start > time_budget_s)
+        return limited[0]
 
     # Start 1: the quadratic.
     t1 = time.perf_counter()
@@ -392,7 +396,7 @@ def search_lyapunov(f: list[Polynomial], V0: Polynomial, *, degree: int, converg
     if not starts:
         return SearchResult(V=V0, degree=degree, multiplier_degree=mdeg, iterations=tuple(iterations),
                             path="none: no level found", covered=0.0, eps=eps, time_s=time.perf_counter() - t_start,
-                            stopped="no start has a positive level")
+                            stopped="no start has a positive level", time_limited=limited[0])
     best_cov, best, path = max(starts, key=lambda s: s[0])
     V = best
     shapes = 0
@@ -401,7 +405,7 @@ def search_lyapunov(f: list[Polynomial], V0: Polynomial, *, degree: int, converg
         check_interrupt()
         report_step("shape step")
         if over_budget():
-            stopped = f"time budget ({time_budget_s:g} s) spent"
+            stopped = f"time limit ({time_budget_s:g} s) reached"
             break
         t1 = time.perf_counter()
         g, used, s = level_of(V, backoff=0.02)
@@ -429,4 +433,5 @@ def search_lyapunov(f: list[Polynomial], V0: Polynomial, *, degree: int, converg
     if shapes:
         path += f", then {shapes} alternations"
     return SearchResult(V=best, degree=degree, multiplier_degree=mdeg, iterations=tuple(iterations), path=path,
-                        covered=best_cov, eps=eps, time_s=time.perf_counter() - t_start, stopped=stopped)
+                        covered=best_cov, eps=eps, time_s=time.perf_counter() - t_start, stopped=stopped,
+                        time_limited=limited[0])

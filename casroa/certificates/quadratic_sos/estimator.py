@@ -45,12 +45,15 @@ class SosSettings:
         Multiplier degrees to try, each one SDP; ``"auto"`` (the default, an empty list in Python):
         degrees 1, 2, ... until ``rho`` is within ``rho_gap`` (relative) of the bound ``rho*``, a
         degree gains less than ``rho_gap`` over the one before, ``max_lambda_degree`` is reached,
-        or the next degree would pass ``time_budget_s`` (its cost taken as the last degree's times
-        the growth from the one before: an estimate, so the budget is a soft limit).
+        or the next degree's program is refused for its size (``max_memory_gb``); where a
+        ``time_budget_s`` is given, also where the next degree would pass it (its cost taken as
+        the last degree's times the growth from the one before: an estimate, so a soft limit).
     max_lambda_degree : int
         The highest degree ``"auto"`` tries.
-    time_budget_s : float
-        ``"auto"`` tries no degree that would pass it.
+    time_budget_s : float or None
+        A time limit (s); absent by default.  ``"auto"`` tries no degree that would pass it, and a
+        search it stops says so (``time_limited``), with a warning in the table: such a result
+        depends on how fast and how busy the machine is.
     rho_gap : float
         Relative closeness to ``rho*`` (or gain over the last degree) at which ``"auto"`` stops.
     multiplier : {"scaled", "identity"}
@@ -82,7 +85,7 @@ class SosSettings:
 
     lambda_degrees: tuple[int, ...] = ()
     max_lambda_degree: int = 8
-    time_budget_s: float = 60.0
+    time_budget_s: float | None = None
     rho_gap: float = 1e-3
     multiplier: str = "scaled"
     solver: str = "CLARABEL"
@@ -103,8 +106,8 @@ class SosSettings:
             raise InvalidSetting("max_lambda_degree", "an integer >= 1", self.max_lambda_degree)
         if not self.max_memory_gb >= 0:
             raise InvalidSetting("max_memory_gb", ">= 0 (0: half this machine's memory)", self.max_memory_gb)
-        if not self.time_budget_s > 0:
-            raise InvalidSetting("time_budget_s", "> 0", self.time_budget_s)
+        if self.time_budget_s is not None and not self.time_budget_s > 0:
+            raise InvalidSetting("time_budget_s", "> 0 or absent", self.time_budget_s)
         if not 0 <= self.rho_gap < 1:
             raise InvalidSetting("rho_gap", "in [0, 1)", self.rho_gap)
         if self.multiplier not in ("scaled", "identity"):
@@ -162,6 +165,7 @@ class SosProof:
     equilibrium_residual: float
     symmetry: list
     settings: SosSettings
+    time_limited: bool = False  # "auto" stopped by ``time_budget_s``, not by its work
 
     @property
     def best_level(self) -> SosLevel:
@@ -187,6 +191,7 @@ class SosProof:
             "equilibrium_residual": self.equilibrium_residual,
             "symmetry_generators": self.symmetry,
             "levels": [{**asdict(lv), "proven": lv.proven} for lv in self.levels],
+            "time_limited": self.time_limited,
             "settings": asdict(self.settings),
         }
 
@@ -249,6 +254,7 @@ def certify_roa(closed_loop, x_star, S, settings: SosSettings = SosSettings(), *
     exact_polys = None
     rho_upper, upper_point = None, None
     refused = ""
+    time_limited = False
     order = _lowest_degree(polys, Sw)
     for deg in (range(1, settings.max_lambda_degree + 1) if auto else settings.lambda_degrees):
         check_interrupt()
@@ -272,7 +278,8 @@ def certify_roa(closed_loop, x_star, S, settings: SosSettings = SosSettings(), *
                 log.info("lambda degree %d gained less than %.3g over degree %d; stopping", deg - 1, settings.rho_gap,
                          deg - 2)
                 break
-            if time.perf_counter() - t0 + cost > settings.time_budget_s:
+            if settings.time_budget_s is not None and time.perf_counter() - t0 + cost > settings.time_budget_s:
+                time_limited = True
                 log.info("lambda degree %d would pass the time budget (%.0f s); stopping", deg,
                          settings.time_budget_s)
                 break
@@ -313,7 +320,8 @@ def certify_roa(closed_loop, x_star, S, settings: SosSettings = SosSettings(), *
                                                    n_starts=settings.n_starts, seed=settings.seed, order=order)
     proof = SosProof(levels=tuple(levels), rho=best.rho if best.verified else 0.0, verified=best.verified,
                      rho_upper=rho_upper, upper_point=upper_point, approximation=approx, truncated=truncated,
-                     polynomial_error=err, equilibrium_residual=eq_res, symmetry=gens, settings=settings)
+                     polynomial_error=err, equilibrium_residual=eq_res, symmetry=gens, settings=settings,
+                     time_limited=time_limited)
     message = "; ".join(m for m in ("" if best.verified else "no multiplier degree gave a verified certificate",
                                     refused) if m)
     return _certificate(proof, x_star, S, certifies, message, time.perf_counter() - t0,
