@@ -16,12 +16,13 @@ import logging
 import multiprocessing
 import signal
 import sys
+import threading
 from typing import Callable, Iterator, Sequence
 
 from casroa.errors import CasroaError
 
 __all__ = ["BACKENDS", "Backend", "BackendError", "DaskBackend", "ForkedWorkers", "InProcess", "ThreadPool",
-           "make_backend"]
+           "WorkerLost", "make_backend"]
 
 log = logging.getLogger(__name__)
 
@@ -160,14 +161,13 @@ def make_backend(kind: str = "inprocess", *, jobs: int = 1, scheduler: str | Non
     raise BackendError(f"backend must be one of {', '.join(BACKENDS)}, got {kind!r}")
 
 
-# A forked worker's tasks, set once by its initializer: a task runs by its index, so neither it nor
-# what it reads is pickled.  Only ever assigned in a worker process (never in the one that forks).
-_WORKER_TASKS: Sequence[Callable] = ()
+class WorkerLost(CasroaError):
+    """A forked worker ended (killed from outside, or crashed) before it returned its task's result."""
 
 
 def _start_worker(tasks: Sequence[Callable]) -> None:
-    global _WORKER_TASKS
-    _WORKER_TASKS = tasks
+    """A worker's start: it holds ``tasks`` as they were at the fork (so neither they nor what they
+    read is pickled, only results are)."""
     # Interrupts are the parent's to handle: it ends the workers when it stops.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
@@ -180,8 +180,49 @@ def _start_worker(tasks: Sequence[Callable]) -> None:
             handler.stream = sys.stderr
 
 
-def _run_task(index: int):
-    return _WORKER_TASKS[index]()
+def _worker_loop(conn, tasks: Sequence[Callable]) -> None:
+    """Run task indices received on ``conn`` until ``None``; send back ``(ok, result or error)``."""
+    _start_worker(tasks)
+    while True:
+        try:
+            index = conn.recv()
+        except EOFError:  # the parent is gone
+            return
+        if index is None:
+            return
+        try:
+            out = (True, tasks[index]())
+        except BaseException as exc:  # the parent re-raises it from the task's handle
+            out = (False, exc)
+        try:
+            conn.send(out)
+        except Exception as exc:  # an unpicklable result or error: say so, in a form that travels
+            conn.send((False, RuntimeError(f"task {index}: its result could not be sent back: {exc!r}")))
+
+
+class _Handle:
+    """The future result of one task: ``ready()``, ``wait(timeout)``, ``get(timeout)``."""
+
+    def __init__(self):
+        self._done = threading.Event()
+        self._ok, self._value = False, None
+
+    def _set(self, ok: bool, value) -> None:
+        self._ok, self._value = ok, value
+        self._done.set()
+
+    def ready(self) -> bool:
+        return self._done.is_set()
+
+    def wait(self, timeout: float | None = None) -> None:
+        self._done.wait(timeout)
+
+    def get(self, timeout: float | None = None):
+        if not self._done.wait(timeout):
+            raise TimeoutError(f"no result within {timeout} s")
+        if not self._ok:
+            raise self._value
+        return self._value
 
 
 class ForkedWorkers:
@@ -190,28 +231,112 @@ class ForkedWorkers:
     Nothing of a task is pickled (a built problem holds compiled kernels and CasADi graphs), only
     its result, so a task may close over anything.  Pure-Python work (the exact proofs) then uses
     every core, which threads cannot give it.  Fork while no other thread of this process is busy;
-    the workers ignore SIGINT and are killed when the pool is closed.  Linux only (fork)."""
+    the workers ignore SIGINT and are killed when the pool is closed.  Linux only (fork).
+
+    Each worker has a pipe of its own and no lock is shared: ``multiprocessing.Pool`` shares one
+    queue lock among its workers, and a worker killed while holding it (``pkill``, a job runner
+    stopping the whole process group) hung the parent's close forever.  Here a lost worker's task
+    raises :class:`WorkerLost` from its handle, and closing kills what is left."""
 
     def __init__(self, tasks: Sequence[Callable], workers: int):
         self.workers = workers
-        self._pool = multiprocessing.get_context("fork").Pool(workers, initializer=_start_worker,
-                                                                initargs=(list(tasks),))
+        ctx = multiprocessing.get_context("fork")
+        self._conns, self._procs = [], []
+        for _ in range(workers):
+            parent, child = ctx.Pipe()
+            proc = ctx.Process(target=_worker_loop, args=(child, list(tasks)), daemon=True)
+            proc.start()
+            child.close()
+            self._conns.append(parent)
+            self._procs.append(proc)
+        self._queue: list[tuple[int, _Handle]] = []
+        self._busy: dict[int, _Handle] = {}  # worker -> the handle of the task it runs
+        self._lock = threading.Lock()
+        self._closed = threading.Event()
+        self._dispatcher = threading.Thread(target=self._dispatch, name="casroa-forked-workers", daemon=True)
+        self._dispatcher.start()
 
     @staticmethod
     def available() -> bool:
         """Linux only: macOS offers fork, but its system libraries are not safe across one."""
         return sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
 
-    def submit(self, index: int):
-        """An ``AsyncResult`` (``ready()``, ``wait(timeout)``, ``get()``) of task ``index``."""
-        return self._pool.apply_async(_run_task, (index,))
+    @property
+    def pids(self) -> list[int]:
+        return [p.pid for p in self._procs]
+
+    def submit(self, index: int) -> _Handle:
+        """A handle (``ready()``, ``wait(timeout)``, ``get(timeout)``) of task ``index``."""
+        handle = _Handle()
+        with self._lock:
+            self._queue.append((index, handle))
+            self._start_queued()
+        return handle
+
+    def _start_queued(self) -> None:  # with the lock held
+        for w, conn in enumerate(self._conns):
+            if not self._queue:
+                return
+            if w in self._busy or conn is None:
+                continue
+            index, handle = self._queue.pop(0)
+            try:
+                conn.send(index)
+            except OSError:
+                handle._set(False, WorkerLost(f"worker {w} was gone before task {index} reached it"))
+                self._conns[w] = None
+                continue
+            self._busy[w] = handle
+
+    def _dispatch(self) -> None:
+        """Collect results as they come, and hand the queued tasks to the workers they free."""
+        from multiprocessing.connection import wait
+
+        while not self._closed.is_set():
+            with self._lock:
+                live = {conn: w for w, conn in enumerate(self._conns) if conn is not None and w in self._busy}
+            if not live:
+                self._closed.wait(0.05)
+                continue
+            for conn in wait(list(live), timeout=0.2):
+                w = live[conn]
+                try:
+                    ok, value = conn.recv()
+                except (EOFError, OSError):
+                    ok, value = False, WorkerLost(f"worker {w} (pid {self._procs[w].pid}) ended before returning "
+                                                  "its result")
+                    with self._lock:
+                        self._conns[w] = None
+                with self._lock:
+                    handle = self._busy.pop(w)
+                    handle._set(ok, value)
+                    self._start_queued()
+                    if all(c is None for c in self._conns):  # no worker left: nothing queued can run
+                        for index, h in self._queue:
+                            h._set(False, WorkerLost(f"no worker left for task {index}"))
+                        self._queue.clear()
 
     def close(self) -> None:
         """Kill the workers (idempotent): an interrupted run must not leave proofs running."""
-        if self._pool is not None:
-            self._pool.terminate()
-            self._pool.join()
-            self._pool = None
+        if self._closed.is_set():
+            return
+        self._closed.set()
+        for proc in self._procs:
+            if proc.is_alive():
+                proc.kill()
+        for proc in self._procs:
+            proc.join()
+        self._dispatcher.join()
+        with self._lock:
+            for w, handle in list(self._busy.items()) + [(None, h) for _, h in self._queue]:
+                if not handle.ready():
+                    handle._set(False, WorkerLost("the workers were closed before this task finished"))
+            self._busy.clear()
+            self._queue.clear()
+            for conn in self._conns:
+                if conn is not None:
+                    conn.close()
+            self._conns = [None] * len(self._conns)
 
     def __enter__(self):
         return self

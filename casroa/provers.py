@@ -16,7 +16,7 @@ import logging
 import pickle
 from typing import Mapping
 
-from casroa.backends import ForkedWorkers
+from casroa.backends import ForkedWorkers, WorkerLost
 from casroa.estimators import ESTIMATORS, EstimationContext
 from casroa.interrupts import check as check_interrupt
 from casroa.problems.build import Problem, Variant
@@ -123,7 +123,10 @@ class Provers:
                 with reporting(hook):
                     report_step("in a worker process")
                 handle.wait(0.5)
-            status, value = handle.get()
+            try:
+                status, value = handle.get()
+            except WorkerLost as exc:  # killed from outside: the proof is still owed
+                status, value = "lost", str(exc)
             if status == "ok":
                 out += pickle.loads(value)
                 continue

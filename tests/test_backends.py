@@ -10,6 +10,7 @@ from casroa.backends import (
     BackendError,
     DaskBackend,
     ForkedWorkers,
+    WorkerLost,
     InProcess,
     ThreadPool,
     make_backend,
@@ -226,3 +227,44 @@ def test_a_forked_worker_solves_a_large_sdp_after_the_parent_used_clarabel():
     out = subprocess.run([sys.executable, "-c", _FORKED_SOLVE], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip().splitlines()[-1] == "optimal"
+
+
+def _slow(seconds):
+    import time
+
+    time.sleep(seconds)
+    return seconds
+
+
+@pytest.mark.skipif(not ForkedWorkers.available(), reason="forked workers are Linux only")
+def test_forked_workers_survive_a_worker_killed_from_outside_and_close_at_once():
+    """``pkill`` or a job runner's SIGTERM to the whole process group reaches the workers too: a
+    worker killed while it waits for work (multiprocessing.Pool's workers then held its queue
+    lock, and closing the pool hung forever) or while it works must not hang the run."""
+    import os
+    import signal
+    import threading
+    import time
+
+    def boom():
+        raise ValueError("a task's own error")
+
+    with ForkedWorkers([lambda: _slow(30), lambda: 2 + 2, boom, lambda: "after"], 2) as workers:
+        busy, quick = workers.submit(0), workers.submit(1)
+        assert quick.get(timeout=20) == 4
+        with pytest.raises(ValueError, match="a task's own error"):
+            workers.submit(2).get(timeout=20)
+        os.kill(workers.pids[0], signal.SIGTERM)  # the worker running the 30 s task
+        with pytest.raises(WorkerLost):
+            busy.get(timeout=10)
+        assert workers.submit(3).get(timeout=20) == "after"  # the other worker still serves
+    idle = ForkedWorkers([lambda: 1], 2)
+    assert idle.submit(0).get(timeout=20) == 1
+    for pid in idle.pids:
+        os.kill(pid, signal.SIGTERM)  # both killed while waiting for work
+    time.sleep(0.2)
+    closing = threading.Thread(target=idle.close)
+    t = time.perf_counter()
+    closing.start()
+    closing.join(timeout=10)
+    assert not closing.is_alive() and time.perf_counter() - t < 10
