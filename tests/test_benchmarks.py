@@ -159,7 +159,7 @@ def test_the_automatic_degree_stops_at_its_budget_and_an_explicit_list_is_kept()
 def test_bench_runs_a_folder_and_puts_the_peers_beside_our_numbers(tmp_path, capsys):
     folder = tmp_path / "suite"
     folder.mkdir()
-    small("van_der_pol_mu1", folder, n_samples=3000)
+    small("van_der_pol_mu1", folder, n_samples=3000, **{"max_depth = 6": "max_depth = 4"})  # coarser cells: faster
     small("pendulum_linear", folder, n_samples=3000)
     out = tmp_path / "out"
     assert main(["bench", str(folder), "--out", str(out), "--jobs", "1"]) == 0
@@ -171,11 +171,17 @@ def test_bench_runs_a_folder_and_puts_the_peers_beside_our_numbers(tmp_path, cap
     drake = next(p for p in vdp["peers"] if p["tool"].startswith("Drake"))
     assert drake["value"] == 2.3045 and drake["ours"] == vdp["quadratic_level"] and drake["ahead"] == "level"
     neural = next(p for p in vdp["peers"] if p["V"] == "neural")
-    # The best proven certificate is the polynomial V (a quadratic covers 47 %), and it is the one compared.
-    assert vdp["best_certified"] == "lyapunov" and neural["ours"] == vdp["certificates"]["lyapunov"]["certified_fraction"]
-    assert neural["ahead"] == "casroa" and vdp["certificates"]["lyapunov"]["samples_inside_not_converged"] == 0
+    # The best proven certificate is the polynomial V or the cells integrated into it (a quadratic covers
+    # 47 %), and it is the one compared.
+    best = vdp["best_certified"]
+    assert best in ("lyapunov", "validated") and neural["ours"] == vdp["certificates"][best]["certified_fraction"]
+    assert neural["ahead"] == "casroa"
+    assert vdp["certificates"]["lyapunov"]["samples_inside_not_converged"] == 0
+    assert vdp["certificates"]["validated"]["samples_inside_not_converged"] == 0
+    assert vdp["certificates"]["validated"]["samples_inside"] > 0
     dreal = next(p for p in vdp["peers"] if p["step"] == "verification")
-    assert dreal["ours_V"] == "polynomial V, search and proof"
+    assert dreal["ours_V"] == ("polynomial V, search and proof" if best == "lyapunov" else
+                               "validated cells, with the sets they enter")
     assert "| reversed Van der Pol, mu = 1 | certified fraction (neural V) | LyZNet | 94.78 % |" in table
     assert (out / "van_der_pol_mu1" / "summary.json").is_file() and (out / "pendulum_linear" / "roa.png").is_file()
     (folder / "broken.toml").write_text("[problem]\nname = 3\n")

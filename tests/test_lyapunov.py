@@ -31,8 +31,7 @@ BENCH = ROOT / "problems" / "benchmarks"
 def _vdp(tmp_path, n_samples=20000) -> Path:
     text = (BENCH / "van_der_pol_mu1.toml").read_text()
     text = re.sub(r"n_samples = \d+", f"n_samples = {n_samples}", text)
-    text = text.replace('run = ["rays", "sos", "interval", "robust", "lyapunov", "volume"]',
-                        'run = ["lyapunov", "volume"]')
+    text = re.sub(r"^run = \[.*\]", 'run = ["lyapunov", "volume"]', text, flags=re.M)
     path = tmp_path / "vdp.toml"
     path.write_text(text)
     return path
@@ -40,13 +39,14 @@ def _vdp(tmp_path, n_samples=20000) -> Path:
 
 @pytest.fixture(scope="module")
 def vdp_result(tmp_path_factory):
-    """A degree-4 V for the reversed Van der Pol oscillator (mu = 1), with a small budget."""
+    """A degree-4 V for the reversed Van der Pol oscillator (mu = 1), with a small work budget (no
+    clock: the test's V is the same on a busy machine)."""
     p = build_problem(load_problem(_vdp(tmp_path_factory.mktemp("vdp"))))
     v = p.main
     sim = v.simulator(p.spec.simulation)
     P, _ = certificate_matrix(p, v)
-    settings = LyapunovSettings(degree=4, n_samples=6000, time_budget_s=20, domain=p.spec.estimator_settings["volume"].domain,
-                                n_check_points=20000)
+    settings = LyapunovSettings(degree=4, n_samples=6000, fit_rounds=2, max_iterations=3,
+                                domain=p.spec.estimator_settings["volume"].domain, n_check_points=20000)
     return p, v, sim, P, certify_lyapunov(v.closed_loop, v.equilibrium.x_star, P, sim, settings,
                                           slice_indices=v.slice.indices)
 

@@ -135,7 +135,7 @@ def test_readme_results_at_a_glance_are_the_results_files():
         assert line in paper, line
     table = (ROOT / "results" / "benchmarks" / "table.md").read_text()
     rows = [r for r in _rows(section) if not r.startswith("| system")]
-    assert len(rows) == 4
+    assert len(rows) == 5
     for row in rows:
         assert row in table, row
 
@@ -202,9 +202,9 @@ def test_readme_benchmark_tables_are_the_results_files():
     assert "| reversed Van der Pol, mu = 1 | quadratic V level | Drake 1.51 | 2.3045 | 2.3033 | level |" in table
     assert "| two-machine power system | quadratic V level | LyZNet | 1.04 | 1.0405 | level |" in table
     prose = _section("docs/benchmarks.md", "Certified fractions: ahead", "\n- **")
-    for row in ("| reversed Van der Pol, mu = 1 | certified fraction (neural V) | LyZNet | 94.78 % | 97.37 % | **casroa** |",
-                "| reversed Van der Pol, mu = 3 | certified fraction (neural V) | LyZNet | 85.21 % | 95.26 % | **casroa** |",
-                "| two-machine power system | certified fraction (neural V) | LyZNet | 82.34 % | 84.30 % | **casroa** |"):
+    for row in ("| reversed Van der Pol, mu = 1 | certified fraction (neural V) | LyZNet | 94.78 % | 99.18 % | **casroa** |",
+                "| reversed Van der Pol, mu = 3 | certified fraction (neural V) | LyZNet | 85.21 % | 98.22 % | **casroa** |",
+                "| two-machine power system | certified fraction (neural V) | LyZNet | 82.34 % | 98.84 % | **casroa** |"):
         assert row in table, row
         assert row.split("|")[5].strip() in prose
 

@@ -16,7 +16,7 @@ from casroa.simulate.settings import SimulationSettings
 __all__ = ["BenchmarkSpec", "ComponentSpec", "ControllerSpec", "LearningSpec", "PEER_QUANTITIES", "PEER_STEPS",
            "PeerNumber", "PlotTable", "ProblemSpec", "ProblemTable", "SliceSpec"]
 
-PEER_QUANTITIES = ("quadratic_level", "certified_fraction", "time_s")
+PEER_QUANTITIES = ("quadratic_level", "certified_fraction", "certified_box_fraction", "time_s")
 PEER_STEPS = ("ground_truth", "verification", "training")  # what a time_s measures, beside which of ours
 
 
@@ -158,7 +158,9 @@ class PeerNumber:
 
     ``quantity``: ``"quadratic_level"`` (the level certified for the quadratic ``V``),
     ``"certified_fraction"`` (of the simulated ROA, for the certificate ``V``: "quadratic",
-    "neural", "SOS, degree 6", ...), or ``"time_s"`` of a ``step`` (``ground_truth``: the
+    "neural", "SOS, degree 6", ...), ``"certified_box_fraction"`` (of the volume of the
+    benchmark's box, the volume estimator's domain: what the 6-state quadrotor papers report),
+    or ``"time_s"`` of a ``step`` (``ground_truth``: the
     simulated ROA; ``verification``: proving the certificate; ``training``: finding a neural
     ``V``), described in ``what``.
 
@@ -166,7 +168,7 @@ class PeerNumber:
     ----------
     tool : str
         The peer tool (``Drake 1.51``, ``LyZNet``, ...).
-    quantity : {"quadratic_level", "certified_fraction", "time_s"}
+    quantity : {"quadratic_level", "certified_fraction", "certified_box_fraction", "time_s"}
         What the number is.
     value : float
         The number (a fraction in [0, 1], or seconds).
@@ -177,7 +179,7 @@ class PeerNumber:
     what : str
         The number in words.
     source : str
-        Where it is published.
+        Where it is published (or, for a number computed from a peer's released model, how).
     above_limit : bool
         The peer's level is above the system's true limit (a sublevel set that reaches an
         orbit, a second equilibrium or an escaping trajectory), so it is not a certificate:

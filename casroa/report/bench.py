@@ -54,6 +54,16 @@ def _best_level(summary: Mapping) -> tuple[float | None, str, bool]:
     return max(found) if found else (None, "", False)
 
 
+def _verification_time(e: Mapping, best: str | None) -> float | None:
+    """The time to find and prove our best certificate: the polynomial V's search and proof; validated
+    cells' integration with what the sets they enter took (the run's other proofs, as it ran them)."""
+    if best == "lyapunov":
+        return e["lyapunov"]["wall_time_s"]
+    if best == "validated":
+        return sum(e[k]["wall_time_s"] for k in ("sos", "interval", "robust", "lyapunov", "validated") if k in e)
+    return e.get("interval", {}).get("wall_time_s")
+
+
 def bench_rows(entries: Sequence[tuple[BenchmarkSpec | None, Mapping]]) -> list[dict]:
     """One record per system: our numbers, and each peer number beside the matching one of ours."""
     rows = []
@@ -62,6 +72,7 @@ def bench_rows(entries: Sequence[tuple[BenchmarkSpec | None, Mapping]]) -> list[
         vol = e.get("volume")
         certs = _proven(s)
         best = max(certs.items(), key=lambda kv: kv[1]["certified_fraction"], default=(None, None))
+        best_box = max(certs.items(), key=lambda kv: kv[1]["fraction_of_domain"], default=(None, None))
         level, level_by, capped = _best_level(s)
         times = {"other": None}  # building (x*, LQR, converged set), the figure, the files
         run = s["machine"].get("run_wall_time_s")
@@ -72,12 +83,13 @@ def bench_rows(entries: Sequence[tuple[BenchmarkSpec | None, Mapping]]) -> list[
         ours = {
             "quadratic_level": level,
             "certified_fraction": None if best[1] is None else best[1]["certified_fraction"],
+            "certified_box_fraction": None if best_box[1] is None else best_box[1]["fraction_of_domain"],
             "ground_truth": None if vol is None else vol["wall_time_s"],
             # The verification beside theirs is that of our best certificate's V: the polynomial V's search and
             # proof where it is the best, else the interval proof of the quadratic V (the row says which).
-            "verification": (e["lyapunov"]["wall_time_s"] if best[0] == "lyapunov" else
-                             e.get("interval", {}).get("wall_time_s")),
-            "verification_V": "polynomial V, search and proof" if best[0] == "lyapunov" else "quadratic V",
+            "verification": _verification_time(e, best[0]),
+            "verification_V": {"lyapunov": "polynomial V, search and proof",
+                               "validated": "validated cells, with the sets they enter"}.get(best[0], "quadratic V"),
             "training": None,  # casroa trains no V
         }
         peers = []
@@ -101,7 +113,8 @@ def bench_rows(entries: Sequence[tuple[BenchmarkSpec | None, Mapping]]) -> list[
             "sos": e.get("sos") and {k: e["sos"].get(k) for k in ("status", "rho", "rho_upper", "verified", "proven",
                                                                    "truncated", "certifies", "approximation",
                                                                    "not_covered")},
-            "certificates": vol and {n: {k: c[k] for k in ("level", "proven", "certified_fraction", "samples_inside",
+            "certificates": vol and {n: {k: c[k] for k in ("level", "proven", "certified_fraction", "fraction_of_domain",
+                                                            "samples_inside",
                                                             "certified_fraction_interval",
                                                             "samples_inside_not_converged", "method")}
                                      for n, c in vol["certificates"].items()},
@@ -140,9 +153,9 @@ def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machin
     lines += [f"| system | states | simulated ROA{cited.cite(f'converged fraction of {of_n} of the domain, with its 95 % interval')}"
               f" | quadratic V level{cited.cite(LEVEL_NOTE)}"
               f" | SOS rho (rho*){cited.cite('the SOS estimator: its rho, the bound rho* no certificate of this V can pass, and how the level is proven')}"
-              f" | certified fraction{cited.cite('share of the converged samples inside each certificate: converged set / SOS / interval / robust SOS / polynomial V (one marked not proven counts in nothing above)')}"
+              f" | certified fraction{cited.cite('share of the converged samples inside each certificate: converged set / SOS / interval / robust SOS / polynomial V / validated cells (one marked not proven counts in nothing above)')}"
               f" | contradicted{cited.cite('samples inside a certificate that did not converge (must be 0), of the samples inside one')}"
-              f" | time (s){cited.cite('other (build, figure) / SOS / interval / robust SOS / polynomial V / volume')} |",
+              f" | time (s){cited.cite('other (build, figure) / SOS / interval / robust SOS / polynomial V / validated cells / volume')} |",
               "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         v = r["volume"]
@@ -174,12 +187,13 @@ def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machin
             sos_cell = sos["status"]
         t = r["times_s"]
         times = " / ".join(_num(t.get(k), ".2g") for k in ("other", "sos", "interval", "robust", "lyapunov",
-                                                                 "volume"))
+                                                                 "validated", "volume"))
         level = "-" if r["quadratic_level"] is None else f"{r['quadratic_level']:.5g} ({r['quadratic_level_by']})"
         if r["quadratic_level_capped"]:
             level = ">= " + level
         lines.append(f"| {r['system']} | {r['states']} | {frac} | {level} | {sos_cell} | "
-                     f"{cf('converged_set')} / {cf('sos')} / {cf('interval')} / {cf('robust')} / {cf('lyapunov')} | "
+                     f"{cf('converged_set')} / {cf('sos')} / {cf('interval')} / {cf('robust')} / {cf('lyapunov')} / "
+                     f"{cf('validated')} | "
                      f"{checked} | {times} |")
     lines += [""] + cited.lines()
     if any(r["peers"] for r in rows):
@@ -198,6 +212,8 @@ def bench_table(rows: Sequence[Mapping], *, total_s: float | None = None, machin
                                                       else "")
             elif p["quantity"] == "quadratic_level":
                 what, theirs, ours = "quadratic V level", f"{p['value']:g}", _num(p["ours"], ".5g")
+            elif p["quantity"] == "certified_box_fraction":
+                what, theirs, ours = f"certified share of the box ({p['V']} V)", _pct(p["value"]), _pct(p["ours"])
             else:
                 what, theirs, ours = f"certified fraction ({p['V']} V)", _pct(p["value"]), _pct(p["ours"])
             ahead = "**casroa**" if p["ahead"] == "casroa" else p["ahead"]
