@@ -279,14 +279,18 @@ class ForkedWorkers:
                 return
             if w in self._busy or conn is None:
                 continue
-            index, handle = self._queue.pop(0)
+            index, handle = self._queue[0]
             try:
                 conn.send(index)
-            except OSError:
-                handle._set(False, WorkerLost(f"worker {w} was gone before task {index} reached it"))
+            except OSError:  # the worker died while idle: the task waits for another
                 self._conns[w] = None
                 continue
+            self._queue.pop(0)
             self._busy[w] = handle
+        if all(c is None for c in self._conns):  # no worker left: nothing queued can run
+            for index, handle in self._queue:
+                handle._set(False, WorkerLost(f"no worker left for task {index}"))
+            self._queue.clear()
 
     def _dispatch(self) -> None:
         """Collect results as they come, and hand the queued tasks to the workers they free."""
@@ -308,13 +312,8 @@ class ForkedWorkers:
                     with self._lock:
                         self._conns[w] = None
                 with self._lock:
-                    handle = self._busy.pop(w)
-                    handle._set(ok, value)
+                    self._busy.pop(w)._set(ok, value)
                     self._start_queued()
-                    if all(c is None for c in self._conns):  # no worker left: nothing queued can run
-                        for index, h in self._queue:
-                            h._set(False, WorkerLost(f"no worker left for task {index}"))
-                        self._queue.clear()
 
     def close(self) -> None:
         """Kill the workers (idempotent): an interrupted run must not leave proofs running."""

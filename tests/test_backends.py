@@ -263,6 +263,8 @@ def test_forked_workers_survive_a_worker_killed_from_outside_and_close_at_once()
     for pid in idle.pids:
         os.kill(pid, signal.SIGTERM)  # both killed while waiting for work
     time.sleep(0.2)
+    with pytest.raises(WorkerLost):  # a task submitted now finds no worker, and says so
+        idle.submit(0).get(timeout=10)
     closing = threading.Thread(target=idle.close)
     t = time.perf_counter()
     closing.start()
