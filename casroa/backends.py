@@ -14,6 +14,7 @@ import abc
 import concurrent.futures as cf
 import logging
 import multiprocessing
+import os
 import signal
 import sys
 import threading
@@ -161,16 +162,37 @@ def make_backend(kind: str = "inprocess", *, jobs: int = 1, scheduler: str | Non
     raise BackendError(f"backend must be one of {', '.join(BACKENDS)}, got {kind!r}")
 
 
-class WorkerLost(CasroaError):
+class WorkerLost(CasroaError, RuntimeError):
     """A forked worker ended (killed from outside, or crashed) before it returned its task's result."""
 
 
-def _start_worker(tasks: Sequence[Callable]) -> None:
-    """A worker's start: it holds ``tasks`` as they were at the fork (so neither they nor what they
-    read is pickled, only results are)."""
-    # Interrupts are the parent's to handle: it ends the workers when it stops.
+def _die_with_parent(parent_pid: int) -> None:
+    """Ask Linux to kill this process when its parent dies (``PR_SET_PDEATHSIG``): a parent killed
+    with SIGKILL (the OOM killer, ``kill -9``) cannot close its workers itself.  A parent that died
+    before the request was made is seen by the changed parent pid."""
+    import ctypes
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)  # 1: PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux's libc: the pipes' end-of-file still ends the loop
+        pass
+    if os.getppid() != parent_pid:
+        os._exit(0)
+
+
+def _start_worker(inherited, parent_pid: int | None) -> None:
+    """A worker's start: only the parent handles interrupts; no pipe end of the parent's stays open
+    here (else the worker would never see end-of-file when the parent goes).  ``parent_pid``: set
+    when the main thread forked (Linux sends the death signal when the forking *thread* ends)."""
+    from casroa import interrupts
+
+    if parent_pid is not None:
+        _die_with_parent(parent_pid)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    interrupts._active.clear()  # a request pending at the fork is the parent's, not this worker's
+    for conn in inherited:
+        conn.close()
     # Fresh standard streams: a thread of the parent (a progress bar) may have held the old ones'
     # locks at the fork, and a warning written through them would then never return.
     sys.stdout = open(1, "w", closefd=False, buffering=1)
@@ -180,9 +202,11 @@ def _start_worker(tasks: Sequence[Callable]) -> None:
             handler.stream = sys.stderr
 
 
-def _worker_loop(conn, tasks: Sequence[Callable]) -> None:
-    """Run task indices received on ``conn`` until ``None``; send back ``(ok, result or error)``."""
-    _start_worker(tasks)
+def _worker_loop(conn, tasks: Sequence[Callable], inherited, parent_pid: int | None) -> None:
+    """Run task indices received on ``conn`` until ``None`` or end-of-file; send back ``(ok, result
+    or error)``.  ``tasks`` are as they were at the fork: neither they nor what they read is
+    pickled, only results are; ``inherited``: the parent's pipe ends this worker must close."""
+    _start_worker(inherited, parent_pid)
     while True:
         try:
             index = conn.recv()
@@ -196,6 +220,8 @@ def _worker_loop(conn, tasks: Sequence[Callable]) -> None:
             out = (False, exc)
         try:
             conn.send(out)
+        except OSError:  # the parent is gone
+            return
         except Exception as exc:  # an unpicklable result or error: say so, in a form that travels
             conn.send((False, RuntimeError(f"task {index}: its result could not be sent back: {exc!r}")))
 
@@ -242,19 +268,27 @@ class ForkedWorkers:
         self.workers = workers
         ctx = multiprocessing.get_context("fork")
         self._conns, self._procs = [], []
-        for _ in range(workers):
-            parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_worker_loop, args=(child, list(tasks)), daemon=True)
-            proc.start()
-            child.close()
-            self._conns.append(parent)
-            self._procs.append(proc)
         self._queue: list[tuple[int, _Handle]] = []
         self._busy: dict[int, _Handle] = {}  # worker -> the handle of the task it runs
         self._lock = threading.Lock()
-        self._closed = threading.Event()
-        self._dispatcher = threading.Thread(target=self._dispatch, name="casroa-forked-workers", daemon=True)
-        self._dispatcher.start()
+        self._stopping = threading.Event()  # tells the dispatcher to end
+        self._closed = False  # every step of close() done
+        self._dispatcher = None
+        tie = os.getpid() if threading.current_thread() is threading.main_thread() else None
+        try:
+            for _ in range(workers):
+                parent, child = ctx.Pipe()
+                proc = ctx.Process(target=_worker_loop, args=(child, list(tasks), [*self._conns, parent], tie),
+                                   daemon=True)
+                proc.start()
+                child.close()
+                self._conns.append(parent)
+                self._procs.append(proc)
+            self._dispatcher = threading.Thread(target=self._dispatch, name="casroa-forked-workers", daemon=True)
+            self._dispatcher.start()
+        except BaseException:  # a failed fork or an interrupt here: no worker may outlive the pool
+            self.close()
+            raise
 
     @staticmethod
     def available() -> bool:
@@ -293,14 +327,21 @@ class ForkedWorkers:
             self._queue.clear()
 
     def _dispatch(self) -> None:
-        """Collect results as they come, and hand the queued tasks to the workers they free."""
+        """Collect results as they come, and hand the queued tasks to the workers they free.  If this
+        loop ends for any reason, no handle is left waiting."""
+        try:
+            self._collect()
+        finally:
+            self._fail_outstanding("the workers' dispatcher stopped before this task finished")
+
+    def _collect(self) -> None:
         from multiprocessing.connection import wait
 
-        while not self._closed.is_set():
+        while not self._stopping.is_set():
             with self._lock:
                 live = {conn: w for w, conn in enumerate(self._conns) if conn is not None and w in self._busy}
             if not live:
-                self._closed.wait(0.05)
+                self._stopping.wait(0.05)
                 continue
             for conn in wait(list(live), timeout=0.2):
                 w = live[conn]
@@ -311,31 +352,40 @@ class ForkedWorkers:
                                                   "its result")
                     with self._lock:
                         self._conns[w] = None
+                except Exception as exc:  # a result that pickled but does not unpickle here
+                    ok, value = False, RuntimeError(f"worker {w}'s result could not be read: {exc!r}")
                 with self._lock:
                     self._busy.pop(w)._set(ok, value)
                     self._start_queued()
 
+    def _fail_outstanding(self, why: str) -> None:
+        with self._lock:
+            for handle in [*self._busy.values(), *(h for _, h in self._queue)]:
+                if not handle.ready():
+                    handle._set(False, WorkerLost(why))
+            self._busy.clear()
+            self._queue.clear()
+
     def close(self) -> None:
-        """Kill the workers (idempotent): an interrupted run must not leave proofs running."""
-        if self._closed.is_set():
+        """Kill the workers: an interrupted run must not leave proofs running.  Every step may be
+        repeated (a second Ctrl-C can interrupt the first close; the caller's retry finishes it)."""
+        if self._closed:
             return
-        self._closed.set()
+        self._stopping.set()
         for proc in self._procs:
-            if proc.is_alive():
+            if proc.exitcode is None:
                 proc.kill()
         for proc in self._procs:
             proc.join()
-        self._dispatcher.join()
+        if self._dispatcher is not None:
+            self._dispatcher.join()
+        self._fail_outstanding("the workers were closed before this task finished")
         with self._lock:
-            for w, handle in list(self._busy.items()) + [(None, h) for _, h in self._queue]:
-                if not handle.ready():
-                    handle._set(False, WorkerLost("the workers were closed before this task finished"))
-            self._busy.clear()
-            self._queue.clear()
             for conn in self._conns:
                 if conn is not None:
                     conn.close()
             self._conns = [None] * len(self._conns)
+        self._closed = True
 
     def __enter__(self):
         return self

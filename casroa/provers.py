@@ -125,7 +125,8 @@ class Provers:
                 handle.wait(0.5)
             try:
                 status, value = handle.get()
-            except WorkerLost as exc:  # killed from outside: the proof is still owed
+            except WorkerLost as exc:  # killed from outside: the proof is still owed, unless the run stops
+                check_interrupt()
                 status, value = "lost", str(exc)
             if status == "ok":
                 out += pickle.loads(value)

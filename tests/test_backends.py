@@ -10,9 +10,9 @@ from casroa.backends import (
     BackendError,
     DaskBackend,
     ForkedWorkers,
-    WorkerLost,
     InProcess,
     ThreadPool,
+    WorkerLost,
     make_backend,
 )
 from casroa.certificates.converged_set import prove_converged_set
@@ -270,3 +270,76 @@ def test_forked_workers_survive_a_worker_killed_from_outside_and_close_at_once()
     closing.start()
     closing.join(timeout=10)
     assert not closing.is_alive() and time.perf_counter() - t < 10
+
+
+def _refuse_to_load():
+    raise ValueError("this object cannot be rebuilt here")
+
+
+class _NoUnpickling:
+    """Pickles, but its reconstruction fails (as an exception whose ``__init__`` takes other
+    arguments than its ``args`` does)."""
+
+    def __reduce__(self):
+        return (_refuse_to_load, ())
+
+
+def _unreadable_result():
+    return _NoUnpickling()
+
+
+@pytest.mark.skipif(not ForkedWorkers.available(), reason="forked workers are Linux only")
+def test_forked_workers_route_around_a_dead_idle_worker_and_survive_an_unreadable_result():
+    import os
+    import signal
+    import time
+
+    with ForkedWorkers([lambda: os.getpid(), _unreadable_result], 2) as workers:
+        os.kill(workers.pids[0], signal.SIGKILL)  # idle: noticed only when a task is handed to it
+        time.sleep(0.2)
+        assert [workers.submit(0).get(timeout=20) for _ in range(3)] == [workers.pids[1]] * 3
+        with pytest.raises(RuntimeError, match="could not be read"):
+            workers.submit(1).get(timeout=20)
+        assert workers.submit(0).get(timeout=20) == workers.pids[1]  # the dispatcher lives on
+        procs = list(workers._procs)
+    assert all(p.exitcode is not None for p in procs)  # closed: every worker reaped
+
+
+def _running(pid: int) -> bool:
+    """Alive and not a zombie (an orphan's zombie is reaped by init, not by us)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+_ORPHAN = r"""
+import time
+from casroa.backends import ForkedWorkers
+workers = ForkedWorkers([lambda: time.sleep(60)], 2)
+workers.submit(0)
+print(*workers.pids, flush=True)
+time.sleep(60)
+"""
+
+
+@pytest.mark.skipif(not ForkedWorkers.available(), reason="forked workers are Linux only")
+def test_workers_end_when_their_parent_is_killed_with_sigkill():
+    """A parent killed with SIGKILL cannot close its pool: its workers must not live on."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-c", _ORPHAN], stdout=subprocess.PIPE, text=True)
+    pids = [int(p) for p in proc.stdout.readline().split()]
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    deadline = time.monotonic() + 10
+    alive = pids
+    while alive and time.monotonic() < deadline:
+        time.sleep(0.1)
+        alive = [p for p in pids if _running(p)]
+    assert not alive, alive
