@@ -108,6 +108,7 @@ def test_a_planted_unsound_step_is_caught_by_the_cells_own_check(tmp_path, monke
     outside = (cert[:, 0] + cert[:, 2] > 1) | (cert[:, 1] + cert[:, 2] > 1) | (cert[:, 0] < -1) | (cert[:, 1] < -1)
     assert outside.any()  # the broken step certifies what is not in the ROA ...
     assert result.check_failures > 0  # ... and the simulated points in those cells say so
+    assert result.certificate.status == "contradicted" and not result.certificate.certified  # the volume skips it
     assert "did not converge" in ESTIMATORS["validated"].notes(
         result.summary(), {"estimates": {}})[0]
 
@@ -273,15 +274,51 @@ def test_a_union_of_cells_holds_exactly_the_points_of_its_float_boxes():
     V = CellUnionV(centre=np.zeros(2), indices=(0, 1), origin=origin, h=h,
                    corners=np.array([[0, 0], [4, 0], [4, 2], [8, 8]]), sizes=np.array([4, 2, 2, 1]))
     lo, hi = V.lo, V.hi
+    # The corners are the floats the integration proved: origin + lattice * h, computed as it does.
+    lattice = np.array([[0, 0, 4], [4, 0, 2], [4, 2, 2], [8, 8, 1]], dtype=float)
+    assert np.array_equal(lo, origin + lattice[:, :2] * h) and np.array_equal(hi, lo + lattice[:, 2:3] * h)
     inside = np.vstack([lo, hi, 0.5 * (lo + hi)])
     below = np.nextafter(lo, -np.inf)  # a float past each cell's lower corner, where no cell holds it
     assert (V.values(inside) <= 1).all()
     assert V.cell_of(below[[0, 3]]).tolist() == [-1, -1]
-    assert not (V.values([[origin[0] + 6.5 * h, origin[1] + 6.5 * h], [np.nan, 0.0], [0.0, np.inf]]) <= 1).any()
+    assert not (V.values([[origin[0] + 6.5 * h, origin[1] + 6.5 * h], [np.nan, 0.0], [0.0, np.inf], [1e300, 0.0]])
+                <= 1).any()
     rng = np.random.default_rng(1)
-    X = rng.uniform(-1.2, 0.2, (20_000, 2))
+    X = rng.uniform([-1.05, 0.05], [0.0, 1.05], (20_000, 2))  # every cell and the gaps between them
+    # ... and points on every cell's edges (corners included), with the floats on both sides of them.
+    t = np.linspace(0, 1, 5)
+    edges = np.array([p for k in range(4) for s_ in t for p in (
+        (lo[k, 0], lo[k, 1] + s_ * (hi[k, 1] - lo[k, 1])), (hi[k, 0], lo[k, 1] + s_ * (hi[k, 1] - lo[k, 1])),
+        (lo[k, 0] + s_ * (hi[k, 0] - lo[k, 0]), lo[k, 1]), (lo[k, 0] + s_ * (hi[k, 0] - lo[k, 0]), hi[k, 1]))])
+    X = np.vstack([X, edges, np.nextafter(edges, -np.inf), np.nextafter(edges, np.inf)])
     brute = np.any(np.all((X[:, None, :] >= lo) & (X[:, None, :] <= hi), axis=2), axis=1)
-    assert np.array_equal(V.values(X) <= 1, brute)
+    held = V.cell_of(X)
+    assert np.array_equal(held >= 0, brute) and len(set(held[held >= 0].tolist())) == 4
     assert V.volume(1.0) == pytest.approx((16 + 4 + 4 + 1) * h * h)
     with pytest.raises(ValueError, match="do not span"):
         CellUnionV(centre=np.zeros(3), indices=(0, 1), origin=origin, h=h, corners=V.corners, sizes=V.sizes)
+
+
+def test_cells_that_entered_a_contradicted_set_are_not_counted_and_a_clock_is_passed_on(tmp_path):
+    from dataclasses import replace
+
+    from casroa.certificates.certificate import Certificate, CertificateStatus
+    from casroa.report.bench import _proven
+    from casroa.roa.slice import Slice2D
+
+    measured = {"lyapunov": {"proven": True, "samples_inside_not_converged": 2},
+                "validated": {"proven": True, "samples_inside_not_converged": 0}}
+    summary = {"estimates": {"volume": {"certificates": measured}, "validated": {"entered": {"lyapunov": 5}}}}
+    assert "validated" not in _proven(summary)  # its cells rest on the contradicted polynomial V
+    summary["estimates"]["validated"]["entered"] = {"lyapunov": 0}
+    assert "validated" in _proven(summary)
+
+    class Clocked:  # a producer's record that says a time limit ended its search
+        time_limited = True
+
+    clocked = Certificate(name="lyapunov", V=None, level=1.0, status=CertificateStatus.PROVEN, details=Clocked())
+    assert clocked.time_limited and not replace(clocked, details=None).time_limited
+    result = _cells(tmp_path, CUBIC)
+    assert result.summary()["time_limited"] is False
+    three = replace(result, slice=Slice2D(state_names=("x1", "x2"), indices=(0, 1), centre=np.zeros(3)))
+    assert result.certificate is not None and three.certificate is None  # slice cells have no 3-D volume

@@ -10,14 +10,16 @@ The cells sit on a lattice: cell ``k`` is ``origin + h * [corner_k, corner_k + s
 integer corners and power-of-two sizes in lattice units, the corners computed in floating point
 exactly as the integration computed the boxes it proved (so the floats compared are the ones
 proven).  A point is looked up by its lattice coordinates at each size (near a lattice line, in
-the cells on both sides), then tested against the found cell's float corners, which alone decide.  ``V`` is the cell's box norm inside a cell (at most 1)
-and infinity elsewhere, so ``{V <= 1}`` is the union; it has no compact CasADi expression, so
-simulators do not use it as a stopping test.
+the cells on both sides), then tested against the found cell's float corners, which alone
+decide.  ``V`` is the cell's box norm inside a cell (at most 1) and infinity elsewhere, so
+``{V <= 1}`` is the union; it has no compact CasADi expression, so simulators do not use it as a
+stopping test.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
@@ -35,8 +37,8 @@ class CellUnionV:
     h: float
     corners: np.ndarray  # (K, d) integers
     sizes: np.ndarray  # (K,) integers, powers of two
-    has_expression = False
-    _lookup: dict = field(default_factory=dict, repr=False)
+    has_expression: ClassVar[bool] = False
+    _lookup: dict = field(init=False, default_factory=dict, repr=False)  # size -> {corner: cell index}
 
     def __post_init__(self):
         if sorted(self.indices) != list(range(len(self.centre))):
@@ -60,9 +62,10 @@ class CellUnionV:
         out = np.full(Y.shape[0], -1, dtype=np.int64)
         if not self._lookup:
             return out
-        with np.errstate(invalid="ignore"):
+        with np.errstate(invalid="ignore", over="ignore"):
             P = (Y - self.origin) / self.h
-        finite = np.all(np.isfinite(P), axis=1)
+        # Beyond 2^52 lattice units no cell can hold a point (and the integer cast would overflow).
+        finite = np.all(np.isfinite(P) & (np.abs(P) < 2.0 ** 52), axis=1)
         lo, hi = self.lo, self.hi
         d = Y.shape[1]
         for s, table in self._lookup.items():
@@ -92,13 +95,14 @@ class CellUnionV:
         return out
 
     def expression(self, x):
-        return None  # no compact formula: not a stopping test (``has_expression``)
+        raise TypeError("a union of cells has no CasADi expression (has_expression is False): it cannot stop a "
+                        "simulation")
 
     def slice_boundary(self, level: float, indices: tuple[int, int], n: int = 400) -> np.ndarray:
         return np.zeros((0, 2))  # drawn as cells by the validated estimator's own layer
 
     def slice_area(self, level: float, indices: tuple[int, int]) -> float:
-        return self.volume(level) if len(self.indices) == 2 else 0.0
+        return self.volume(level)  # the cells span both states of the only slice
 
     def volume(self, level: float) -> float:
         """The union's volume (the cells do not overlap): exact up to the float corners."""
@@ -107,7 +111,7 @@ class CellUnionV:
         return float(np.sum((self.sizes * self.h) ** len(self.indices)))
 
     def export(self, state_names) -> dict:
-        return {"form": "union of boxes origin + h * [corner, corner + size] over the states state_order",
+        return {"form": "union of boxes origin + h * [corner, corner + size] in the states state_order",
                 "state_order": [state_names[i] for i in self.indices] if state_names else list(self.indices),
                 "origin": self.origin.tolist(), "h": self.h, "n_cells": int(self.sizes.size)}
 

@@ -275,6 +275,12 @@ class Certificate:
         return self.status in (CertificateStatus.PROVEN, CertificateStatus.VERIFIED) and self.level > 0
 
     @property
+    def time_limited(self) -> bool:
+        """A time limit (``time_budget_s``), not the producer's work budget, ended part of its search:
+        the set then depends on the machine's speed (its ``details`` say so, where it has one)."""
+        return bool(getattr(self.details, "time_limited", False))
+
+    @property
     def of_plant(self) -> bool:
         """About the loop that is simulated (or its Taylor truncation), so measurable against it."""
         return self.certifies in (Certifies.PLANT, Certifies.TRUNCATION)

@@ -188,14 +188,14 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
     Dq = [rational(float(d)) for d in D]
     failures: list[str] = []
 
-    limited = [False]
+    limited = False
 
     def result(level, inner=0.0, local=0.0, box=(), regions=0, rem=None, basis=0, deg=0):
         return Vq, PolynomialLevelProof(level=level, candidate_level=1.0, inner_level=inner, local_level=local,
                                         box=tuple(float(b) for b in box), regions=regions, remainder=rem or {},
                                         basis_size=basis, order=st.order, identity_degree=deg,
                                         time_s=time.perf_counter() - t0, failures=tuple(failures[-5:]),
-                                        time_limited=limited[0])
+                                        time_limited=limited)
 
     # 1. Contraction of q = w^T H w, i.e. (x - x*)^T P (x - x*) with P = D^-1 H D^-1.
     H = quadratic_matrix(Vq)
@@ -252,7 +252,7 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
             break
         if st.time_budget_s is not None and time.perf_counter() - t0 > st.time_budget_s:
             failures.append(f"time limit ({st.time_budget_s:g} s) reached")
-            limited[0] = True
+            limited = True
             break
         level = rational(fractions.Fraction(frac).limit_denominator(1000))  # mpq has no limit_denominator
         if level <= rational(c0):

@@ -14,7 +14,8 @@ itself (trig, ``|v|`` drag, saturation, tanh networks), in three parts:
    constraints and ``e`` in its intervals (S-procedure multipliers; the remainder enters as
    new variables).  So ``Vdot <= -delta < 0`` on the shell for the true closed loop.
 3. **Chain.**  Shells grow by ``growth`` from ``c_0``; a shell that fails is retried thinner
-   (down to ``1 + tolerance``); the search stops there, at ``max_level`` or at the time budget.
+   (down to ``1 + tolerance``); the search stops there, at ``max_level``, after ``max_shells``
+   programs, or at a time limit if one is given (then the record says ``time_limited``).
 
 Every trajectory from ``{V <= level}`` stays in it (``Vdot < 0`` on each shell's outer
 boundary), loses at least ``delta`` of ``V`` per second in the shells, so it enters
@@ -307,6 +308,11 @@ class RobustProof:
     P_source: str
     rho_upper: float
     settings: RobustSosSettings
+
+    @property
+    def time_limited(self) -> bool:
+        """A time limit, not the work budget, ended the shells."""
+        return self.proof is not None and self.proof.time_limited
 
     def summary(self) -> dict:
         p = self.proof

@@ -29,9 +29,16 @@ def compare(ours: float | None, theirs: float, *, larger_is_better: bool = True)
 
 
 def _proven(summary: Mapping) -> dict:
-    """Our certificates as measured by the volume estimator, proven ones only."""
+    """Our certificates as measured by the volume estimator, proven ones only; validated cells only
+    while no set they entered is contradicted by the samples (their proof rests on those sets)."""
     vol = summary["estimates"].get("volume") or {}
-    return {n: c for n, c in vol.get("certificates", {}).items() if c["proven"]}
+    measured = vol.get("certificates", {})
+    out = {n: c for n, c in measured.items() if c["proven"]}
+    cells = summary["estimates"].get("validated")
+    if cells and "validated" in out and any(k and measured.get(t, {}).get("samples_inside_not_converged")
+                                            for t, k in cells.get("entered", {}).items()):
+        del out["validated"]
+    return out
 
 
 def _best_level(summary: Mapping) -> tuple[float | None, str, bool]:

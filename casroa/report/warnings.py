@@ -59,13 +59,16 @@ def consistency_warnings(estimates: Mapping[str, Mapping]) -> list[RunWarning]:
                               "slice ROA is not star-shaped from x* (rays measure the part reachable along rays up to "
                               "the first crossing), or it has features finer than the rays' spacing or the grid's "
                               "finest cell"))
+    entered = (estimates.get("validated") or {}).get("entered", {})
     for name, c in (estimates.get("volume") or {}).get("certificates", {}).items():
         if c["samples_inside_not_converged"]:
+            rests = (f"; the {entered[name]} validated cells that entered it rest on it too"
+                     if entered.get(name) else "")
             out.append(RunWarning(WarningKind.CERTIFICATE_CONTRADICTED,
                                   f"{c['samples_inside_not_converged']} volume samples inside the '{name}' certificate "
                                   f"(V <= {c['level']:.6g}) did not converge, e.g. {c['first_contradictions'][0]}: "
                                   + ("the certificate is unsound, or the simulation is wrong there" if c["proven"] else
-                                     "it certifies an approximation of the model, not the model")))
+                                     "it certifies an approximation of the model, not the model") + rests))
     for name in ("sampling", "volume"):  # uniform draws: rays and grid crowd their points at the boundary,
         counts = (estimates.get(name) or {}).get("counts") or {}  # where undecided ones are the rule
         total, undecided = sum(counts.values()), counts.get("undecided", 0)

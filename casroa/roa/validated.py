@@ -162,6 +162,7 @@ class ValidatedResult:
     time_simulating: float
     wall_time: float
     lattice: tuple  # (origin, h, rows (i, j, size, state) in lattice units): the cells as integrated
+    time_limited: bool = False  # a set the cells could enter was found under a time limit
 
     name = "validated"
 
@@ -209,6 +210,7 @@ class ValidatedResult:
             "area_undecided": self._area(UNDECIDED),
             "area_boundary": self._area(BOUNDARY),
             "area_not_converging": self._area(NOT_CONVERGING),
+            "time_limited": self.time_limited,
             "proven_outside": None,
             "proven_outside_why": "not attempted: no set proven to leave the ROA is built",
             "n_cells": int(c.shape[0]),
@@ -395,7 +397,8 @@ def certify_cells(closed_loop, slice_: Slice2D, converged_set, certificates, sim
                            flow=flow.settings, outcomes=outcomes_all, check_failures=failures[0], check_points=n_check,
                            splits=splits, integrated=integrated, flow_steps=flow_steps, why=why_counts,
                            time_integrating=times["integrating"], time_simulating=times["simulating"],
-                           wall_time=time.perf_counter() - t0, lattice=(origin, h, L[:, :4].astype(np.int64)))
+                           wall_time=time.perf_counter() - t0, lattice=(origin, h, L[:, :4].astype(np.int64)),
+                           time_limited=any(c.time_limited for c in certificates if c.proven))
 
 
 def _integrate_cells(payload, cells: np.ndarray):

@@ -151,13 +151,19 @@ class LyapunovProof:
     def degree(self) -> int | None:
         return None if self.search is None else self.search.degree
 
+    @property
+    def time_limited(self) -> bool:
+        """A time limit, not the work budget, ended the search or the proof."""
+        return bool((self.search and self.search.time_limited) or (self.proof and self.proof.time_limited))
+
     def summary(self) -> dict:
         s = self.search
         return {
             "search_model": self.search_model,
             "search": None if s is None else {
                 "path": s.path, "covered": s.covered, "degree": s.degree, "multiplier_degree": s.multiplier_degree,
-                "stopped": s.stopped, "time_limited": s.time_limited, "time_s": s.time_s, "iterations": [asdict(it) for it in s.iterations]},
+                "stopped": s.stopped, "time_limited": s.time_limited, "time_s": s.time_s,
+                "iterations": [asdict(it) for it in s.iterations]},
             "proof": None if self.proof is None else self.proof.summary(),
             "training": self.training,
             "settings": asdict(self.settings),

@@ -342,11 +342,12 @@ def search_lyapunov(f: list[Polynomial], V0: Polynomial, *, degree: int, converg
         _, hi = _violations(V, f, progs.l, box, n_violation_points, rng)
         return progs.level_step(V, max(hi, 1e-9), backoff=backoff)
 
-    limited = [False]
+    limited = False
 
     def over_budget() -> bool:  # only where a time limit is asked for: the result then depends on the machine
-        limited[0] = limited[0] or (time_budget_s is not None and time.perf_counter() - t_start > time_budget_s)
-        return limited[0]
+        nonlocal limited
+        limited = limited or (time_budget_s is not None and time.perf_counter() - t_start > time_budget_s)
+        return limited
 
     # Start 1: the quadratic.
     t1 = time.perf_counter()
@@ -396,7 +397,7 @@ def search_lyapunov(f: list[Polynomial], V0: Polynomial, *, degree: int, converg
     if not starts:
         return SearchResult(V=V0, degree=degree, multiplier_degree=mdeg, iterations=tuple(iterations),
                             path="none: no level found", covered=0.0, eps=eps, time_s=time.perf_counter() - t_start,
-                            stopped="no start has a positive level", time_limited=limited[0])
+                            stopped="no start has a positive level", time_limited=limited)
     best_cov, best, path = max(starts, key=lambda s: s[0])
     V = best
     shapes = 0
@@ -434,4 +435,4 @@ def search_lyapunov(f: list[Polynomial], V0: Polynomial, *, degree: int, converg
         path += f", then {shapes} alternations"
     return SearchResult(V=best, degree=degree, multiplier_degree=mdeg, iterations=tuple(iterations), path=path,
                         covered=best_cov, eps=eps, time_s=time.perf_counter() - t_start, stopped=stopped,
-                        time_limited=limited[0])
+                        time_limited=limited)
