@@ -4,14 +4,16 @@ Issue 23 asks whether python-flint's exact rationals could replace ``fractions.F
 hand-written Bareiss elimination of the exact SOS checks where they are faster.  Measured here, on
 this machine, in this run:
 
-- a scalar ``a * b + a`` on the rationals the checks meet (60-bit dyadic floats taken exactly):
+- a scalar ``a * b + a`` on the rationals the checks meet (double floats taken exactly: dyadic
+  rationals with 53-bit numerators):
   ``fractions.Fraction``, ``gmpy2.mpq`` (casroa's :mod:`casroa.exact`), ``flint.fmpq``;
 - positive definiteness of a Gram matrix rounded to the 2^-40 grid of the checks
   (:func:`casroa.sdp.rational.is_positive_definite_integer`, Bareiss on the lower triangle in
   Python integers) against flint's fraction-free LU (``fmpz_mat.fflu``, the same elimination in C,
   whose ``U`` diagonal holds the leading minors) and against the characteristic polynomial with
   Descartes' rule (``fmpz_mat.charpoly``: a symmetric matrix is positive definite iff the
-  coefficients of ``det(t I - M)`` alternate strictly in sign), each verdict compared.
+  coefficients of ``det(t I - M)`` alternate strictly in sign), each verdict compared, on a
+  positive definite matrix and on an indefinite one (one negative eigenvalue) of each size.
 
 Ratios are against casroa's own choice, measured in the same run.  Writes
 results/exact_arithmetic.md.  Not a test.
@@ -78,6 +80,13 @@ def matrix_rows() -> list[str]:
     for n in SIZES:
         B = rng.standard_normal((n, n))
         G = B @ B.T / n + 0.05 * np.eye(n)
+        w, U = np.linalg.eigh(G)
+        w[n // 2] = -0.05  # one negative eigenvalue: every verdict must say no
+        H = (U * w) @ U.T
+        M = [[rounded_to_grid(H[i, j], 40) for j in range(n)] for i in range(n)]
+        if not is_positive_definite_integer(M)[0] == _fflu_positive_definite(flint.fmpz_mat(_integer_matrix(M))) \
+                == _charpoly_positive_definite(flint.fmpz_mat(_integer_matrix(M))) == False:  # noqa: E712
+            raise AssertionError(f"an indefinite matrix was not refused by every method at n = {n}")
         M = [[rounded_to_grid(G[i, j], 40) for j in range(n)] for i in range(n)]
         t = time.perf_counter()
         ok_bareiss, _ = is_positive_definite_integer(M)
@@ -103,10 +112,10 @@ def main() -> None:
     lines = ["# Exact arithmetic: gmpy2 (casroa) against python-flint", "",
              f"Written by `python benchmarks/exact_arithmetic.py` (python-flint {flint.__version__}); "
              "times on this machine in one run, ratios against casroa's choice in the same run.", "",
-             "`a * b + a` on 60-bit dyadic rationals:", "",
+             "`a * b + a` on doubles taken as exact rationals:", "",
              "| type | us per operation | ratio to gmpy2.mpq |", "|---|---|---|", *scalar_rows(), "",
              "Positive definiteness of an n x n Gram matrix on the 2^-40 grid (the exact checks' test; "
-             "the three verdicts agree on every matrix):", "",
+             "the three verdicts agree on every matrix, and refuse an indefinite one of each size):", "",
              "| n | Bareiss, Python integers (casroa), ms | flint fmpz_mat.fflu, ms | flint charpoly + Descartes, ms |",
              "|---|---|---|---|", *matrix_rows(), "",
              "A ratio above 1 is slower than what casroa does now."]
