@@ -80,6 +80,7 @@ def test_bench_names_the_problem_running(tmp_path, monkeypatch):
     folder = tmp_path / "suite"
     folder.mkdir()
     text = (ROOT / "problems" / "benchmarks" / "van_der_pol_mu1.toml").read_text()
+    text = text.replace('"lyapunov", "validated", ', "")  # the two longest estimators: the bar is the same for all
     (folder / "vdp.toml").write_text(text.replace("n_samples = 90000", "n_samples = 3000"))
     term = Terminal()
     monkeypatch.setattr(sys, "stderr", term)
