@@ -160,12 +160,12 @@ def test_the_shells_stop_at_their_work_budget_and_a_time_limit_is_flagged():
     loop = close_loop(sys, NoInput())
     P = _lyapunov(loop, np.zeros(2))
     two = certify_robust(loop, np.zeros(2), P, P_source="test", settings=RobustSosSettings(n_check_points=100,
-                                                                                          max_shells=2))
+                                                                                          max_shells=2, n_starts=4))
     proof = two.details.proof
     assert proof.stopped == "2 shell programs tried (max_shells)" and len(proof.shells) <= 2
     assert not proof.time_limited
     clock = certify_robust(loop, np.zeros(2), P, P_source="test",
-                           settings=RobustSosSettings(n_check_points=100, time_budget_s=1e-9))
+                           settings=RobustSosSettings(n_check_points=100, time_budget_s=1e-9, n_starts=4))
     assert clock.details.proof.time_limited and not clock.details.proof.shells
     estimates = {"robust": clock.summary(), "other": two.summary()}
     kinds = [w for w in consistency_warnings(estimates) if w.kind is WarningKind.TIME_LIMITED]
