@@ -5,13 +5,15 @@ The slice around x* is cut into ``initial_cells`` squares per side, as the grid'
 2-D box of initial states, every other state at the slice's centre) is first screened by plain
 simulation of its corners and centre: a cell none of whose five points converges is left as
 *not converging* (simulated, not proven); one whose points disagree is split (it straddles the
-boundary), down to ``max_depth``.  A cell whose five points converge (every cell, with ``screen = false``) is integrated rigorously as
-a Lohner set (:mod:`casroa.interval.flow`) until the set lies inside a proven
-certificate (the converged set, or any proven quadratic certificate of this loop found before):
-then every initial state of the cell provably converges, and the cell is *certified*.  A set
-that grows too fast, whose remainder outgrows its linear part, or that needs too small a step, is split in four and its children tried afresh;
-one that reaches the horizon is *undecided*.  Nothing is proven outside: that needs a set proven
-to leave the ROA, which casroa does not build.
+boundary), down to ``max_depth``.  A cell whose five points converge (every cell, with
+``screen = false``) is integrated rigorously as a Lohner set (:mod:`casroa.interval.flow`) until
+the set lies inside a proven certificate (the converged set, or any proven quadratic or
+polynomial certificate of this loop found before): then every initial state of the cell provably
+converges, and the cell is *certified*.  A set that grows too fast, whose remainder outgrows its
+linear part, or that needs too small a step, is split in four and its children tried afresh; one
+that reaches the horizon is *undecided*.  Nothing is proven outside: that needs a set proven to
+leave the ROA, which casroa does not build.  Where the slice is the whole state (2 states), the
+certified cells are also a full-state certificate (:attr:`ValidatedResult.certificate`).
 
 Every certified cell is then sampled (``check_points`` random points per cell, the problem's
 seed) and simulated: a point that fails to converge there would contradict a proof, and is
