@@ -19,11 +19,19 @@ stopping test.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import ClassVar
 
 import numpy as np
 
-__all__ = ["CellUnionV"]
+__all__ = ["CellUnionV", "lattice_box"]
+
+
+def lattice_box(origin, h: float, corners, sizes) -> tuple[np.ndarray, np.ndarray]:
+    """Lattice cells as float boxes ``[lo, lo + side]``: ``lo = origin + corners h`` (rows), ``side =
+    sizes h`` (a column).  The one formula of a cell's corners: the integration proves these boxes
+    and the certificate tests points against them, so both must round alike."""
+    return origin + np.asarray(corners) * h, np.asarray(sizes)[:, None] * h
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -47,14 +55,18 @@ class CellUnionV:
             rows = np.flatnonzero(self.sizes == s)
             self._lookup[int(s)] = {tuple(c): int(k) for c, k in zip(self.corners[rows].tolist(), rows)}
 
+    @cached_property
+    def _box(self) -> tuple[np.ndarray, np.ndarray]:
+        return lattice_box(self.origin, self.h, self.corners, self.sizes)
+
     @property
     def lo(self) -> np.ndarray:
         """The cells' lower corners in the states ``indices`` (as the integration wrote them)."""
-        return self.origin + self.corners * self.h
+        return self._box[0]
 
     @property
     def hi(self) -> np.ndarray:
-        return self.lo + self.sizes[:, None] * self.h
+        return self._box[0] + self._box[1]
 
     def cell_of(self, X) -> np.ndarray:
         """The cell holding each row of ``X`` (its index), or -1."""

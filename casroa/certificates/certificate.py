@@ -81,7 +81,7 @@ class LevelFunction(Protocol):
     """What a certificate needs of its ``V``.  ``centre``: the point the slice cuts pass through."""
 
     centre: np.ndarray
-    has_expression: bool  # ``expression`` gives a CasADi expression (else None: not a stopping test)
+    has_expression: bool  # ``expression`` gives a CasADi expression (else it raises: not a stopping test)
 
     def values(self, X) -> np.ndarray: ...
 

@@ -26,10 +26,12 @@ import logging
 import math
 import time
 from dataclasses import asdict, dataclass, fields
+from functools import cached_property
 
 import numpy as np
 
 from casroa.backends import InProcess, ThreadPool
+from casroa.certificates.cell_union import CellUnionV, lattice_box
 from casroa.errors import InvalidSetting
 from casroa.interrupts import check as check_interrupt
 from casroa.interval.arithmetic import round_down, round_up
@@ -144,13 +146,16 @@ class ValidatedSettings:
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class ValidatedResult:
-    """Leaf cells as rows ``(x_lo, y_lo, size, state, target, time)`` in slice coordinates (``state``
-    one of :data:`CELL_STATES`; ``target`` the index in ``targets`` a certified cell entered, else
-    -1; ``time`` when it entered, or how far its integration got), and the record of the work."""
+    """Leaf cells as rows ``(i, j, size, state, target, time)`` of ``lattice``: corner and size in
+    lattice units (the box ``origin + h [(i, j), (i, j) + size]`` in the slice's states), ``state``
+    one of :data:`CELL_STATES`, ``target`` the index in ``targets`` a certified cell entered, else
+    -1, ``time`` when it entered or how far its integration got; and the record of the work."""
 
     settings: ValidatedSettings
     slice: Slice2D
-    cells: np.ndarray
+    origin: np.ndarray
+    h: float
+    lattice: np.ndarray
     targets: tuple[str, ...]
     flow: FlowSettings
     outcomes: np.ndarray  # of every simulated point (screening and check)
@@ -163,10 +168,14 @@ class ValidatedResult:
     time_integrating: float
     time_simulating: float
     wall_time: float
-    lattice: tuple  # (origin, h, rows (i, j, size, state) in lattice units): the cells as integrated
     time_limited: bool = False  # a set the cells could enter was found under a time limit
 
     name = "validated"
+
+    @cached_property
+    def cells(self) -> np.ndarray:
+        """The leaves as rows ``(x_lo, y_lo, size, state, target, time)`` in slice coordinates."""
+        return _slice_cells(self.origin, self.h, self.lattice)
 
     def _area(self, state: int) -> float:
         rows = self.cells[:, 3] == state
@@ -186,14 +195,13 @@ class ValidatedResult:
         """The certified cells as a full-state certificate (a union of boxes), measured by the
         volume estimator, where the slice spans every state; None otherwise (slice cells have no
         volume in more states) or where nothing is certified."""
-        from casroa.certificates.cell_union import CellUnionV
         from casroa.certificates.certificate import Certificate, CertificateStatus, Certifies
 
-        origin, h, L = self.lattice
+        L = self.lattice
         rows = L[:, 3] == CERTIFIED
         if self.slice.centre.size != 2 or not rows.any():
             return None
-        V = CellUnionV(centre=self.slice.centre, indices=self.slice.indices, origin=origin, h=h,
+        V = CellUnionV(centre=self.slice.centre, indices=self.slice.indices, origin=self.origin, h=self.h,
                        corners=L[rows, :2].astype(np.int64), sizes=L[rows, 2].astype(np.int64))
         status, level = CertificateStatus.PROVEN, 1.0
         if self.check_failures:
@@ -389,18 +397,23 @@ def certify_cells(closed_loop, slice_: Slice2D, converged_set, certificates, sim
         splits += len(to_split)
         cells = [(a + da, b + db, sz // 2) for a, b, sz in to_split for da in (0, sz // 2) for db in (0, sz // 2)]
     L = np.array(leaves, dtype=float).reshape(-1, 6)
-    cells_xy = np.column_stack([origin + L[:, :2] * h, L[:, 2] * h, L[:, 3:]])
-    failures, n_check = _check(cells_xy, slice_, simulator, s, times)
+    failures, n_check = _check(_slice_cells(origin, h, L), slice_, simulator, s, times)
     outcomes_all = np.concatenate([np.array(outcomes, dtype=np.int8), failures[1]])
     if failures[0]:
         log.error("validated: %d of %d simulated points in certified cells did not converge: a proof is wrong",
                   failures[0], n_check)
-    return ValidatedResult(settings=s, slice=slice_, cells=cells_xy, targets=tuple(t.name for t in targets),
-                           flow=flow.settings, outcomes=outcomes_all, check_failures=failures[0], check_points=n_check,
-                           splits=splits, integrated=integrated, flow_steps=flow_steps, why=why_counts,
+    return ValidatedResult(settings=s, slice=slice_, origin=origin, h=h, lattice=L,
+                           targets=tuple(t.name for t in targets), flow=flow.settings, outcomes=outcomes_all,
+                           check_failures=failures[0], check_points=n_check, splits=splits, integrated=integrated, flow_steps=flow_steps, why=why_counts,
                            time_integrating=times["integrating"], time_simulating=times["simulating"],
-                           wall_time=time.perf_counter() - t0, lattice=(origin, h, L[:, :4].astype(np.int64)),
+                           wall_time=time.perf_counter() - t0,
                            time_limited=any(c.time_limited for c in certificates if c.proven))
+
+
+def _slice_cells(origin, h: float, L: np.ndarray) -> np.ndarray:
+    """Lattice rows ``(i, j, size, ...)`` as ``(x_lo, y_lo, size, ...)`` in slice coordinates."""
+    lo, side = lattice_box(origin, h, L[:, :2], L[:, 2])
+    return np.column_stack([lo, side, L[:, 3:]])
 
 
 def _integrate_cells(payload, cells: np.ndarray):
@@ -408,8 +421,7 @@ def _integrate_cells(payload, cells: np.ndarray):
     can ship it)."""
     flow, targets, origin, h, slice_, on_step = payload
     i, j = slice_.indices
-    lo2 = origin + cells[:, :2] * h
-    side = cells[:, 2:3] * h
+    lo2, side = lattice_box(origin, h, cells[:, :2], cells[:, 2])
     centre2 = lo2 + 0.5 * side
     C = slice_.lift(centre2)
     # The set holds the cell as its corners are written (lo2, lo2 + side), every rounding covered.
