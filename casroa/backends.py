@@ -226,31 +226,6 @@ def _worker_loop(conn, tasks: Sequence[Callable], inherited, parent_pid: int | N
             conn.send((False, RuntimeError(f"task {index}: its result could not be sent back: {exc!r}")))
 
 
-class _Handle:
-    """The future result of one task: ``ready()``, ``wait(timeout)``, ``get(timeout)``."""
-
-    def __init__(self):
-        self._done = threading.Event()
-        self._ok, self._value = False, None
-
-    def _set(self, ok: bool, value) -> None:
-        self._ok, self._value = ok, value
-        self._done.set()
-
-    def ready(self) -> bool:
-        return self._done.is_set()
-
-    def wait(self, timeout: float | None = None) -> None:
-        self._done.wait(timeout)
-
-    def get(self, timeout: float | None = None):
-        if not self._done.wait(timeout):
-            raise TimeoutError(f"no result within {timeout} s")
-        if not self._ok:
-            raise self._value
-        return self._value
-
-
 class ForkedWorkers:
     """``workers`` processes forked from this one, each holding ``tasks`` (callables without
     arguments) as they were at the fork; :meth:`submit` runs task ``i`` in the first free worker.
@@ -268,17 +243,18 @@ class ForkedWorkers:
         self.workers = workers
         ctx = multiprocessing.get_context("fork")
         self._conns, self._procs = [], []
-        self._queue: list[tuple[int, _Handle]] = []
-        self._busy: dict[int, _Handle] = {}  # worker -> the handle of the task it runs
+        self._queue: list[tuple[int, cf.Future]] = []
+        self._busy: dict[int, cf.Future] = {}  # worker -> the future of the task it runs
         self._lock = threading.Lock()
         self._stopping = threading.Event()  # tells the dispatcher to end
         self._closed = False  # every step of close() done
         self._dispatcher = None
         tie = os.getpid() if threading.current_thread() is threading.main_thread() else None
+        tasks = list(tasks)
         try:
             for _ in range(workers):
                 parent, child = ctx.Pipe()
-                proc = ctx.Process(target=_worker_loop, args=(child, list(tasks), [*self._conns, parent], tie),
+                proc = ctx.Process(target=_worker_loop, args=(child, tasks, [*self._conns, parent], tie),
                                    daemon=True)
                 proc.start()
                 child.close()
@@ -299,9 +275,9 @@ class ForkedWorkers:
     def pids(self) -> list[int]:
         return [p.pid for p in self._procs]
 
-    def submit(self, index: int) -> _Handle:
-        """A handle (``ready()``, ``wait(timeout)``, ``get(timeout)``) of task ``index``."""
-        handle = _Handle()
+    def submit(self, index: int) -> cf.Future:
+        """The future result of task ``index`` (a lost worker's: :class:`WorkerLost`)."""
+        handle = cf.Future()
         with self._lock:
             self._queue.append((index, handle))
             self._start_queued()
@@ -323,7 +299,7 @@ class ForkedWorkers:
             self._busy[w] = handle
         if all(c is None for c in self._conns):  # no worker left: nothing queued can run
             for index, handle in self._queue:
-                handle._set(False, WorkerLost(f"no worker left for task {index}"))
+                handle.set_exception(WorkerLost(f"no worker left for task {index}"))
             self._queue.clear()
 
     def _dispatch(self) -> None:
@@ -355,14 +331,18 @@ class ForkedWorkers:
                 except Exception as exc:  # a result that pickled but does not unpickle here
                     ok, value = False, RuntimeError(f"worker {w}'s result could not be read: {exc!r}")
                 with self._lock:
-                    self._busy.pop(w)._set(ok, value)
+                    handle = self._busy.pop(w)
+                    if ok:
+                        handle.set_result(value)
+                    else:
+                        handle.set_exception(value)
                     self._start_queued()
 
     def _fail_outstanding(self, why: str) -> None:
         with self._lock:
             for handle in [*self._busy.values(), *(h for _, h in self._queue)]:
-                if not handle.ready():
-                    handle._set(False, WorkerLost(why))
+                if not handle.done():
+                    handle.set_exception(WorkerLost(why))
             self._busy.clear()
             self._queue.clear()
 

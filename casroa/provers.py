@@ -11,6 +11,7 @@ earlier one's (:mod:`casroa.certificates.translate`) takes that one's certificat
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import functools
 import logging
 import pickle
@@ -118,13 +119,13 @@ class Provers:
                 with reporting(hook):
                     out += prove_part(self.problem, variant, name, part, found)
                 continue
-            while not handle.ready():
+            while not handle.done():
                 check_interrupt()
                 with reporting(hook):
                     report_step("in a worker process")
-                handle.wait(0.5)
+                cf.wait([handle], 0.5)
             try:
-                status, value = handle.get()
+                status, value = handle.result()
             except WorkerLost as exc:  # killed from outside: the proof is still owed, unless the run stops
                 check_interrupt()
                 status, value = "lost", str(exc)

@@ -212,7 +212,7 @@ def sdp(n):
 # A user's own solve with Clarabel's defaults starts its rayon pool in this process first.
 sdp(80).solve(solver="CLARABEL", direct_solve_method="faer")
 with ForkedWorkers([lambda: solve(sdp(80), "CLARABEL", direct_solve_method="faer")], 1) as workers:
-    print(workers.submit(0).get(timeout=90))
+    print(workers.submit(0).result(timeout=90))
 """
 
 
@@ -251,20 +251,20 @@ def test_forked_workers_survive_a_worker_killed_from_outside_and_close_at_once()
 
     with ForkedWorkers([lambda: _slow(30), lambda: 2 + 2, boom, lambda: "after"], 2) as workers:
         busy, quick = workers.submit(0), workers.submit(1)
-        assert quick.get(timeout=20) == 4
+        assert quick.result(timeout=20) == 4
         with pytest.raises(ValueError, match="a task's own error"):
-            workers.submit(2).get(timeout=20)
+            workers.submit(2).result(timeout=20)
         os.kill(workers.pids[0], signal.SIGTERM)  # the worker running the 30 s task
         with pytest.raises(WorkerLost):
-            busy.get(timeout=10)
-        assert workers.submit(3).get(timeout=20) == "after"  # the other worker still serves
+            busy.result(timeout=10)
+        assert workers.submit(3).result(timeout=20) == "after"  # the other worker still serves
     idle = ForkedWorkers([lambda: 1], 2)
-    assert idle.submit(0).get(timeout=20) == 1
+    assert idle.submit(0).result(timeout=20) == 1
     for pid in idle.pids:
         os.kill(pid, signal.SIGTERM)  # both killed while waiting for work
     time.sleep(0.2)
     with pytest.raises(WorkerLost):  # a task submitted now finds no worker, and says so
-        idle.submit(0).get(timeout=10)
+        idle.submit(0).result(timeout=10)
     closing = threading.Thread(target=idle.close)
     t = time.perf_counter()
     closing.start()
@@ -297,10 +297,10 @@ def test_forked_workers_route_around_a_dead_idle_worker_and_survive_an_unreadabl
     with ForkedWorkers([lambda: os.getpid(), _unreadable_result], 2) as workers:
         os.kill(workers.pids[0], signal.SIGKILL)  # idle: noticed only when a task is handed to it
         time.sleep(0.2)
-        assert [workers.submit(0).get(timeout=20) for _ in range(3)] == [workers.pids[1]] * 3
+        assert [workers.submit(0).result(timeout=20) for _ in range(3)] == [workers.pids[1]] * 3
         with pytest.raises(RuntimeError, match="could not be read"):
-            workers.submit(1).get(timeout=20)
-        assert workers.submit(0).get(timeout=20) == workers.pids[1]  # the dispatcher lives on
+            workers.submit(1).result(timeout=20)
+        assert workers.submit(0).result(timeout=20) == workers.pids[1]  # the dispatcher lives on
         procs = list(workers._procs)
     assert all(p.exitcode is not None for p in procs)  # closed: every worker reaped
 
