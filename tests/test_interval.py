@@ -298,6 +298,7 @@ def test_interval_products_are_bit_for_bit_the_stacked_form_zeros_infinities_and
 
 
 def test_products_by_a_constant_take_the_short_path_and_give_the_same_enclosure(monkeypatch):
+    monkeypatch.setenv("CASROA_INTERVAL_ENGINE", "numpy")  # the level-by-level replay's own short path
     calls = []
     scaled = Interval.scaled
     monkeypatch.setattr(Interval, "scaled", lambda self, c: calls.extend(np.ravel(c)) or scaled(self, c))
@@ -315,7 +316,8 @@ def test_products_by_a_constant_take_the_short_path_and_give_the_same_enclosure(
     assert sorted(calls) == [0.25, 3.0]  # the zero constant takes the careful form (0 * inf is 0 there)
 
 
-def test_level_by_level_replay_is_bit_for_bit_the_instruction_by_instruction_one():
+def test_level_by_level_replay_is_bit_for_bit_the_instruction_by_instruction_one(monkeypatch):
+    monkeypatch.setenv("CASROA_INTERVAL_ENGINE", "numpy")  # the compiled one: tests/test_interval_compiled.py
     x = ca.SX.sym("x", 3)
     e = ca.vertcat(ca.tanh(2 * x[0] * x[1]) + ca.sin(x[2]) ** 2, ca.exp(x[0]) / (1 + x[1] ** 2),
                    ca.fabs(x[0] - x[2]) * ca.atan2(x[1], x[0] + 3), x[0] ** 3 - 0.5 * x[1] + ca.sqrt(x[2] ** 2 + 1),

@@ -19,7 +19,9 @@ from flint import arb, ctx  # noqa: E402
 
 import casadi as ca  # noqa: E402
 
+from casroa.compiled.build import find_compiler  # noqa: E402
 from casroa.interval.arithmetic import ELEMENTARY_ULPS, Interval  # noqa: E402
+from casroa.interval.evaluate import IntervalFunction  # noqa: E402
 from casroa.interval.evaluate import _UNARY  # noqa: E402  (the evaluator's own erf rule)
 
 ctx.prec = 160  # balls far thinner than an ulp of a double
@@ -81,6 +83,27 @@ def test_every_elementary_rule_holds_the_proven_value_at_a_dense_set_of_points(n
     bad = [(v, lo, hi) for v, lo, hi in zip(x, r.lo, r.hi)
            if not (np.isinf(lo) or np.isinf(hi))
            and not _holds(lo, hi, exact(arb(v)), 1.0 if name in BOUNDED else math.inf)]
+    assert not bad, f"{name}: {len(bad)} of {x.size} point enclosures miss the proven value, e.g. {bad[:3]}"
+
+
+COMPILED = {"exp": ca.exp, "log": ca.log, "sqrt": ca.sqrt, "tanh": ca.tanh, "atan": ca.atan, "sin": ca.sin,
+            "cos": ca.cos, "tan": ca.tan}
+
+
+@pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
+@pytest.mark.parametrize("name", sorted(COMPILED))
+def test_the_compiled_rules_hold_the_proven_value_too(name):
+    """The compiled interpreter (casroa.interval.compiled) takes the C library's functions, not
+    numpy's: the same check on its rules."""
+    z = ca.SX.sym("z")
+    f = IntervalFunction(ca.Function("f", [z], [COMPILED[name](z)]))
+    assert f.compiled
+    x = _arguments(np.random.default_rng(zlib.crc32(name.encode()) + 1), 4000, **RULES[name][2])
+    x = x[np.isfinite(x)]
+    lo, hi = (a[:, 0] for a in f.boxes(x[:, None], x[:, None]))
+    bad = [(v, a, b) for v, a, b in zip(x, lo, hi)
+           if not (np.isinf(a) or np.isinf(b)) and not _holds(a, b, RULES[name][1](arb(v)),
+                                                              1.0 if name in BOUNDED else math.inf)]
     assert not bad, f"{name}: {len(bad)} of {x.size} point enclosures miss the proven value, e.g. {bad[:3]}"
 
 

@@ -15,12 +15,15 @@ so a proof that rests on derivatives must keep to boxes :meth:`IntervalFunction.
 
 from __future__ import annotations
 
+import os
+
 import casadi as ca
 import numpy as np
 import scipy.special
 
 from casroa.errors import CasroaError
 from casroa.interval.arithmetic import Interval
+from casroa.interval.compiled import compile_program
 from casroa.interval.levels import LevelPlan, run_levels
 
 __all__ = ["DISCONTINUOUS", "IntervalFunction", "NONSMOOTH", "UnsupportedIntervalOperation", "smoothness"]
@@ -113,9 +116,13 @@ def _power(base: Interval, e: Interval) -> Interval:
 
 
 class IntervalFunction:
-    """Enclosures of ``f``'s outputs over boxes (see the module docstring)."""
+    """Enclosures of ``f``'s outputs over boxes (see the module docstring).  ``engine``: rows of
+    boxes run in the compiled interpreter where it can (``"auto"``) or always in numpy (``"numpy"``)."""
 
-    def __init__(self, f: ca.Function):
+    def __init__(self, f: ca.Function, *, engine: str = "auto"):
+        if engine not in ("auto", "numpy"):
+            raise ValueError(f"engine: expected 'auto' or 'numpy', got {engine!r}")
+        self.engine = engine
         if not f.is_a("SXFunction"):
             raise UnsupportedIntervalOperation(f"'{f.name()}' is not an SX function")
         self.name = f.name()
@@ -123,6 +130,7 @@ class IntervalFunction:
         self.n_out = [f.nnz_out(i) for i in range(f.n_out())]
         self._program = []
         self._plan = None  # built on the first call on a row of boxes
+        self._compiled = False  # the C interpreter's form (casroa.interval.compiled), None if it has none
         self.has_cuts = False  # an operation with a cut (atan2): see off_cuts
         for k in range(f.n_instructions()):
             op = f.instruction_id(k)
@@ -141,12 +149,23 @@ class IntervalFunction:
     def _run(self, inputs) -> tuple[list[list[Interval]], np.ndarray]:
         """The outputs, and where (per box) some operation's arguments met its cut."""
         shape = np.broadcast_shapes(*[np.shape(b) for arg in inputs for iv in arg for b in (iv.lo, iv.hi)])
+        if len(shape) == 1 and shape[0] > 0 and self.compiled:  # boxes in a row, in C (casroa.interval.compiled)
+            return self._compiled(inputs, shape[0]), np.zeros(shape[0], dtype=bool)
         if len(shape) == 1 and shape[0] > 0:  # boxes in a row: the same rules, level by level (casroa.interval.levels)
             if self._plan is None:
                 self._plan = LevelPlan.of(self._program, binary=frozenset(_BINARY) | {ca.OP_POW, ca.OP_CONSTPOW})
             return run_levels(self._plan, inputs, shape[0], _BINARY, _UNARY, _power, _CUTS, self.n_out)
         # Any other shape (a point, boxes in a grid): the reference replay, one instruction at a time.
         return self._run_instructions(inputs, shape)
+
+    @property
+    def compiled(self) -> bool:
+        """Whether rows of boxes run in the compiled interpreter: every operation has a C rule there,
+        a C compiler was found, and neither ``engine`` nor ``$CASROA_INTERVAL_ENGINE`` is ``numpy``."""
+        if self._compiled is False:
+            use = self.engine != "numpy" and os.environ.get("CASROA_INTERVAL_ENGINE", "auto") != "numpy"
+            self._compiled = compile_program(self._program, self.n_in, self.n_out) if use else None
+        return self._compiled is not None
 
     def _run_instructions(self, inputs, shape) -> tuple[list[list[Interval]], np.ndarray]:
         zero = Interval.point(np.zeros(shape))

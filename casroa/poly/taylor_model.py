@@ -207,7 +207,9 @@ class _Arithmetic:
             expr = [_SMOOTH[op](z) if op != ca.OP_CONSTPOW else z ** g]
             for _ in range(self.order + 1):
                 expr.append(ca.jacobian(expr[-1], z))
-            self._derivs[key] = IntervalFunction(ca.Function("taylor_model_derivatives", [z], expr))
+            # numpy's replay: 256 pieces of one variable gain little from the compiled one, and its
+            # libm's last bits are those the remainders of the results already published rest on.
+            self._derivs[key] = IntervalFunction(ca.Function("taylor_model_derivatives", [z], expr), engine="numpy")
         return self._derivs[key]
 
     def smooth(self, op: int, a: TaylorModel, exponent: float | None = None) -> TaylorModel:

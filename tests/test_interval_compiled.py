@@ -1,0 +1,93 @@
+"""The compiled interval interpreter (casroa.interval.compiled) against the numpy replay it stands in for."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from casroa.compiled.build import find_compiler
+from casroa.interval.arithmetic import Interval
+from casroa.interval.compiled import CompiledProgram
+from casroa.interval.evaluate import IntervalFunction
+
+pytestmark = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
+
+x = ca.SX.sym("x", 3)
+# Every operation with an exactly rounded rule, with the special bounds a proof meets.
+ARITHMETIC = ca.vertcat(
+    2 * x[0] * x[1] + x[2] ** 2, (x[0] - x[2]) / (1 + x[1] ** 2) - 1 / x[0],
+    ca.fabs(x[0] - x[2]) * ca.fmax(x[1], x[0] + 3), x[0] ** 3 - 0.5 * x[1] + ca.sqrt(x[2] ** 2 + 1),
+    ca.fmin(x[0], x[1]) * 3 + x[0] ** 7 - x[1] ** 0, ca.sign(x[0]) + ca.if_else(x[0] < x[1], x[2], x[0]),
+    ca.floor(x[0]) * ca.ceil(x[1]) + ca.logic_and(x[0] <= x[1], x[1] != x[2]) + ca.logic_or(x[0] == x[1], x[2]),
+    ca.logic_not(x[0]) - x[2] * 0.0)
+ELEMENTARY = ca.vertcat(ca.tanh(2 * x[0] * x[1]) + ca.sin(x[2]) ** 2, ca.exp(x[0]) / (1 + x[1] ** 2),
+                        ca.cos(x[0]) * ca.log(x[2]), ca.atan(x[1]) + ca.tan(x[2]), ca.power(x[1] ** 2 + 1, 1.5))
+
+
+def _boxes(n=5000, seed=0):
+    rng = np.random.default_rng(seed)
+    lo = rng.normal(size=(n, 3)) * 3
+    hi = lo + rng.random((n, 3)) * 2
+    lo[3, 1], hi[7, 0], lo[9], hi[9] = -np.inf, np.nan, 0.0, 0.0
+    lo[11, 0], hi[11, 0], lo[12, 2], hi[12, 2] = 0.0, np.inf, -np.inf, np.inf
+    lo[13], hi[13] = -0.0, 0.0
+    lo[14, 0] = hi[14, 0] = 1.0  # point intervals: comparisons decided
+    lo[14, 1] = hi[14, 1] = 1.0
+    return [[Interval(lo[:, j], hi[:, j]) for j in range(3)]]
+
+
+def _replays(expr):
+    f = IntervalFunction(ca.Function("f", [x], [expr, ca.jacobian(expr, x)]))
+    boxes = _boxes()
+    assert f.compiled
+    return f._run(boxes)[0], f._run_instructions(boxes, (boxes[0][0].lo.size,))[0]
+
+
+def test_exactly_rounded_rules_are_bit_for_bit_the_numpy_replay():
+    got, want = _replays(ARITHMETIC)
+    for g_out, w_out in zip(got, want):
+        for g, w in zip(g_out, w_out):
+            np.testing.assert_array_equal(g.lo, w.lo)
+            np.testing.assert_array_equal(g.hi, w.hi)
+    assert any(np.isnan(g.lo).any() for g in got[0]) and any(np.isinf(g.hi).any() for g in got[0])
+
+
+def test_elementary_rules_enclose_what_the_numpy_replay_encloses_to_the_last_bits():
+    """Same rules, another libm (glibc where numpy has its SIMD kernels): the bounds agree but for a
+    few ulps of the functions' values (amplified where a Jacobian cancels), NaN where numpy's are."""
+    got, want = _replays(ELEMENTARY)
+    differ = 0
+    for g_out, w_out in zip(got, want):
+        for g, w in zip(g_out, w_out):
+            for a, b in ((g.lo, w.lo), (g.hi, w.hi)):
+                np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+                ok = np.isfinite(a) & np.isfinite(b)
+                np.testing.assert_allclose(a[ok], b[ok], rtol=1e-6, atol=1e-12)
+                differ += int((a[ok] != b[ok]).sum())
+    assert differ > 0  # the other libm is really in use (else this test checks nothing)
+
+
+def test_operations_without_a_compiled_rule_and_the_numpy_switch_keep_the_numpy_replay(monkeypatch):
+    assert not IntervalFunction(ca.Function("g", [x], [ca.atan2(x[0], x[1])])).compiled  # its cut mask
+    assert not IntervalFunction(ca.Function("g", [x], [ca.erf(x[0])])).compiled
+    assert not IntervalFunction(ca.Function("g", [x], [x[0] ** x[1]])).compiled  # an exponent that varies
+    monkeypatch.setenv("CASROA_INTERVAL_ENGINE", "numpy")
+    assert not IntervalFunction(ca.Function("g", [x], [x[0] * x[1]])).compiled
+
+
+def test_a_level_proof_on_a_polynomial_loop_is_the_numpy_replay_s_to_the_bit(monkeypatch):
+    """The proofs call the interpreter (the Jacobian and Vdot boxes of casroa.interval.level): on a
+    loop of exactly rounded operations the proof is the numpy one's, boxes and bits."""
+    from casroa.interval.level import LevelProofSettings, prove_level
+
+    v = ca.SX.sym("v", 2)
+    rhs = ca.vertcat(-v[0] + v[0] ** 3 - 0.5 * v[0] * v[1], -v[1] + 0.25 * v[0] ** 2 * v[1])
+    settings = LevelProofSettings(growth=1.5, max_annuli=10)
+    calls = []
+    run = CompiledProgram.__call__
+    monkeypatch.setattr(CompiledProgram, "__call__", lambda self, inputs, n: calls.append(n) or run(self, inputs, n))
+    compiled = prove_level(rhs, v, np.zeros(2), 0.5 * np.eye(2), settings)
+    monkeypatch.setenv("CASROA_INTERVAL_ENGINE", "numpy")
+    reference = prove_level(rhs, v, np.zeros(2), 0.5 * np.eye(2), settings)
+    assert compiled.level == reference.level and compiled.boxes == reference.boxes > 0
+    assert compiled.local_level == reference.local_level > 0
+    assert sum(calls) > 1000  # the boxes went through the interpreter
