@@ -172,3 +172,22 @@ def test_the_shells_stop_at_their_work_budget_and_a_time_limit_is_flagged():
     assert len(kinds) == 1 and kinds[0].text.startswith("robust: stopped by its time limit")
     with pytest.raises(InvalidSetting, match="max_shells"):
         RobustSosSettings(max_shells=0)
+
+
+def test_a_shell_retried_to_the_same_outer_level_reuses_its_taylor_models(monkeypatch):
+    """After a failure the chain proves a thinner shell and then ends at the failed outer level
+    again: on the same box, so its Taylor models are built once (the level is unchanged)."""
+    import casroa.certificates.robust as robust
+
+    loop = _pendulum()
+    P = _lyapunov(loop, np.zeros(2))
+    settings = RobustSosSettings(order=3, tolerance=0.1)
+    reference = prove_robust_level(loop, np.zeros(2), P, settings)
+    boxes, programs = [], []
+    build, prove = robust.taylor_models, robust.prove_shell
+    monkeypatch.setattr(robust, "taylor_models", lambda expr, w, box, **kw: boxes.append(tuple(box)) or
+                        build(expr, w, box, **kw))
+    monkeypatch.setattr(robust, "prove_shell", lambda *a, **kw: programs.append(1) or prove(*a, **kw))
+    cached = prove_robust_level(loop, np.zeros(2), P, settings)
+    assert cached.level == reference.level and len(cached.shells) == len(reference.shells)
+    assert len(boxes) == len(set(boxes)) < len(programs)  # each box once, fewer boxes than programs

@@ -217,6 +217,9 @@ class _Shells:
         self.ST = [[sum(Sq[i][k] * Tq[k][j] for k in range(n)) for j in range(n)] for i in range(n)]
         self.M = [[sum(Tq[k][i] * self.ST[k][j] for k in range(n)) for j in range(n)] for i in range(n)]
         self.Minv = inverse(self.M)
+        # Taylor models by outer level: a shell that fails is retried thinner, and the one after a
+        # thinner success ends at the failed one's outer level again, on the same box.
+        self._models: dict = {}
 
     def box(self, level: Rational) -> list[Rational]:
         """Half-widths of a box containing ``{w^T M w <= level}``: ``sqrt(level (M^-1)_ii)``, above."""
@@ -227,10 +230,14 @@ class _Shells:
         n, st = self.n, self.settings
         a, b = rational(inner), rational(outer)
         box = self.box(b)
-        try:
-            regions = taylor_models(self.rhs, self.w, box, order=self.order)
-        except TaylorModelError as exc:
-            return False, f"Taylor model: {exc}", None
+        if b not in self._models:
+            try:
+                self._models[b] = taylor_models(self.rhs, self.w, box, order=self.order)
+            except TaylorModelError as exc:
+                self._models[b] = f"Taylor model: {exc}"
+        regions = self._models[b]
+        if isinstance(regions, str):
+            return False, regions, None
         s = dyadic_sqrt_above(b)  # v = w / s: the shell is O(1) in v
         # |dV/dx_i| <= 2 sum_j |(S T)_ij| box_j on the box: what a row's small remainder can add to Vdot.
         grad_bound = [2 * sum(abs(self.ST[i][j]) * box[j] for j in range(n)) for i in range(n)]
