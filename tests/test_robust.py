@@ -78,6 +78,33 @@ def test_positivity_certificates_prove_what_holds_and_refuse_what_does_not():
     assert not prove_nonnegative(one - x * x * x * x - y * y * x * x, disk, degree=4).proven
 
 
+def test_inner_approximations_prove_less_and_are_checked_exactly_like_the_sdp():
+    """x^4 + 4 y^4 - 3.9 x^2 y^2 (+ a little of 1, x^2, y^2): on (x^2, xy, y^2) every Gram matrix has
+    |Q(x^2, y^2)| >= 1.95 > Q(x^2, x^2) = 1, so none is diagonally dominant, while a positive
+    definite one exists: the SDP and its scaled-diagonally-dominant approximation (every 2 x 2
+    positive matrix is one) prove it, the diagonally dominant one cannot (the change of basis
+    touches only the degree-1 block); on a disk, 2 - x^4 - y >= 0 needs a multiplier, and every
+    cone finds one."""
+    x, y, one = Polynomial.variable(2, 0), Polynomial.variable(2, 1), Polynomial(2, {(0, 0): 1})
+    h = (one + x * x + y * y).scale(Fraction(1, 10)) + x * x * x * x + (y * y * y * y).scale(4) - \
+        (x * x * y * y).scale(Fraction(39, 10))
+    assert prove_nonnegative(h, [], cone="sos").proven and prove_nonnegative(h, [], cone="sdsos").proven
+    refused = prove_nonnegative(h, [], cone="dsos")
+    assert not refused.proven and "no strictly positive" in refused.reason
+    # x^2 + 4 y^2 - 3.9 x y: its one Gram matrix on (x, y) is not dominant, but the change of basis
+    # makes the degree-1 block the identity, so even the diagonally dominant cone proves it.
+    q = x * x + (y * y).scale(4) - (x * y).scale(Fraction(39, 10)) + one.scale(Fraction(1, 10))
+    assert prove_nonnegative(q, [], cone="dsos").proven
+    disk = [one - x * x - y * y]
+    for cone in ("sos", "sdsos", "dsos"):
+        assert prove_nonnegative(one.scale(2) - x * x * x * x - y, disk, degree=4, cone=cone).proven, cone
+        assert not prove_nonnegative(-x, disk, cone=cone).proven, cone
+    with pytest.raises(ValueError, match="cone"):
+        prove_nonnegative(h, [], cone="psd")
+    with pytest.raises(InvalidSetting, match="cone"):
+        RobustSosSettings(cone="sdp")
+
+
 def _pendulum():
     sys = system_from_equations(name="pendulum", states=["th", "om"], inputs=[],
                                 equations=["om", "-sin(th) - 0.5*om"])

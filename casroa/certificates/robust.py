@@ -53,6 +53,7 @@ from casroa.interval.level import LevelProofSettings, prove_level
 from casroa.poly.polynomial import Polynomial
 from casroa.poly.taylor_model import TaylorModelError, taylor_models
 from casroa.progress import step as report_step
+from casroa.sdp.positivity import CONES
 from casroa.sdp.rational import dyadic_sqrt_above, inverse
 
 __all__ = ["RobustLevelProof", "RobustProof", "RobustShell", "RobustSosSettings", "certify_robust",
@@ -88,6 +89,11 @@ class RobustSosSettings:
         fast and how busy the machine is.
     solver : {"CLARABEL", "SCS"}
         The SDP solver.
+    cone : {"sos", "sdsos", "dsos"}
+        The shells' Gram matrices: positive semidefinite (an SDP), or scaled diagonally dominant
+        (an SOCP) or diagonally dominant (an LP), inner approximations (Ahmadi and Majumdar 2019)
+        whose programs stay sparse where a 12-state SDP does not fit in memory; they prove less per
+        shell.  The exact check is the same.
     bits : int
         Gram matrices are rounded to a grid of ``2^-bits`` before the exact check.
     n_check_points : int
@@ -108,6 +114,7 @@ class RobustSosSettings:
     max_shells: int = 100
     time_budget_s: float | None = None
     solver: str = "CLARABEL"
+    cone: str = "sos"
     bits: int = 40
     n_check_points: int = 100_000
     n_starts: int = 40
@@ -123,6 +130,8 @@ class RobustSosSettings:
             raise InvalidSetting("tolerance", "in (0, growth - 1)", self.tolerance)
         if not 0 < self.decrease < 1:
             raise InvalidSetting("decrease", "in (0, 1)", self.decrease)
+        if self.cone not in CONES:
+            raise InvalidSetting("cone", f"one of {list(CONES)}", self.cone)
         if not self.max_memory_gb >= 0:
             raise InvalidSetting("max_memory_gb", ">= 0 (0: half this machine's memory)", self.max_memory_gb)
         if not (isinstance(self.max_shells, int) and not isinstance(self.max_shells, bool) and self.max_shells >= 1):
@@ -158,6 +167,7 @@ class RobustLevelProof:
     time_s: float
     failures: tuple[str, ...] = field(default=())
     time_limited: bool = False  # stopped by ``time_budget_s``, not by the work it was given
+    cone: str = "sos"  # the shells' Gram matrices (RobustSosSettings.cone)
 
     @property
     def method(self) -> str:
@@ -168,7 +178,9 @@ class RobustLevelProof:
                 for k, v in sh.remainder.items():
                     rem[k] = max(rem.get(k, 0.0), v)
             worst = ", ".join(f"|e_{k}| <= {v:.3g}" for k, v in rem.items() if v > 1e-12) or "none above 1e-12"
-            text += (f"; SOS robust to the proven Taylor-model remainder (degree {self.order}; largest remainders above 1e-12 "
+            kind = {"sos": "SOS", "sdsos": "SDSOS (scaled diagonally dominant Gram matrices)",
+                    "dsos": "DSOS (diagonally dominant Gram matrices)"}[self.cone]
+            text += (f"; {kind} robust to the proven Taylor-model remainder (degree {self.order}; largest remainders above 1e-12 "
                      f"{worst}) on {len(self.shells)} shells up to V <= {self.level:.6g}, each identity exact")
         return text + f"; search stopped: {self.stopped}"
 
@@ -245,7 +257,7 @@ class _Shells:
         grad = [g.scale(2 * s) for g in _linear_rows(self.ST, n)]  # grad_x V at w = s v
         proof = prove_shell(regions, V, grad, a, b, s=s, delta=rational(st.decrease) * b, grad_bound=grad_bound,
                             degree=self.order + 1 + (self.order + 1) % 2, names=self.names, solver=st.solver,
-                            bits=st.bits, max_memory_gb=st.max_memory_gb)
+                            bits=st.bits, max_memory_gb=st.max_memory_gb, cone=st.cone)
         if not proof.proven:
             return False, proof.reason, None
         return True, "", RobustShell(inner=inner, outer=outer, regions=proof.regions, remainder=proof.remainder,
@@ -298,7 +310,7 @@ def prove_robust_level(closed_loop, x_star, S, settings: RobustSosSettings = Rob
             growth = max(math.sqrt(growth), 1 + settings.tolerance)
     return RobustLevelProof(level=level, local_level=local.local_level, shells=tuple(shells), stopped=stopped,
                              order=shells_proof.order, time_s=time.perf_counter() - t0, failures=tuple(failures[-5:]),
-                             time_limited=time_limited)
+                             time_limited=time_limited, cone=settings.cone)
 
 
 # Which closed loop a robust certificate is about, by the model its controller is closed around.

@@ -50,14 +50,15 @@ class ShellProof:
 
 def prove_shell(regions: list[TaylorRegion], V: Polynomial, grad: list[Polynomial], inner: Rational, outer: Rational,
                 *, s: Rational, delta: Rational, grad_bound: list[Rational], degree: int, names, solver: str,
-                bits: int, constraints: list[Polynomial] = (), max_memory_gb: float = 0.0) -> ShellProof:
+                bits: int, constraints: list[Polynomial] = (), max_memory_gb: float = 0.0,
+                cone: str = "sos") -> ShellProof:
     """The proof of the module docstring.  The regions' models are in ``w``; ``V`` and ``grad`` (the
     gradient of ``V`` with respect to the states, so that ``Vdot = sum_i grad_i f_i``) are in
     ``v = w / s`` (the shell is then O(1)), in ``n`` variables.  ``grad_bound[i]`` bounds
     ``|grad_i|`` on the box: a row whose remainder times it is below a millionth of ``delta`` is
     bounded into ``delta``.  ``degree``: the identity's (even) degree; ``constraints``: more
     ``g >= 0`` (in ``v``) that hold on the part of the shell the regions' box covers (a piece of a
-    larger box)."""
+    larger box); ``cone``: the Gram matrices' cone (:func:`~casroa.sdp.positivity.prove_nonnegative`)."""
     t0 = time.perf_counter()
     n = V.nvars
     remainders: dict = {}
@@ -95,7 +96,8 @@ def prove_shell(regions: list[TaylorRegion], V: Polynomial, grad: list[Polynomia
             c = embed(substitute_scale(c, s), nv)
             big = max((abs(v) for v in c.terms.values()), default=rational(1))
             cons.append(c.scale(1 / rational(big)))
-        cert = prove_nonnegative(h, cons, degree=degree, solver=solver, bits=bits, max_memory_gb=max_memory_gb)
+        cert = prove_nonnegative(h, cons, degree=degree, solver=solver, bits=bits, max_memory_gb=max_memory_gb,
+                                 cone=cone)
         sizes = (max(sizes[0], cert.basis_size), list(cert.multiplier_sizes))
         if not cert.proven:
             return ShellProof(proven=False, reason=f"shell [{float(inner):.6g}, {float(outer):.6g}], region "

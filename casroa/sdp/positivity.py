@@ -46,12 +46,50 @@ class PositivityCertificate:
     check_time_s: float
 
 
+CONES = ("sos", "sdsos", "dsos")
+
+
+def _pairs_gram(k: int, cone: str):
+    """A ``k x k`` Gram matrix minus ``t I`` in the inner approximation ``cone`` (Ahmadi and Majumdar
+    2019): a sum of one non-negative diagonal and of ``k (k-1) / 2`` matrices each nonzero on one
+    pair ``(i, j)`` only, ``[[a, b], [b, c]]``, that is positive semidefinite (``sdsos``: a rotated
+    second-order cone) or diagonally dominant (``dsos``: ``a, c >= |b|``, linear).  Their sum is
+    then scaled diagonally dominant (diagonally dominant), so positive semidefinite.  Returns
+    ``vec(Q - t I)`` (column-major) as a cvxpy expression, its constraints, and the variables."""
+    import cvxpy as cp
+
+    d = cp.Variable(k, nonneg=True)
+    rows_d = [i + i * k for i in range(k)]
+    vec = sp.csr_matrix((np.ones(k), (rows_d, range(k))), shape=(k * k, k)) @ d
+    cons = []
+    pairs = [(i, j) for i in range(k) for j in range(i + 1, k)]
+    if pairs:
+        a, b, c = cp.Variable(len(pairs)), cp.Variable(len(pairs)), cp.Variable(len(pairs))
+        ii = [i + i * k for i, _ in pairs]
+        jj = [j + j * k for _, j in pairs]
+        ij = [i + j * k for i, j in pairs]
+        ji = [j + i * k for i, j in pairs]
+        r = range(len(pairs))
+        take = lambda rows: sp.csr_matrix((np.ones(len(pairs)), (rows, r)), shape=(k * k, len(pairs)))  # noqa: E731
+        vec = vec + take(ii) @ a + take(jj) @ c + (take(ij) + take(ji)) @ b
+        if cone == "sdsos":
+            cons.append(cp.SOC(a + c, cp.vstack([2 * b, a - c]), axis=0))
+        else:
+            cons += [a >= cp.abs(b), c >= cp.abs(b)]
+    return vec, cons
+
+
 def prove_nonnegative(h: Polynomial, constraints: list[Polynomial], *, degree: int | None = None, solver: str = "CLARABEL",
-                      bits: int = 40, max_memory_gb: float = 0.0) -> PositivityCertificate:
+                      bits: int = 40, max_memory_gb: float = 0.0, cone: str = "sos") -> PositivityCertificate:
     """Prove ``h >= 0`` wherever every constraint is ``>= 0`` (module docstring).  ``degree``:
     the even degree of the identity (default: ``h``'s degree rounded up to even, at least 2).  A
     program whose solve would need more than ``max_memory_gb`` (:mod:`casroa.sdp.size`; 0: half this
-    machine's memory) is not solved: the result says so, with its size."""
+    machine's memory) is not solved: the result says so, with its size.  ``cone``: the Gram
+    matrices minus ``t I`` positive semidefinite (``"sos"``, an SDP), or in the inner
+    approximations ``"sdsos"`` (an SOCP) or ``"dsos"`` (an LP) that scale to larger bases, at
+    the price of proving less; the exact check is the same for all three."""
+    if cone not in CONES:
+        raise ValueError(f"cone: expected one of {CONES}, got {cone!r}")
     import cvxpy as cp
 
     t0 = time.perf_counter()
@@ -82,8 +120,9 @@ def prove_nonnegative(h: Polynomial, constraints: list[Polynomial], *, degree: i
     index = {e: i for i, e in enumerate(support)}
     m = len(support)
     try:
-        require_fits(SdpSize(n_vars=n, degree=degree, blocks=(len(main_basis), *(len(b) for _, b in gq)),
-                             n_equations=m), max_memory_gb)
+        if cone == "sos":  # the inner approximations' programs are sparse: no dense scaling blocks
+            require_fits(SdpSize(n_vars=n, degree=degree, blocks=(len(main_basis), *(len(b) for _, b in gq)),
+                                 n_equations=m), max_memory_gb)
     except SdpTooLarge as exc:
         return _fail(str(exc), t0, t0, main_basis, gq, m)
 
@@ -106,12 +145,23 @@ def prove_nonnegative(h: Polynomial, constraints: list[Polynomial], *, degree: i
                     cols.append(i + j * k)
                     vals.append(float(c))
         maps.append(sp.csr_matrix((vals, (rows, cols)), shape=(m, k * k)))
-    Q0 = cp.Variable((len(main_basis), len(main_basis)), symmetric=True)
-    Qs = [cp.Variable((len(b), len(b)), symmetric=True) for _, b in gq]
     t = cp.Variable()
-    lhs = A0 @ cp.vec(Q0, order="F") + sum((M @ cp.vec(Q, order="F") for M, Q in zip(maps, Qs)), start=0)
-    cons = [lhs == vec(h), t <= 1e-3]
-    cons += [Q - t * np.eye(Q.shape[0]) >> 0 for Q in [Q0, *Qs]]
+    if cone == "sos":
+        Q0 = cp.Variable((len(main_basis), len(main_basis)), symmetric=True)
+        Qs = [cp.Variable((len(b), len(b)), symmetric=True) for _, b in gq]
+        lhs = A0 @ cp.vec(Q0, order="F") + sum((M @ cp.vec(Q, order="F") for M, Q in zip(maps, Qs)), start=0)
+        cons = [lhs == vec(h), t <= 1e-3]
+        cons += [Q - t * np.eye(Q.shape[0]) >> 0 for Q in [Q0, *Qs]]
+    else:
+        cons = [t <= 1e-3]
+        vecs = []
+        for k in [len(main_basis), *(len(b) for _, b in gq)]:
+            v, c = _pairs_gram(k, cone)
+            vecs.append(v + t * np.eye(k).ravel(order="F"))
+            cons += c
+        K = _basis_change(h, main_basis)  # the main Gram matrix is B^T Q' B, Q' in the cone
+        cons.append(A0 @ (K @ vecs[0]) + sum((M @ v for M, v in zip(maps, vecs[1:])), start=0) == vec(h))
+        Q0, *Qs = [_Reshaped(K @ vecs[0], len(main_basis))] + [_Reshaped(v, len(b)) for v, (_, b) in zip(vecs[1:], gq)]
     problem = cp.Problem(cp.Maximize(t), cons)
     opts = {"direct_solve_method": "faer"} if solver == "CLARABEL" else {}
     status = solve(problem, solver, **opts)  # "may be inaccurate": the exact check below is what decides
@@ -165,6 +215,57 @@ def prove_nonnegative(h: Polynomial, constraints: list[Polynomial], *, degree: i
                                  f"pivot {float(piv):.3g}, solver margin {margin:.3g})", margin=margin,
                                  basis_size=N, multiplier_sizes=tuple(len(b) for _, b in gq), n_constraints=m,
                                  solve_time_s=t1 - t0, check_time_s=time.perf_counter() - t1)
+
+
+def _basis_change(h: Polynomial, basis) -> sp.csr_matrix:
+    """``vec(Q') -> vec(B^T Q' B)`` (column-major) for the inner approximations: ``B`` is the identity
+    but on the degree-1 monomials, where ``B^T B`` is ``h``'s quadratic part, up to a scale.  A diagonally dominant ``Q'`` is then
+    asked of a Gram matrix whose dominant block is already the identity, instead of ``h``'s own
+    coupling, which is rarely dominant (Ahmadi and Hall's change of basis, in one step).  Any
+    invertible ``B`` spans the same polynomials; the exact check reads ``Q = B^T Q' B``."""
+    N = len(basis)
+    linear = [k for k, e in enumerate(basis) if sum(e) == 1]
+    n = h.nvars
+    H = np.zeros((n, n))
+    for e, c in h.terms.items():
+        if sum(e) == 2:
+            idx = [i for i, k in enumerate(e) for _ in range(k)]
+            i, j = idx
+            H[i, j] += float(c) / (1 if i == j else 2)
+            if i != j:
+                H[j, i] += float(c) / 2
+    # On the variables h is quadratic in (the remainder variables of a shell are not): B^T B is that
+    # block's own matrix, its eigenvalues floored at a hundredth of the largest and scaled so the
+    # smallest is 1 (then Q >= t I as Q' >= t I, and the exact check keeps the solver's margin).
+    Bl = np.eye(n)
+    sub = [i for i in range(n) if H[i, i] > 0]
+    if sub:
+        lam, U = np.linalg.eigh(H[np.ix_(sub, sub)])
+        mag = np.maximum(np.abs(lam), 1e-2 * np.abs(lam).max())
+        block = np.sqrt(mag / mag.min())[:, None] * U.T
+        Bl[np.ix_(sub, sub)] = block
+    var = [basis[k].index(1) for k in linear]  # which variable each degree-1 monomial is
+    B = sp.lil_matrix((N, N))
+    for k in range(N):
+        if k not in linear:
+            B[k, k] = 1.0
+    for a, ka in enumerate(linear):
+        for b, kb in enumerate(linear):
+            B[ka, kb] = Bl[a, var[b]]  # new basis element a (an eigen-direction) on variable var[b]
+    B = B.tocsr()
+    return sp.kron(B.T, B.T, format="csr")
+
+
+class _Reshaped:
+    """A Gram matrix's ``value`` from its column-major ``vec`` expression (the inner approximations)."""
+
+    def __init__(self, vec, k: int):
+        self.vec, self.k = vec, k
+
+    @property
+    def value(self):
+        v = self.vec.value
+        return None if v is None else np.asarray(v).reshape((self.k, self.k), order="F")
 
 
 def _fail(reason, t0, t1, main_basis, gq, m, margin=float("nan")) -> PositivityCertificate:
