@@ -160,8 +160,8 @@ def prove_nonnegative(h: Polynomial, constraints: list[Polynomial], *, degree: i
             vecs.append(v + t * np.eye(k).ravel(order="F"))
             cons += c
         K = _basis_change(h, main_basis)  # the main Gram matrix is B^T Q' B, Q' in the cone
-        cons.append(A0 @ (K @ vecs[0]) + sum((M @ v for M, v in zip(maps, vecs[1:])), start=0) == vec(h))
-        Q0, *Qs = [_Reshaped(K @ vecs[0], len(main_basis))] + [_Reshaped(v, len(b)) for v, (_, b) in zip(vecs[1:], gq)]
+        cons.append((A0 @ K) @ vecs[0] + sum((M @ v for M, v in zip(maps, vecs[1:])), start=0) == vec(h))
+        Q0, *Qs = [_Reshaped(vecs[0], len(main_basis), K)] + [_Reshaped(v, len(b)) for v, (_, b) in zip(vecs[1:], gq)]
     problem = cp.Problem(cp.Maximize(t), cons)
     opts = {"direct_solve_method": "faer"} if solver == "CLARABEL" else {}
     status = solve(problem, solver, **opts)  # "may be inaccurate": the exact check below is what decides
@@ -257,15 +257,19 @@ def _basis_change(h: Polynomial, basis) -> sp.csr_matrix:
 
 
 class _Reshaped:
-    """A Gram matrix's ``value`` from its column-major ``vec`` expression (the inner approximations)."""
+    """A Gram matrix's ``value`` from its column-major ``vec`` expression (the inner approximations),
+    through the change of basis ``K`` where there is one."""
 
-    def __init__(self, vec, k: int):
-        self.vec, self.k = vec, k
+    def __init__(self, vec, k: int, K=None):
+        self.vec, self.k, self.K = vec, k, K
 
     @property
     def value(self):
         v = self.vec.value
-        return None if v is None else np.asarray(v).reshape((self.k, self.k), order="F")
+        if v is None:
+            return None
+        v = np.asarray(v) if self.K is None else self.K @ np.asarray(v)
+        return v.reshape((self.k, self.k), order="F")
 
 
 def _fail(reason, t0, t1, main_basis, gq, m, margin=float("nan")) -> PositivityCertificate:
