@@ -204,8 +204,13 @@ void casroa_interval_vm(const int32_t *prog, int32_t n_ins, const double *consts
                 memcpy(out_hi + (int64_t)p[1] * n + s, w_hi + (int64_t)p[2] * BLOCK, m * 8);
                 break;
             case 2: for (e = 0; e < m; e++) { ol[e] = consts[p[2]]; oh[e] = consts[p[2]]; } break;
-            case 3: for (e = 0; e < m; e++) { double l = rd(al[e] + bl[e]), h = ru(ah[e] + bh[e]); ol[e] = l; oh[e] = h; } break;
-            case 4: for (e = 0; e < m; e++) { double l = rd(al[e] - bh[e]), h = ru(ah[e] - bl[e]); ol[e] = l; oh[e] = h; } break;
+            /* every rule reads its arguments before it writes: an output slot may be an input's */
+            case 3:
+                for (e = 0; e < m; e++) { double l = rd(al[e] + bl[e]), h = ru(ah[e] + bh[e]); ol[e] = l; oh[e] = h; }
+                break;
+            case 4:
+                for (e = 0; e < m; e++) { double l = rd(al[e] - bh[e]), h = ru(ah[e] - bl[e]); ol[e] = l; oh[e] = h; }
+                break;
             case 5: for (e = 0; e < m; e++) mul(al[e], ah[e], bl[e], bh[e], ol + e, oh + e); break;
             case 6: for (e = 0; e < m; e++) divide(al[e], ah[e], bl[e], bh[e], ol + e, oh + e); break;
             case 7: for (e = 0; e < m; e++) { double l = -ah[e], h = -al[e]; ol[e] = l; oh[e] = h; } break;
@@ -226,8 +231,12 @@ void casroa_interval_vm(const int32_t *prog, int32_t n_ins, const double *consts
                 }
                 break;
             case 14: for (e = 0; e < m; e++) { ol[e] = sgn(al[e]); oh[e] = sgn(ah[e]); } break;
-            case 15: for (e = 0; e < m; e++) { double l = nmin(al[e], bl[e]), h = nmin(ah[e], bh[e]); ol[e] = l; oh[e] = h; } break;
-            case 16: for (e = 0; e < m; e++) { double l = nmax(al[e], bl[e]), h = nmax(ah[e], bh[e]); ol[e] = l; oh[e] = h; } break;
+            case 15:
+                for (e = 0; e < m; e++) { double l = nmin(al[e], bl[e]), h = nmin(ah[e], bh[e]); ol[e] = l; oh[e] = h; }
+                break;
+            case 16:
+                for (e = 0; e < m; e++) { double l = nmax(al[e], bl[e]), h = nmax(ah[e], bh[e]); ol[e] = l; oh[e] = h; }
+                break;
             case 17: for (e = 0; e < m; e++) expo(al[e], ah[e], ol + e, oh + e); break;
             case 18: for (e = 0; e < m; e++) logarithm(al[e], ah[e], ol + e, oh + e); break;
             case 19:
@@ -239,7 +248,8 @@ void casroa_interval_vm(const int32_t *prog, int32_t n_ins, const double *consts
             case 20:
                 for (e = 0; e < m; e++) {
                     double l, h; monotone(atan, al[e], ah[e], &l, &h);
-                    ol[e] = clip(l, -M_PI / 2 - 1e-15, M_PI / 2 + 1e-15); oh[e] = clip(h, -M_PI / 2 - 1e-15, M_PI / 2 + 1e-15);
+                    ol[e] = clip(l, -M_PI / 2 - 1e-15, M_PI / 2 + 1e-15);
+                    oh[e] = clip(h, -M_PI / 2 - 1e-15, M_PI / 2 + 1e-15);
                 }
                 break;
             case 21: for (e = 0; e < m; e++) periodic(sin, M_PI / 2, al[e], ah[e], ol + e, oh + e); break;
@@ -249,7 +259,9 @@ void casroa_interval_vm(const int32_t *prog, int32_t n_ins, const double *consts
             case 25: for (e = 0; e < m; e++) truth(ah[e] <= bl[e], al[e] > bh[e], ol + e, oh + e); break;
             case 26: for (e = 0; e < m; e++) equal(al[e], ah[e], bl[e], bh[e], ol + e, oh + e); break;
             case 27:
-                for (e = 0; e < m; e++) { double l, h; equal(al[e], ah[e], bl[e], bh[e], &l, &h); lnot(l, h, ol + e, oh + e); }
+                for (e = 0; e < m; e++) {
+                    double l, h; equal(al[e], ah[e], bl[e], bh[e], &l, &h); lnot(l, h, ol + e, oh + e);
+                }
                 break;
             case 28:
                 for (e = 0; e < m; e++) {

@@ -55,7 +55,7 @@ def _pairs_gram(k: int, cone: str):
     pair ``(i, j)`` only, ``[[a, b], [b, c]]``, that is positive semidefinite (``sdsos``: a rotated
     second-order cone) or diagonally dominant (``dsos``: ``a, c >= |b|``, linear).  Their sum is
     then scaled diagonally dominant (diagonally dominant), so positive semidefinite.  Returns
-    ``vec(Q - t I)`` (column-major) as a cvxpy expression, its constraints, and the variables."""
+    ``vec(Q - t I)`` (column-major) as a cvxpy expression, and its constraints."""
     import cvxpy as cp
 
     d = cp.Variable(k, nonneg=True)
@@ -69,8 +69,10 @@ def _pairs_gram(k: int, cone: str):
         jj = [j + j * k for _, j in pairs]
         ij = [i + j * k for i, j in pairs]
         ji = [j + i * k for i, j in pairs]
-        r = range(len(pairs))
-        take = lambda rows: sp.csr_matrix((np.ones(len(pairs)), (rows, r)), shape=(k * k, len(pairs)))  # noqa: E731
+
+        def take(rows):  # the pairs' variable into the entries ``rows`` of vec(Q)
+            return sp.csr_matrix((np.ones(len(pairs)), (rows, range(len(pairs)))), shape=(k * k, len(pairs)))
+
         vec = vec + take(ii) @ a + take(jj) @ c + (take(ij) + take(ji)) @ b
         if cone == "sdsos":
             cons.append(cp.SOC(a + c, cp.vstack([2 * b, a - c]), axis=0))
@@ -218,19 +220,19 @@ def prove_nonnegative(h: Polynomial, constraints: list[Polynomial], *, degree: i
 
 
 def _basis_change(h: Polynomial, basis) -> sp.csr_matrix:
-    """``vec(Q') -> vec(B^T Q' B)`` (column-major) for the inner approximations: ``B`` is the identity
-    but on the degree-1 monomials, where ``B^T B`` is ``h``'s quadratic part, up to a scale.  A diagonally dominant ``Q'`` is then
-    asked of a Gram matrix whose dominant block is already the identity, instead of ``h``'s own
-    coupling, which is rarely dominant (Ahmadi and Hall's change of basis, in one step).  Any
-    invertible ``B`` spans the same polynomials; the exact check reads ``Q = B^T Q' B``."""
+    """``vec(Q') -> vec(B^T Q' B)`` (column-major) for the inner approximations: ``B`` is the
+    identity but on the degree-1 monomials, where ``B^T B`` is ``h``'s quadratic part, up to a
+    scale.  A (scaled) diagonally dominant ``Q'`` is then asked of a Gram matrix whose dominant
+    block is already the identity, instead of ``h``'s own coupling, which is rarely dominant
+    (Ahmadi and Hall's change of basis, in one step).  Any invertible ``B`` spans the same
+    polynomials; the exact check reads ``Q = B^T Q' B``."""
     N = len(basis)
     linear = [k for k, e in enumerate(basis) if sum(e) == 1]
     n = h.nvars
     H = np.zeros((n, n))
     for e, c in h.terms.items():
-        if sum(e) == 2:
-            idx = [i for i, k in enumerate(e) for _ in range(k)]
-            i, j = idx
+        if sum(e) == 2:  # c x_i x_j: H_ii = c, or H_ij = H_ji = c / 2
+            i, j = [i for i, k in enumerate(e) for _ in range(k)]
             H[i, j] += float(c) / (1 if i == j else 2)
             if i != j:
                 H[j, i] += float(c) / 2
@@ -246,9 +248,8 @@ def _basis_change(h: Polynomial, basis) -> sp.csr_matrix:
         Bl[np.ix_(sub, sub)] = block
     var = [basis[k].index(1) for k in linear]  # which variable each degree-1 monomial is
     B = sp.lil_matrix((N, N))
-    for k in range(N):
-        if k not in linear:
-            B[k, k] = 1.0
+    for k in set(range(N)) - set(linear):
+        B[k, k] = 1.0
     for a, ka in enumerate(linear):
         for b, kb in enumerate(linear):
             B[ka, kb] = Bl[a, var[b]]  # new basis element a (an eigen-direction) on variable var[b]
