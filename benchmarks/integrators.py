@@ -41,7 +41,7 @@ import scipy.special
 
 from casroa.backends import InProcess, ThreadPool
 from casroa.cache_dirs import network_cache_dir
-from casroa.compiled.build import FAST_FLAGS, find_compiler
+from casroa.c_library import FAST_FLAGS, find_compiler
 from casroa.compiled.emit import emit_statements
 from casroa.compiled.simulator import CompiledBatchSimulator
 from casroa.control import close_loop, find_equilibrium
@@ -81,7 +81,7 @@ def casadi_codegen_runner(stepper):
     import casadi as ca
     import ctypes
 
-    from casroa.compiled.build import build_library
+    from casroa.c_library import build_library
 
     f = stepper.step
     cg = ca.CodeGenerator("casroa_cg_step.c", {"with_header": False})

@@ -30,7 +30,7 @@ from integrators import best_of, cpu_name, numpy_rhs, numpy_rk4  # noqa: E402  (
 
 from casroa.atomic import write_text_atomic  # noqa: E402
 from casroa.backends import InProcess, ThreadPool  # noqa: E402
-from casroa.compiled.build import FAST_FLAGS  # noqa: E402
+from casroa.c_library import FAST_FLAGS  # noqa: E402
 from casroa.compiled.simulator import CompiledBatchSimulator  # noqa: E402
 from casroa.problems import build_problem, load_problem  # noqa: E402
 

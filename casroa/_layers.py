@@ -6,6 +6,7 @@ layers, never from a room of its own layer or of a higher one, and never from th
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("errors", "_version", "jsonable", "formatting", "progress", "interrupts", "exact", "_layers"),  # leaves
     ("atomic", "cache_dirs", "toml_tables"),
+    ("c_library",),  # C compiled into the kernel cache
     ("interval",),  # kernels: outward-rounded intervals
     ("poly",),  # polynomials, Taylor models
     ("nn",),  # networks

@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 
 from casroa.backends import Backend, InProcess, ThreadPool
-from casroa.compiled.build import FAST_FLAGS, STRICT_FLAGS, CompileError
+from casroa.c_library import FAST_FLAGS, STRICT_FLAGS, CompileError
 from casroa.compiled.emit import UnsupportedExpression
 from casroa.compiled.simulator import CompiledBatchSimulator
 from casroa.control.controllers import ClosedLoop

@@ -24,7 +24,7 @@ from typing import Iterator, Mapping, Sequence
 from casroa.backends import Backend, DaskBackend, make_backend
 from casroa.cache_dirs import network_cache_dir
 from casroa.certificates.certificate import Certificate
-from casroa.compiled.build import CompileError
+from casroa.c_library import CompileError
 from casroa.compiled.emit import UnsupportedExpression
 from casroa.engines import make_simulator
 from casroa.errors import ProblemFileError

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from casroa.certificates.converged_set import prove_converged_set
-from casroa.compiled.build import FAST_FLAGS, STRICT_FLAGS, CompileError, build_library
+from casroa.c_library import FAST_FLAGS, STRICT_FLAGS, CompileError, build_library
 from casroa.compiled.emit import UnsupportedExpression, emit_statements
 from casroa.compiled.simulator import CompiledBatchSimulator
 from casroa.engines import make_simulator
@@ -155,7 +155,7 @@ def test_a_truncated_cached_kernel_is_rebuilt_with_a_warning(tmp_path, caplog):
 
 def test_native_kernels_are_cached_per_cpu(tmp_path, monkeypatch):
     """A shared cache must not hand an AVX-512 library to an AVX2 host."""
-    import casroa.compiled.build as build
+    import casroa.c_library as build
 
     src = "double casroa_probe(double x) { return 3 * x; }\n"
     here = build_library(src, "probe", FAST_FLAGS, cache_dir=tmp_path).path

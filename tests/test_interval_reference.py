@@ -19,7 +19,7 @@ from flint import arb, ctx  # noqa: E402
 
 import casadi as ca  # noqa: E402
 
-from casroa.compiled.build import find_compiler  # noqa: E402
+from casroa.c_library import find_compiler  # noqa: E402
 from casroa.interval.arithmetic import ELEMENTARY_ULPS, Interval  # noqa: E402
 from casroa.interval.evaluate import IntervalFunction  # noqa: E402
 from casroa.interval.evaluate import _UNARY  # noqa: E402  (the evaluator's own erf rule)

@@ -229,9 +229,9 @@ class _Shells:
         self.ST = [[sum(Sq[i][k] * Tq[k][j] for k in range(n)) for j in range(n)] for i in range(n)]
         self.M = [[sum(Tq[k][i] * self.ST[k][j] for k in range(n)) for j in range(n)] for i in range(n)]
         self.Minv = inverse(self.M)
-        # Taylor models by outer level: a shell that fails is retried thinner, and the one after a
-        # thinner success ends at the failed one's outer level again, on the same box.
-        self._models: dict = {}
+        # The Taylor models of the last shell that failed, by its outer level: it is retried thinner,
+        # and the shell after a thinner success ends at that outer level again, on the same box.
+        self._failed: tuple | None = None
 
     def box(self, level: Rational) -> list[Rational]:
         """Half-widths of a box containing ``{w^T M w <= level}``: ``sqrt(level (M^-1)_ii)``, above."""
@@ -242,14 +242,13 @@ class _Shells:
         n, st = self.n, self.settings
         a, b = rational(inner), rational(outer)
         box = self.box(b)
-        if b not in self._models:
+        if self._failed is not None and self._failed[0] == b:
+            regions = self._failed[1]
+        else:
             try:
-                self._models[b] = taylor_models(self.rhs, self.w, box, order=self.order)
+                regions = taylor_models(self.rhs, self.w, box, order=self.order)
             except TaylorModelError as exc:
-                self._models[b] = f"Taylor model: {exc}"
-        regions = self._models[b]
-        if isinstance(regions, str):
-            return False, regions, None
+                return False, f"Taylor model: {exc}", None
         s = dyadic_sqrt_above(b)  # v = w / s: the shell is O(1) in v
         # |dV/dx_i| <= 2 sum_j |(S T)_ij| box_j on the box: what a row's small remainder can add to Vdot.
         grad_bound = [2 * sum(abs(self.ST[i][j]) * box[j] for j in range(n)) for i in range(n)]
@@ -259,6 +258,7 @@ class _Shells:
                             degree=self.order + 1 + (self.order + 1) % 2, names=self.names, solver=st.solver,
                             bits=st.bits, max_memory_gb=st.max_memory_gb, cone=st.cone)
         if not proof.proven:
+            self._failed = (b, regions)
             return False, proof.reason, None
         return True, "", RobustShell(inner=inner, outer=outer, regions=proof.regions, remainder=proof.remainder,
                                      basis_size=proof.basis_size, multiplier_sizes=proof.multiplier_sizes,

@@ -8,7 +8,7 @@ import logging
 import numpy as np
 
 from casroa.backends import Backend, InProcess
-from casroa.compiled.build import FAST_FLAGS, Library, build_library
+from casroa.c_library import FAST_FLAGS, Library, build_library
 from casroa.compiled.kernel import LANES, kernel_source
 from casroa.control.controllers import ClosedLoop
 from casroa.simulate.batch import BatchSimulator
@@ -26,7 +26,7 @@ _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 class CompiledBatchSimulator(BatchSimulator):
     """Stepper compiled to a vectorised C kernel (see :mod:`casroa.compiled.kernel`).
 
-    Raises :class:`~casroa.compiled.build.CompileError` or
+    Raises :class:`~casroa.c_library.CompileError` or
     :class:`~casroa.compiled.emit.UnsupportedExpression` when it cannot be built;
     :func:`casroa.compiled.make_simulator` turns that into the CasADi fallback.
     Pickles as its C source, so a Dask worker rebuilds it from its own kernel cache.

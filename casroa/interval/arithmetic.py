@@ -139,7 +139,12 @@ class Interval:
         return Interval(np.where(zero, -np.inf, lo), np.where(zero, np.inf, hi))
 
     def twice(self) -> Interval:
-        return Interval(2 * self.lo, 2 * self.hi)  # exact
+        # Exact, unless it overflows: a finite bound's double is then beyond the largest float, not infinite.
+        with np.errstate(over="ignore"):
+            lo, hi = 2 * self.lo, 2 * self.hi
+        big = np.finfo(float).max
+        return Interval(np.where((lo == np.inf) & np.isfinite(self.lo), big, lo),
+                        np.where((hi == -np.inf) & np.isfinite(self.hi), -big, hi))
 
     def sq(self) -> Interval:
         a, b = self.lo * self.lo, self.hi * self.hi
@@ -275,13 +280,17 @@ class Interval:
         point = (self.lo == self.hi) & (other.lo == other.hi) & (self.lo == other.lo)
         return self._truth(point, (self.hi < other.lo) | (self.lo > other.hi))
 
+    def excludes_zero(self):
+        """Wholly positive or wholly negative; never where a bound is NaN (no enclosure)."""
+        return ((self.lo > 0) & (self.hi > 0)) | ((self.lo < 0) & (self.hi < 0))
+
     def logical_not(self) -> Interval:
-        return self._truth((self.lo == 0) & (self.hi == 0), ~self.contains_zero())
+        return self._truth((self.lo == 0) & (self.hi == 0), self.excludes_zero())
 
     def if_else_zero(self, value: Interval) -> Interval:
         """CasADi's ``if_else_zero(self, value)``: 0 where the condition is 0, else ``value``."""
         false = (self.lo == 0) & (self.hi == 0)
-        true = ~self.contains_zero()
+        true = self.excludes_zero()
         lo = np.where(false, 0.0, np.where(true, value.lo, np.minimum(value.lo, 0.0)))
         hi = np.where(false, 0.0, np.where(true, value.hi, np.maximum(value.hi, 0.0)))
         return Interval(lo, hi)

@@ -4,7 +4,7 @@
 calls on a ``(k, N)`` array; on a learned loop's Jacobian (10,000 instructions, a network inside)
 that is about 20 ns per interval operation, most of it memory traffic of the value table and the
 twenty-odd passes of an outward-rounded product.  Here a fixed C interpreter (compiled once per
-machine into the kernel cache, :mod:`casroa.compiled.build`, with IEEE flags: no fast math, no
+machine into the kernel cache, :mod:`casroa.c_library`, with IEEE flags: no fast math, no
 fused multiply-add) runs CasADi's instructions over blocks of boxes, in its work slots.
 
 Every rule is :mod:`casroa.interval.arithmetic`'s, written again elementwise:
@@ -12,9 +12,11 @@ Every rule is :mod:`casroa.interval.arithmetic`'s, written again elementwise:
 - ``+ - * /``, ``sqrt``, ``min``, ``max``, ``|x|``, comparisons, ``floor``, integer powers are
   exact or correctly rounded, so each bound is bit for bit the numpy replay's (NaN bounds and
   ``0 * inf = 0`` included; ``tests/test_interval_compiled.py`` compares them);
-- ``exp log sin cos tan tanh atan`` come from the C library (glibc: at most 1-2 ulp off, by its
-  own tables) where numpy uses its SIMD kernels: both are moved ``ELEMENTARY_ULPS`` ulps outward,
-  and ``tests/test_interval_reference.py`` checks both against arb's proven balls.  So on a loop
+- ``exp log sin cos tan tanh atan`` come from the C library the interpreter links (glibc: at most
+  1-2 ulp off, by its own tables) where numpy uses its SIMD kernels: both are moved
+  ``ELEMENTARY_ULPS`` ulps outward, which is sound only if the library errs by less:
+  ``tests/test_interval_reference.py`` checks both against arb's proven balls, on the machine it
+  runs on.  So on a loop
   with such functions a bound can differ from the numpy replay's in its last bits.
 
 Programs with ``atan2`` (its cut mask), ``erf``, ``erfinv`` or a power whose exponent is not a
@@ -31,7 +33,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from casroa.compiled.build import STRICT_FLAGS, CompileError, build_library
+from casroa.c_library import STRICT_FLAGS, CompileError, build_library
 from casroa.interval.arithmetic import ELEMENTARY_ULPS, Interval
 
 __all__ = ["CompiledProgram", "compile_program"]
@@ -50,6 +52,8 @@ _INPUT, _OUTPUT, _CONST, _POWI, _POWGEN = 0, 1, 2, 34, 36
 _BINARY = {ca.OP_ADD, ca.OP_SUB, ca.OP_MUL, ca.OP_DIV, ca.OP_FMIN, ca.OP_FMAX, ca.OP_LT, ca.OP_LE, ca.OP_EQ,
            ca.OP_NE, ca.OP_AND, ca.OP_OR, ca.OP_IF_ELSE_ZERO}
 
+_BLOCK = 64  # boxes per pass of the program (the work slots of a block stay in cache)
+
 _SOURCE = r"""
 #include <math.h>
 #include <stdint.h>
@@ -57,21 +61,21 @@ _SOURCE = r"""
 #include <float.h>
 
 #define ULPS %(ulps)d
-#define BLOCK 64
+#define BLOCK %(block)d
 
-static inline double from_bits(int64_t i) { double x; memcpy(&x, &i, 8); return x; }
-static inline int64_t to_bits(double x) { int64_t i; memcpy(&i, &x, 8); return i; }
+static inline double from_bits(uint64_t i) { double x; memcpy(&x, &i, 8); return x; }
+static inline uint64_t to_bits(double x) { uint64_t i; memcpy(&i, &x, 8); return i; }
 /* nextafter(x, -inf) and nextafter(x, +inf), bit for bit: the IEEE bits stepped as an integer
    (a finite nonzero x moves one ulp by its sign), nextafter itself where that step is wrong (a
    zero crossed, an infinity, a NaN), as casroa.interval.arithmetic._step does */
 static inline double rd(double x) {
-    int64_t i = to_bits(x);
-    double r = from_bits(i + (~(i >> 63) | 1));
+    uint64_t u = to_bits(x);  /* unsigned: the step wraps (from -0.0) without undefined behaviour */
+    double r = from_bits(u >> 63 ? u + 1 : u - 1);
     return __builtin_expect(isfinite(r) && x == x, 1) ? r : nextafter(x, -INFINITY);
 }
 static inline double ru(double x) {
-    int64_t i = to_bits(x);
-    double r = from_bits(i + ((i >> 63) | 1));
+    uint64_t u = to_bits(x);
+    double r = from_bits(u >> 63 ? u - 1 : u + 1);
     return __builtin_expect(isfinite(r) && x == x, 1) ? r : nextafter(x, INFINITY);
 }
 /* numpy's minimum and maximum: a NaN in either gives NaN */
@@ -82,7 +86,7 @@ static inline double spacing(double x) {
     if (x != x) return x;
     if (isinf(x)) return NAN;
     if (x == 0) return DBL_TRUE_MIN;
-    return from_bits(to_bits(x) + 1) - x;
+    return from_bits(to_bits(x) + 1u) - x;
 }
 static inline double widen_lo(double v) { return v - ULPS * fabs(spacing(v)); }
 static inline double widen_hi(double v) { return v + ULPS * fabs(spacing(v)); }
@@ -170,13 +174,17 @@ static inline void tangent(double alo, double ahi, double *lo, double *hi) {
     *hi = pole ? INFINITY : h;
 }
 static inline void truth(int t, int f, double *lo, double *hi) { *lo = t ? 1.0 : 0.0; *hi = f ? 0.0 : 1.0; }
+/* excludes zero: a NaN bound (no enclosure) never does */
+static inline int xz(double lo, double hi) { return (lo > 0 && hi > 0) || (lo < 0 && hi < 0); }
 static inline void lnot(double alo, double ahi, double *lo, double *hi) {
-    truth(alo == 0 && ahi == 0, !cz(alo, ahi), lo, hi);
+    truth(alo == 0 && ahi == 0, xz(alo, ahi), lo, hi);
 }
 static inline void equal(double alo, double ahi, double blo, double bhi, double *lo, double *hi) {
     int point = alo == ahi && blo == bhi && alo == blo;
     truth(point, ahi < blo || alo > bhi, lo, hi);
 }
+/* 2 x is exact unless it overflows: then a finite x's double is above the largest float, not infinite */
+static inline double twice_lo(double x) { double y = 2 * x; return y == INFINITY && isfinite(x) ? DBL_MAX : y; }
 static inline double sgn(double x) { return x != x ? x : (x > 0 ? 1.0 : (x < 0 ? -1.0 : 0.0)); }
 
 /* prog: rows (op, out, a, b); INPUT: out slot, a = input row; OUTPUT: out = output row, a slot;
@@ -214,7 +222,7 @@ void casroa_interval_vm(const int32_t *prog, int32_t n_ins, const double *consts
             case 5: for (e = 0; e < m; e++) mul(al[e], ah[e], bl[e], bh[e], ol + e, oh + e); break;
             case 6: for (e = 0; e < m; e++) divide(al[e], ah[e], bl[e], bh[e], ol + e, oh + e); break;
             case 7: for (e = 0; e < m; e++) { double l = -ah[e], h = -al[e]; ol[e] = l; oh[e] = h; } break;
-            case 8: for (e = 0; e < m; e++) { ol[e] = 2 * al[e]; oh[e] = 2 * ah[e]; } break;
+            case 8: for (e = 0; e < m; e++) { ol[e] = twice_lo(al[e]); oh[e] = -twice_lo(-ah[e]); } break;
             case 9: for (e = 0; e < m; e++) square(al[e], ah[e], ol + e, oh + e); break;
             case 10: for (e = 0; e < m; e++) { ol[e] = al[e]; oh[e] = ah[e]; } break;
             case 11: for (e = 0; e < m; e++) divide(1.0, 1.0, al[e], ah[e], ol + e, oh + e); break;
@@ -281,7 +289,7 @@ void casroa_interval_vm(const int32_t *prog, int32_t n_ins, const double *consts
             case 30: for (e = 0; e < m; e++) lnot(al[e], ah[e], ol + e, oh + e); break;
             case 31:
                 for (e = 0; e < m; e++) {
-                    int f = al[e] == 0 && ah[e] == 0, t = !cz(al[e], ah[e]);
+                    int f = al[e] == 0 && ah[e] == 0, t = xz(al[e], ah[e]);
                     double l = f ? 0.0 : (t ? bl[e] : nmin(bl[e], 0.0)), h = f ? 0.0 : (t ? bh[e] : nmax(bh[e], 0.0));
                     ol[e] = l; oh[e] = h;
                 }
@@ -289,6 +297,7 @@ void casroa_interval_vm(const int32_t *prog, int32_t n_ins, const double *consts
             case 32: for (e = 0; e < m; e++) { ol[e] = floor(al[e]); oh[e] = floor(ah[e]); } break;
             case 33: for (e = 0; e < m; e++) { ol[e] = ceil(al[e]); oh[e] = ceil(ah[e]); } break;
             case 34: for (e = 0; e < m; e++) power(al[e], ah[e], p[3], ol + e, oh + e); break;
+            default: for (e = 0; e < m; e++) { ol[e] = NAN; oh[e] = NAN; } break;  /* no such rule: no enclosure */
             case 36:
                 for (e = 0; e < m; e++) {
                     double l, h; logarithm(al[e], ah[e], &l, &h);
@@ -300,8 +309,7 @@ void casroa_interval_vm(const int32_t *prog, int32_t n_ins, const double *consts
         }
     }
 }
-""" % {"ulps": ELEMENTARY_ULPS}
-_BLOCK = 64  # boxes per pass of the program: the C source's BLOCK
+""" % {"ulps": ELEMENTARY_ULPS, "block": _BLOCK}
 
 _INT_P = ctypes.POINTER(ctypes.c_int32)
 _DOUBLE_P = ctypes.POINTER(ctypes.c_double)

@@ -8,6 +8,11 @@ as in :mod:`casroa.certificates.quadratic_sos.exact_check`: each multiplier's Gr
 grid and shown positive definite by exact elimination, the multipliers are expanded in
 rationals, and ``s_0``'s Gram matrix is projected exactly onto ``h - sum_j s_j g_j`` and
 shown positive definite.  ``h`` and the ``g_j`` are taken with exact (rational) coefficients.
+
+The Gram matrices may instead be sought in inner approximations of the semidefinite cone that
+scale to larger bases (``cone``: scaled diagonally dominant, an SOCP, or diagonally dominant, an
+LP; Ahmadi and Majumdar 2019), after a change of basis on the degree-1 monomials; the exact
+check is the same, on the Gram matrices in the original basis.
 """
 
 from __future__ import annotations

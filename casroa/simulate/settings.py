@@ -71,7 +71,7 @@ class SimulationSettings:
         and compiled with gcc (``auto`` falls back to CasADi's VM, with a
         warning, when no compiler works), or CasADi's VM.
     fast_math : bool
-        Compile with fast-math style flags (see ``casroa.compiled.build``); off,
+        Compile with fast-math style flags (see ``casroa.c_library``); off,
         the compiled kernel reproduces CasADi's VM bit for bit, 5-10x slower.
     chunk_steps : int
         Steps done per call into CasADi between checks for finished
