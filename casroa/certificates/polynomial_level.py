@@ -31,7 +31,7 @@ from dataclasses import asdict, dataclass, field
 import casadi as ca
 import numpy as np
 
-from casroa.certificates.lyapunov.search import quadratic_matrix, sample_near
+from casroa.certificates.lyapunov.search import sample_near
 from casroa.certificates.shell import prove_shell
 from casroa.errors import CasroaError, InvalidSetting
 from casroa.exact import Rational, rational
@@ -198,7 +198,7 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
                                         time_limited=limited)
 
     # 1. Contraction of q = w^T H w, i.e. (x - x*)^T P (x - x*) with P = D^-1 H D^-1.
-    H = quadratic_matrix(Vq)
+    H = Vq.quadratic_matrix()
     P = H / np.outer(D, D)
     try:
         np.linalg.cholesky(P)
@@ -215,7 +215,7 @@ def prove_polynomial_level(closed_loop, x_star, D, V: Polynomial, settings: Poly
     rng = np.random.default_rng(st.seed)
     U = rng.normal(size=(20_000, n))
     U /= np.linalg.norm(U, axis=1, keepdims=True)
-    L = np.linalg.cholesky(quadratic_matrix(qw))
+    L = np.linalg.cholesky(qw.quadratic_matrix())
     Wb = np.linalg.solve(L.T, np.sqrt(float(c_q)) * U.T).T
     c0 = 0.5 * float(np.min(Vq(Wb)))
     if not c0 > 0:  # V is not positive on the contraction set's boundary: no inner set of this form

@@ -178,9 +178,7 @@ class RobustLevelProof:
                 for k, v in sh.remainder.items():
                     rem[k] = max(rem.get(k, 0.0), v)
             worst = ", ".join(f"|e_{k}| <= {v:.3g}" for k, v in rem.items() if v > 1e-12) or "none above 1e-12"
-            kind = {"sos": "SOS", "sdsos": "SDSOS (scaled diagonally dominant Gram matrices)",
-                    "dsos": "DSOS (diagonally dominant Gram matrices)"}[self.cone]
-            text += (f"; {kind} robust to the proven Taylor-model remainder (degree {self.order}; largest remainders above 1e-12 "
+            text += (f"; {CONES[self.cone]} robust to the proven Taylor-model remainder (degree {self.order}; largest remainders above 1e-12 "
                      f"{worst}) on {len(self.shells)} shells up to V <= {self.level:.6g}, each identity exact")
         return text + f"; search stopped: {self.stopped}"
 

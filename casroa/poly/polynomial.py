@@ -51,6 +51,17 @@ class Polynomial:
                     terms[tuple(e)] = terms.get(tuple(e), 0) + rows[i][j]
         return cls(nv, {k: v for k, v in terms.items() if v != 0})
 
+    def quadratic_matrix(self) -> np.ndarray:
+        """``H`` with ``x^T H x`` the quadratic part of this polynomial (floats): the inverse of
+        :meth:`quadratic_form`."""
+        n = self.nvars
+        H = np.zeros((n, n))
+        for e, c in self.terms.items():
+            if sum(e) == 2:
+                i, j = [k for k in range(n) for _ in range(e[k])]
+                H[i, j] = H[j, i] = float(c) if i == j else float(c) / 2
+        return H
+
     def is_constant(self) -> bool:
         return all(sum(e) == 0 for e in self.terms)
 

@@ -51,7 +51,9 @@ class PositivityCertificate:
     check_time_s: float
 
 
-CONES = ("sos", "sdsos", "dsos")
+# The Gram matrices' cones, and how a certificate's method names what they proved.
+CONES = {"sos": "SOS", "sdsos": "SDSOS (scaled diagonally dominant Gram matrices)",
+         "dsos": "DSOS (diagonally dominant Gram matrices)"}
 
 
 def _pairs_gram(k: int, cone: str):
@@ -96,7 +98,7 @@ def prove_nonnegative(h: Polynomial, constraints: list[Polynomial], *, degree: i
     approximations ``"sdsos"`` (an SOCP) or ``"dsos"`` (an LP) that scale to larger bases, at
     the price of proving less; the exact check is the same for all three."""
     if cone not in CONES:
-        raise ValueError(f"cone: expected one of {CONES}, got {cone!r}")
+        raise ValueError(f"cone: expected one of {list(CONES)}, got {cone!r}")
     import cvxpy as cp
 
     t0 = time.perf_counter()
@@ -234,13 +236,7 @@ def _basis_change(h: Polynomial, basis) -> sp.csr_matrix:
     N = len(basis)
     linear = [k for k, e in enumerate(basis) if sum(e) == 1]
     n = h.nvars
-    H = np.zeros((n, n))
-    for e, c in h.terms.items():
-        if sum(e) == 2:  # c x_i x_j: H_ii = c, or H_ij = H_ji = c / 2
-            i, j = [i for i, k in enumerate(e) for _ in range(k)]
-            H[i, j] += float(c) / (1 if i == j else 2)
-            if i != j:
-                H[j, i] += float(c) / 2
+    H = h.quadratic_matrix()
     # On the variables h is quadratic in (the remainder variables of a shell are not): B^T B is that
     # block's own matrix, its eigenvalues floored at a hundredth of the largest and scaled so the
     # smallest is 1 (then Q >= t I as Q' >= t I, and the exact check keeps the solver's margin).

@@ -46,7 +46,7 @@ from casroa.progress import step as report_step
 from casroa.sdp.gram import gram_polynomial
 from casroa.sdp.solve import SOLVED, solve
 
-__all__ = ["SearchIteration", "SearchResult", "quadratic_matrix", "sample_near", "search_lyapunov"]
+__all__ = ["SearchIteration", "SearchResult", "sample_near", "search_lyapunov"]
 
 log = logging.getLogger(__name__)
 
@@ -278,22 +278,11 @@ class _Programs:
         return Polynomial(self.n, {e: float(v) for e, v in zip(self.v_basis, c.value) if v != 0}), status
 
 
-def quadratic_matrix(V: Polynomial) -> np.ndarray:
-    """``H`` with ``w^T H w`` the quadratic part of ``V`` (float)."""
-    n = V.nvars
-    H = np.zeros((n, n))
-    for e, c in V.terms.items():
-        if sum(e) == 2:
-            i, j = [k for k in range(n) for _ in range(e[k])]
-            H[i, j] = H[j, i] = float(c) if i == j else float(c) / 2
-    return H
-
-
 def sample_near(V: Polynomial, box: np.ndarray, n: int, rng, reach: float = 1.5) -> np.ndarray:
     """``n`` points: half uniform in ``box``, half uniform in the ellipsoid ``{q <= reach}`` of ``V``'s
     quadratic part ``q`` (in 6 states a level set of ``V`` fills a tiny part of the box)."""
     W = rng.uniform(-1, 1, size=(n - n // 2, len(box))) * box
-    H = quadratic_matrix(V)
+    H = V.quadratic_matrix()
     try:
         L = np.linalg.cholesky(H)
     except np.linalg.LinAlgError:
