@@ -29,6 +29,7 @@ import ctypes
 import functools
 import logging
 import math
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -334,12 +335,15 @@ def _library():
     return fn
 
 
+@dataclass(frozen=True, eq=False)
 class CompiledProgram:
-    """An :class:`~casroa.interval.evaluate.IntervalFunction`'s program, encoded for the interpreter."""
+    """An :class:`~casroa.interval.evaluate.IntervalFunction`'s program, encoded for the interpreter:
+    ``rows`` ``(code, out, a, b)``, the ``constants`` they index, the work slots, the output sizes."""
 
-    def __init__(self, rows: np.ndarray, constants: np.ndarray, n_work: int, n_in: list[int], n_out: list[int]):
-        self.rows, self.constants, self.n_work = rows, constants, n_work
-        self.n_in, self.n_out = n_in, n_out
+    rows: np.ndarray
+    constants: np.ndarray
+    n_work: int
+    n_out: tuple[int, ...]
 
     def __call__(self, inputs, n: int) -> list[list[Interval]]:
         """``inputs[i][j]``: intervals broadcastable to ``(n,)``; the outputs, each of shape ``(n,)``."""
@@ -369,18 +373,16 @@ def compile_program(program, n_in: list[int], n_out: list[int]) -> CompiledProgr
         return None
     in_offset = np.concatenate([[0], np.cumsum(n_in)]).astype(int)
     out_offset = np.concatenate([[0], np.cumsum(n_out)]).astype(int)
-    rows, constants, slot_constant, n_work = [], [], {}, 1
+    rows, constants, slot_constant, n_work = [], [], {}, 1  # slot_constant: slots holding a graph constant
     for op, i, o, const in program:
-        if op == ca.OP_INPUT:
-            rows.append((_INPUT, o[0], in_offset[i[0]] + i[1], 0))
-            slot_constant.pop(o[0], None)
-        elif op == ca.OP_OUTPUT:
+        if op == ca.OP_OUTPUT:
             rows.append((_OUTPUT, out_offset[o[0]] + o[1], i[0], 0))
             continue
+        if op == ca.OP_INPUT:
+            rows.append((_INPUT, o[0], in_offset[i[0]] + i[1], 0))
         elif op == ca.OP_CONST:
             rows.append((_CONST, o[0], len(constants), 0))
             constants.append(const)
-            slot_constant[o[0]] = const
         elif op in (ca.OP_POW, ca.OP_CONSTPOW):
             v = slot_constant.get(i[1])
             if v is None or not math.isfinite(v):
@@ -392,12 +394,14 @@ def compile_program(program, n_in: list[int], n_out: list[int]) -> CompiledProgr
             else:
                 rows.append((_POWGEN, o[0], i[0], len(constants)))
                 constants.append(v)
-            slot_constant.pop(o[0], None)
         elif op in _CODES:
             rows.append((_CODES[op], o[0], i[0], i[1] if op in _BINARY else 0))
-            slot_constant.pop(o[0], None)
         else:
             return None
+        if op == ca.OP_CONST:
+            slot_constant[o[0]] = const
+        else:
+            slot_constant.pop(o[0], None)
         n_work = max(n_work, o[0] + 1)
     return CompiledProgram(np.array(rows, dtype=np.int32).reshape(-1, 4), np.array(constants + [0.0], dtype=float),
-                           n_work, list(n_in), list(n_out))
+                           n_work, tuple(n_out))
