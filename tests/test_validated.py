@@ -198,6 +198,54 @@ def test_nonlinear_flows_enclose_every_sampled_solution(kind):
     assert max(filled) <= 1.0 and filled[0] > 0.95, filled
 
 
+def _thin_set_loop(side: float = 0.01):
+    """Three states whose nonlinearity sees only ``x1 + x2 + x3``, and a thin set along which that sum
+    does not change: its box lets the sum range over +-4 side, the set itself not at all."""
+    x = ca.SX.sym("x", 3)
+    rhs = ca.vertcat(x[1], x[2], -2 * x[0] - 3 * x[1] - 2 * x[2] - 0.5 * ca.sin(x[0] + x[1] + x[2]))
+    A = np.zeros((1, 3, 8))
+    A[0, :, 0], A[0, :, 1] = [side, -side, 0.0], [0.0, side, -side]
+    sets = LohnerSets(c=np.array([[0.3, 0.2, -0.1]]), A=A, Q=np.eye(3)[None].copy(), rho=np.zeros((1, 3)))
+    return x, rhs, sets
+
+
+def test_the_jacobian_over_a_thin_set_keeps_how_its_states_move_together():
+    x, rhs, sets = _thin_set_loop()
+    flow = ValidatedFlow(rhs, x, np.eye(3))
+    w = sets.half_widths()
+    lo, hi = sets.c - w, sets.c + w
+    box_m, box_r = flow._matrix(flow.jac, lo, hi)
+    mid, rad = flow._jacobian_over_set(sets.c, sets.A, sets.Q, sets.rho, lo, hi)
+    # The box's first-order wrapping gone from the nonlinear row: what is left is second order.
+    assert rad[0, 2].max() < 0.15 * box_r[0, 2].max(), (rad[0, 2], box_r[0, 2])
+    J = ca.Function("J", [x], [ca.jacobian(rhs, x)])
+    u = np.random.default_rng(0).uniform(-1, 1, (200, 2))
+    for z in sets.c[0] + u @ sets.A[0, :, :2].T:  # sound: every Jacobian of the set inside
+        assert (np.abs(np.array(J(z)) - mid[0]) <= rad[0]).all()
+
+
+def test_the_centred_jacobian_keeps_a_thin_sets_remainder_small_and_encloses_its_solutions():
+    x, rhs, sets = _thin_set_loop()
+    fun = ca.Function("f", [x], [rhs])
+    u = np.random.default_rng(2).uniform(-1, 1, (30, 2))
+    X0 = sets.c[0] + np.vstack([u, [[1, 1], [1, -1], [-1, 1], [-1, -1]]]) @ sets.A[0, :, :2].T
+    remainders = []
+    for centred in (True, False):
+        flow = ValidatedFlow(rhs, x, np.eye(3), FlowSettings(step=0.05))
+        if not centred:
+            flow.hess = None  # the plain enclosure over the set's box
+        s = sets.take([0])
+        for _ in range(20):
+            s, ok = flow.step(s, np.array([0.05]))
+            assert ok[0]
+        if centred:
+            X = np.array([scipy.integrate.solve_ivp(lambda _, z: np.array(fun(z)).ravel(), (0, 1.0), z0, rtol=1e-11,
+                                                    atol=1e-12).y[:, -1] for z0 in X0])
+            assert _scale(s, X) <= 1.0
+        remainders.append(s.radii(np.eye(3))[1][0])
+    assert remainders[0] < 0.7 * remainders[1], remainders  # 0.49: half of it was the wrapping
+
+
 def test_targets_hold_only_sets_inside_them():
     P = np.array([[2.0, 0.3], [0.3, 1.0]])
     target = QuadraticTarget(name="t", centre=np.zeros(2), P=P, level=1.0)

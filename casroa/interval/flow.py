@@ -15,8 +15,13 @@ algorithm).  One step of length ``h``, every bound in outward-rounded interval a
    ``[V] = I + h [J](X) + h^2/2 ([J' f](B) + [J](B)^2) [V~]``, with ``[V~] = I + [-b, b]``,
    ``b = e^(h |[J](B)|_inf) - 1`` (Gronwall); for loops with kinks (``|v|`` drag, ``fmin``/``fmax``
    saturation) the first-order ``[V] = I + h [J](B) [V~]``, which needs only the interval Jacobian,
-   and that encloses Clarke's generalised one.  The mean-value theorem on the convex hull of ``X``
-   gives ``phi_h(x) - phi_h(c) in [V] (x - c)``.  A loop with kinks takes the smooth step where
+   and that encloses Clarke's generalised one.  In the smooth step the first-order part ``h [J](X)``
+   is enclosed over the set itself, not its box: the plain enclosure intersected with the centred
+   form ``J(c) + sum_k (sum_i [dJ/dx_i](X) A_ik) u_k`` in the set's generators.  A box forgets how
+   the states move together (a thrust ``-K x`` over a thin, tilted cell of a stiff loop ranges over
+   ``sum |K_i| w_i`` on its box, and hardly at all on the cell); on the planar quadrotor this was
+   the first term of the remainder, and a 10 m cell blew up within 2 s without it.  The mean-value
+   theorem on the convex hull of ``X`` gives ``phi_h(x) - phi_h(c) in [V] (x - c)``.  A loop with kinks takes the smooth step where
    the a priori boxes keep every kink's argument of one strict sign (it is smooth there,
    :mod:`casroa.interval.kinks`), the first-order one where they meet a kink.
 4. The new set: ``c'`` the middle of step 2's box, ``A' = M A`` (``M`` the middle of ``[V]``),
@@ -318,8 +323,11 @@ class _Series:
         self.remainder = IntervalFunction(ca.Function("flow_remainder", [x], [lie[order + 1]]))
         self.series_jac = self.remainder_jac = None
         if jacobian:
+            # The series' Jacobian less its first-order part I + h J, which the step encloses apart,
+            # in a centred form over the set itself (ValidatedFlow._jacobian_over_set).
+            higher = sum((hs ** k / math.factorial(k) * lie[k] for k in range(2, order + 1)), ca.SX.zeros(x.numel()))
             self.series_jac = IntervalFunction(ca.Function("flow_series_jac", [x, hs],
-                                                           [ca.densify(ca.jacobian(series, x))]))
+                                                           [ca.densify(ca.jacobian(higher, x))]))
             self.remainder_jac = IntervalFunction(ca.Function("flow_remainder_jac", [x],
                                                               [ca.densify(ca.jacobian(lie[order + 1], x))]))
 
@@ -348,7 +356,12 @@ class ValidatedFlow:
         self.P = 0.5 * (np.asarray(P, dtype=float) + np.asarray(P, dtype=float).T)
         self.f = IntervalFunction(f)
         clarke = rhs if self.smooth else with_abs_kinks(rhs, x)  # casroa.interval.kinks
-        self.jac = IntervalFunction(ca.Function("flow_jac", [x], [ca.densify(ca.jacobian(clarke, x))]))
+        jac = ca.jacobian(clarke, x)
+        self.jac = IntervalFunction(ca.Function("flow_jac", [x], [ca.densify(jac)]))
+        # The Jacobian's own derivatives (every entry's gradient), for its centred form over a set;
+        # only where the loop is smooth (a kink's Clarke Jacobian has no derivative there).
+        self.hess = IntervalFunction(ca.Function("flow_hess", [x], [ca.densify(ca.jacobian(ca.vec(jac), x))])) \
+            if self.smooth else None
         # Order p where the loop is smooth over the step's boxes (everywhere, without kinks); first
         # order, from the Clarke-safe form, on boxes that meet a kink.
         self.high = _Series(rhs, x, settings.order, jacobian=True)
@@ -411,9 +424,39 @@ class ValidatedFlow:
             glo, ghi = rlo, rhi
         return out_lo, out_hi, ok
 
-    def _flow_jacobian(self, xlo, xhi, blo, bhi, h, series: "_Series"):
-        """``[V]``, an enclosure of the flow map's Jacobian over the box ``X`` for a step ``h`` whose
-        solutions stay in ``B`` (module docstring, step 3), by ``series``: midpoint and radius stacks."""
+    def _jacobian_over_set(self, c, A, Q, rho, xlo, xhi):
+        """``[J]`` over the set ``c + A u + Q v`` (its box ``[xlo, xhi]``), as midpoint and radius: the
+        plain enclosure over the box, intersected with the centred form ``J(c) + sum_i [dJ/dx_i](X)
+        (x - c)_i`` written in the set's own generators, ``sum_k (sum_i [dJ/dx_i] A_ik) u_k``.  The
+        box loses how the states move together (a thrust ``-K x`` over a box is ``sum |K_i| w_i``,
+        over the set it hardly changes); the generators keep it.  Sound: the set is convex, so the
+        segment from ``c`` to any of its points lies in ``X``."""
+        n = self.n
+        Jm, Jr = self._matrix(self.jac, xlo, xhi)
+        if self.hess is None:
+            return Jm, Jr
+        cm, cr = self._matrix(self.jac, c, c)
+        a, b = self._eval(self.hess, xlo, xhi)
+        with np.errstate(all="ignore"):
+            Hm = 0.5 * (a + b).reshape(-1, n, n, n, order="F")  # [N, row, column, i]: d J_rc / d x_i
+            Hr = round_up(np.maximum(b.reshape(Hm.shape, order="F") - Hm, Hm - a.reshape(Hm.shape, order="F")))
+            absA = np.abs(A)
+            Gm = np.einsum("nrci,nik->nrck", Hm, A)
+            Gr = np.einsum("nrci,nik->nrck", Hr, absA) + (n + 2) * _EPS * np.einsum("nrci,nik->nrck", np.abs(Hm), absA)
+            q = np.einsum("nij,nj->ni", np.abs(Q), rho) * (1 + (n + 2) * _EPS)
+            rad = (cr + (np.abs(Gm) + Gr).sum(axis=3) + np.einsum("nrci,ni->nrc", np.abs(Hm) + Hr, q)) \
+                * (1 + (A.shape[2] + n + 4) * _EPS)
+            lo = np.maximum(Jm - Jr, round_down(cm - round_up(rad)))
+            hi = np.minimum(Jm + Jr, round_up(cm + round_up(rad)))
+            bad = ~(np.isfinite(lo) & np.isfinite(hi)).all(axis=(1, 2))
+            lo[bad], hi[bad] = (Jm - Jr)[bad], (Jm + Jr)[bad]
+            mid = 0.5 * (lo + hi)
+            return mid, round_up(np.maximum(hi - mid, mid - lo))
+
+    def _flow_jacobian(self, xlo, xhi, blo, bhi, h, c, A, Q, rho, series: "_Series"):
+        """``[V]``, an enclosure of the flow map's Jacobian over the set ``c + A u + Q v`` (its box
+        ``X``) for a step ``h`` whose solutions stay in ``B`` (module docstring, step 3), by ``series``:
+        midpoint and radius stacks."""
         n = self.n
         eye = np.broadcast_to(np.eye(n), (h.size, n, n))
         hb = h[:, None, None]
@@ -427,8 +470,13 @@ class ValidatedFlow:
             Pm, Pr = _mr_product(Jm, Jr, Vm, Vr)
             with np.errstate(all="ignore"):
                 return eye + hb * Pm, round_up(hb * Pr * (1 + 4 * _EPS) + 2 * _EPS * (1 + hb * np.abs(Pm)))
-        # The series' Jacobian over X, and h^(p+1)/(p+1)! [D f^[p+1]](B) [V~] for the rest.
-        Sm, Sr = self._matrix(series.series_jac, xlo, xhi, h)
+        # The series' Jacobian over X: I + h [J] (the centred form over the set) + its higher terms;
+        # and h^(p+1)/(p+1)! [D f^[p+1]](B) [V~] for the rest.
+        Hm_, Hr_ = self._matrix(series.series_jac, xlo, xhi, h)
+        Jm1, Jr1 = self._jacobian_over_set(c, A, Q, rho, xlo, xhi)
+        with np.errstate(all="ignore"):
+            Sm = eye + hb * Jm1 + Hm_
+            Sr = round_up((hb * Jr1 + Hr_) * (1 + 4 * _EPS) + 4 * _EPS * (1 + hb * np.abs(Jm1) + np.abs(Hm_)))
         Dm, Dr = self._matrix(series.remainder_jac, blo, bhi)
         Tm, Tr = _mr_product(Dm, Dr, Vm, Vr)
         k = series.factor(h)
@@ -485,7 +533,7 @@ class ValidatedFlow:
             c_new = 0.5 * (elo + ehi)
             z = np.maximum(round_up(ehi - c_new), round_up(c_new - elo))
         # The linear part and the remainder (steps 3-4).
-        Vm, Vr = self._by_smoothness(smooth, self._flow_jacobian, xlo, xhi, blo, bhi, h)
+        Vm, Vr = self._by_smoothness(smooth, self._flow_jacobian, xlo, xhi, blo, bhi, h, c, sets.A, sets.Q, sets.rho)
         m = sets.A.shape[2]
         with np.errstate(all="ignore"):
             A_new = Vm @ sets.A
