@@ -110,3 +110,19 @@ def test_a_level_proof_on_a_polynomial_loop_is_the_numpy_replay_s_to_the_bit(mon
     assert compiled.level == reference.level and compiled.boxes == reference.boxes > 0
     assert compiled.local_level == reference.local_level > 0
     assert sum(calls) > 1000  # the boxes went through the interpreter
+
+
+@pytest.mark.parametrize("engine", ["auto", "numpy"])
+def test_stacked_boxes_of_several_inputs_are_the_per_interval_call(engine):
+    h = ca.SX.sym("h")
+    f = IntervalFunction(ca.Function("f", [x, h], [ca.vertcat(x[0] * h + ca.sin(x[1]), x[2] ** 2 - h), h * x[1]]),
+                         engine=engine)
+    iv = _boxes(200)[0]
+    hs = np.linspace(0.001, 0.1, 200)
+    want = f(iv, [Interval.point(hs)])
+    lo, hi = f.stacked(np.column_stack([b.lo for b in iv] + [hs]), np.column_stack([b.hi for b in iv] + [hs]))
+    flat = [r for out in want for r in out]
+    assert lo.shape == (200, 3)
+    for k, r in enumerate(flat):  # the outputs side by side, every bit as the intervals give them
+        assert np.array_equal(lo[:, k], r.lo, equal_nan=True) and np.array_equal(hi[:, k], r.hi, equal_nan=True)
+

@@ -347,23 +347,32 @@ class CompiledProgram:
 
     def __call__(self, inputs, n: int) -> list[list[Interval]]:
         """``inputs[i][j]``: intervals broadcastable to ``(n,)``; the outputs, each of shape ``(n,)``."""
-        fn = _library()
         flat = [iv for arg in inputs for iv in arg]
         in_lo = np.empty((max(len(flat), 1), n))
         in_hi = np.empty((max(len(flat), 1), n))
         for r, iv in enumerate(flat):
             in_lo[r], in_hi[r] = iv.lo, iv.hi
-        total = sum(self.n_out)
-        out_lo, out_hi = np.zeros((max(total, 1), n)), np.zeros((max(total, 1), n))
-        w_lo, w_hi = np.empty((self.n_work, _BLOCK)), np.empty((self.n_work, _BLOCK))
-        fn(self.rows.ctypes.data_as(_INT_P), len(self.rows), _doubles(self.constants), self.n_work, _doubles(in_lo),
-           _doubles(in_hi), _doubles(out_lo), _doubles(out_hi), _doubles(w_lo), _doubles(w_hi), n)
+        out_lo, out_hi = self.rows_of_boxes(in_lo, in_hi)
         out, row = [], 0
         for m in self.n_out:
             out.append([Interval(out_lo[row + j], out_hi[row + j]) for j in range(m)])
             row += m
         return out
 
+
+    def rows_of_boxes(self, in_lo: np.ndarray, in_hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Every input nonzero's bounds as a row of ``in_lo``, ``in_hi`` (``(n_inputs, n)``, one column
+        per box) -> the outputs' bounds, ``(n_outputs, n)``: the interpreter's own layout, with no
+        :class:`Interval` made per entry (the flow's Jacobians have hundreds)."""
+        fn = _library()
+        in_lo, in_hi = np.ascontiguousarray(in_lo, dtype=float), np.ascontiguousarray(in_hi, dtype=float)
+        n = in_lo.shape[1]
+        total = sum(self.n_out)
+        out_lo, out_hi = np.zeros((max(total, 1), n)), np.zeros((max(total, 1), n))
+        w_lo, w_hi = np.empty((self.n_work, _BLOCK)), np.empty((self.n_work, _BLOCK))
+        fn(self.rows.ctypes.data_as(_INT_P), len(self.rows), _doubles(self.constants), self.n_work, _doubles(in_lo),
+           _doubles(in_hi), _doubles(out_lo), _doubles(out_hi), _doubles(w_lo), _doubles(w_hi), n)
+        return out_lo, out_hi
 
 def compile_program(program, n_in: list[int], n_out: list[int]) -> CompiledProgram | None:
     """``program``: ``(op, inputs, outputs, constant)`` per instruction, as IntervalFunction holds it.

@@ -203,5 +203,18 @@ class IntervalFunction:
     def boxes(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """For a function of one vector input: ``lo, hi`` of shape ``(N, n_in)`` -> ``(N, n_out)``."""
         lo, hi = np.atleast_2d(lo), np.atleast_2d(hi)
-        res = self([Interval(lo[:, j], hi[:, j]) for j in range(lo.shape[1])])[0]
-        return np.column_stack([r.lo for r in res]), np.column_stack([r.hi for r in res])
+        a, b = self.stacked(lo, hi)
+        return a[:, :self.n_out[0]], b[:, :self.n_out[0]]
+
+    def stacked(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Boxes of every input side by side: ``lo, hi`` of shape ``(N, sum(n_in))`` (input 0's nonzeros
+        first) -> ``(N, sum(n_out))``, the outputs side by side."""
+        if lo.shape[0] > 0 and self.compiled:  # straight into the interpreter's layout
+            a, b = self._compiled.rows_of_boxes(lo.T, hi.T)
+            total = sum(self.n_out)
+            return a[:total].T, b[:total].T
+        offsets = np.concatenate([[0], np.cumsum(self.n_in)]).astype(int)
+        res = self(*[[Interval(lo[:, j], hi[:, j]) for j in range(offsets[k], offsets[k + 1])]
+                     for k in range(len(self.n_in))])
+        flat = [r for out in res for r in out]
+        return np.column_stack([r.lo for r in flat]), np.column_stack([r.hi for r in flat])

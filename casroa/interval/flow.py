@@ -170,7 +170,7 @@ class LohnerSets:
         # First the remainder into generators (a frame that passed the step's test has eta < 0.01),
         # so that the cut halves it too.
         A, rho = _absorb(self.A, self.Q, self.rho, 0.01, P)
-        col = np.sqrt(np.abs(np.einsum("nik,ij,njk->nk", A, P, A))).argmax(axis=1)
+        col = np.sqrt(np.abs(_column_forms(A, P))).argmax(axis=1)
         half = A[np.arange(N), :, col] * 0.5  # exact (a power of two)
         A[np.arange(N), :, col] = half
         up, down = self.c + half, self.c - half
@@ -182,7 +182,7 @@ class LohnerSets:
     def half_widths(self) -> np.ndarray:
         """Of the bounding box about ``c``: ``|A| 1 + |Q| rho``, rounded up."""
         n = self.c.shape[1]
-        s = np.abs(self.A).sum(axis=2) + np.einsum("nij,nj->ni", np.abs(self.Q), self.rho)
+        s = np.abs(self.A).sum(axis=2) + _times(np.abs(self.Q), self.rho)
         return round_up(s * (1 + 2 * n * _EPS))
 
     def radii(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -190,13 +190,13 @@ class LohnerSets:
         ``sqrt(rho^T |Q^T P Q| rho)``."""
         n = self.c.shape[1]
         grow = 1 + 4 * (n + 2) * _EPS * 4
-        AtPA = np.abs(np.einsum("nim,ij,njk->nmk", self.A, P, self.A))
-        err_a = 2 * (n + 2) * _EPS * np.einsum("nim,ij,njk->nmk", np.abs(self.A), np.abs(P), np.abs(self.A))
+        AtPA = np.abs(_congruence(self.A, P))
+        err_a = 2 * (n + 2) * _EPS * _congruence(np.abs(self.A), np.abs(P))
         lin = np.sqrt((AtPA + err_a).sum(axis=(1, 2)) * grow)
         # |Q^T P Q| bounded by |Q|^T |P| |Q| would lose the frame; its float value plus the error bound.
-        QtPQ = np.einsum("nim,ij,njk->nmk", self.Q, P, self.Q)
-        err = 2 * (n + 2) * _EPS * np.einsum("nim,ij,njk->nmk", np.abs(self.Q), np.abs(P), np.abs(self.Q))
-        rem = np.sqrt(np.einsum("ni,nij,nj->n", self.rho, np.abs(QtPQ) + err, self.rho) * grow)
+        QtPQ = _congruence(self.Q, P)
+        err = 2 * (n + 2) * _EPS * _congruence(np.abs(self.Q), np.abs(P))
+        rem = np.sqrt((_times(np.abs(QtPQ) + err, self.rho) * self.rho).sum(axis=1) * grow)
         return lin * (1 + 2 * _EPS), rem * (1 + 2 * _EPS)
 
 
@@ -219,9 +219,9 @@ class QuadraticTarget:
         e = _EPS * (np.abs(c) + np.abs(self.centre))  # the rounding of the difference itself
         absP, ad = np.abs(self.P), np.abs(d)
         with np.errstate(all="ignore"):
-            q = np.einsum("ni,ij,nj->n", d, self.P, d)
-            q_up = (q + 2 * (n + 2) * _EPS * np.einsum("ni,ij,nj->n", ad, absP, ad)
-                    + 2 * np.einsum("ni,ij,nj->n", ad, absP, e) + np.einsum("ni,ij,nj->n", e, absP, e))
+            q = ((d @ self.P) * d).sum(axis=1)
+            q_up = (q + 2 * (n + 2) * _EPS * ((ad @ absP) * ad).sum(axis=1)
+                    + 2 * ((ad @ absP) * e).sum(axis=1) + ((e @ absP) * e).sum(axis=1))
             dist = np.sqrt(np.maximum(q_up, 0.0)) * (1 + 2 * _EPS)
             lin, rem = sets.radii(self.P)
             total = round_up(round_up(dist + lin) + rem)
@@ -278,6 +278,23 @@ class FlowOutcome:
     pieces: np.ndarray
 
 
+
+def _times(M: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``M v`` for stacks ``(N, r, n)`` and ``(N, n)``, by BLAS (einsum's loops were half the step)."""
+    return (M @ v[..., None])[..., 0]
+
+
+def _congruence(A: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """``A^T P A`` for a stack ``A`` ``(N, n, m)`` and one ``P``, as two matrix products.  Every
+    rounding bound beside it (``gamma |A|^T |P| |A|``) holds for any order of summation."""
+    return np.swapaxes(A, 1, 2) @ (P @ A)
+
+
+def _column_forms(A: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """``A_k^T P A_k`` for every column ``k`` of every set: the diagonal of :func:`_congruence`."""
+    return ((P @ A) * A).sum(axis=1)
+
+
 def _mr_product(am, ar, bm, br):
     """Midpoint-radius interval matrix product (stacks ``(N, n, k)`` by ``(N, k, m)``): a midpoint and
     a radius that encloses every product, with the floating-point error of forming it (Rump)."""
@@ -297,12 +314,12 @@ def _absorb(A: np.ndarray, Q: np.ndarray, rho: np.ndarray, eta: np.ndarray, P: n
     N, n, m = A.shape
     with np.errstate(all="ignore"):
         G = np.concatenate([A, Q * rho[:, None, :]], axis=2)
-        norms = np.einsum("nik,ij,njk->nk", G, P, G)
+        norms = _column_forms(G, P)
         order = np.argsort(-norms, axis=1, kind="stable")
         G = np.take_along_axis(G, order[:, None, :], axis=2)
-        rest = np.abs(G[:, :, m:]).sum(axis=2) + 2 * _EPS * np.einsum("nij,nj->ni", np.abs(Q), rho)
+        rest = np.abs(G[:, :, m:]).sum(axis=2) + 2 * _EPS * _times(np.abs(Q), rho)
         rest = round_up(rest * (1 + (n + m + 2) * _EPS))
-        back = np.einsum("nji,nj->ni", np.abs(Q), rest) * (1 + (n + 2) * _EPS)
+        back = _times(np.abs(Q).swapaxes(1, 2), rest) * (1 + (n + 2) * _EPS)
         back = back + (2 * eta / (1 - eta) * (1 + eta) * np.linalg.norm(rest, axis=1))[:, None]
     return G[:, :, :m].copy(), round_up(back * (1 + 4 * _EPS))
 
@@ -392,8 +409,7 @@ class ValidatedFlow:
 
     def _eval_h(self, fn: IntervalFunction, lo, hi, h) -> tuple[np.ndarray, np.ndarray]:
         with np.errstate(all="ignore"):
-            out = fn([Interval(lo[:, j], hi[:, j]) for j in range(lo.shape[1])], [Interval.point(h)])[0]
-        return np.column_stack([o.lo for o in out]), np.column_stack([o.hi for o in out])
+            return fn.stacked(np.column_stack([lo, h]), np.column_stack([hi, h]))
 
     def _apriori(self, lo: np.ndarray, hi: np.ndarray, h: np.ndarray):
         """Boxes holding every solution from ``[lo, hi]`` over ``[0, h]`` (rows), and where found."""
@@ -441,10 +457,12 @@ class ValidatedFlow:
             Hm = 0.5 * (a + b).reshape(-1, n, n, n, order="F")  # [N, row, column, i]: d J_rc / d x_i
             Hr = round_up(np.maximum(b.reshape(Hm.shape, order="F") - Hm, Hm - a.reshape(Hm.shape, order="F")))
             absA = np.abs(A)
-            Gm = np.einsum("nrci,nik->nrck", Hm, A)
-            Gr = np.einsum("nrci,nik->nrck", Hr, absA) + (n + 2) * _EPS * np.einsum("nrci,nik->nrck", np.abs(Hm), absA)
-            q = np.einsum("nij,nj->ni", np.abs(Q), rho) * (1 + (n + 2) * _EPS)
-            rad = (cr + (np.abs(Gm) + Gr).sum(axis=3) + np.einsum("nrci,ni->nrc", np.abs(Hm) + Hr, q)) \
+            N = Hm.shape[0]
+            Hm, Hr = Hm.reshape(N, n * n, n), Hr.reshape(N, n * n, n)  # rows (r, c) of the Jacobian, by x_i
+            Gm = Hm @ A
+            Gr = Hr @ absA + (n + 2) * _EPS * (np.abs(Hm) @ absA)
+            q = _times(np.abs(Q), rho) * (1 + (n + 2) * _EPS)
+            rad = (cr + ((np.abs(Gm) + Gr).sum(axis=2) + _times(np.abs(Hm) + Hr, q)).reshape(N, n, n)) \
                 * (1 + (A.shape[2] + n + 4) * _EPS)
             lo = np.maximum(Jm - Jr, round_down(cm - round_up(rad)))
             hi = np.minimum(Jm + Jr, round_up(cm + round_up(rad)))
@@ -537,8 +555,8 @@ class ValidatedFlow:
         m = sets.A.shape[2]
         with np.errstate(all="ignore"):
             A_new = Vm @ sets.A
-            z = z + np.einsum("nij,nj->ni", Vr, w)  # ([V] - M)(x - c)
-            z = z + (m + 2) * _EPS * np.einsum("nij,njk->nik", np.abs(Vm), np.abs(sets.A)).sum(axis=2)  # M A rounded
+            z = z + _times(Vr, w)  # ([V] - M)(x - c)
+            z = z + (m + 2) * _EPS * (np.abs(Vm) @ np.abs(sets.A)).sum(axis=2)  # M A rounded
             MQ = Vm @ sets.Q
             Q_new, R = np.linalg.qr(MQ)
             # Keep the frame's orientation (R with a positive diagonal): deterministic, and Q^T M Q ~ R.
@@ -546,9 +564,9 @@ class ValidatedFlow:
             Q_new = Q_new * sign[:, None, :]
             QtMQ = np.swapaxes(Q_new, 1, 2) @ MQ
             err = (2 * n + 4) * _EPS * (np.abs(np.swapaxes(Q_new, 1, 2)) @ (np.abs(Vm) @ np.abs(sets.Q)))
-            y = np.einsum("nij,nj->ni", np.abs(MQ) + err, sets.rho) + z  # |M Q v + z|, componentwise bound
-            rho = (np.einsum("nij,nj->ni", np.abs(QtMQ) + err, sets.rho)
-                   + np.einsum("nij,nj->ni", np.abs(Q_new).swapaxes(1, 2), z) * (1 + (n + 2) * _EPS))
+            y = _times(np.abs(MQ) + err, sets.rho) + z  # |M Q v + z|, componentwise bound
+            rho = (_times(np.abs(QtMQ) + err, sets.rho)
+                   + _times(np.abs(Q_new).swapaxes(1, 2), z) * (1 + (n + 2) * _EPS))
             # Q_new^-1 = Q_new^T + D, |D|_2 <= 2 eta for eta = |Q^T Q - I| (measured) well below 1.
             eta = np.linalg.norm(np.swapaxes(Q_new, 1, 2) @ Q_new - np.eye(n), axis=(1, 2)) + 4 * n * n * _EPS
             eta = eta * (1 + self.settings.linear_algebra_margin)
