@@ -126,3 +126,12 @@ def test_stacked_boxes_of_several_inputs_are_the_per_interval_call(engine):
     for k, r in enumerate(flat):  # the outputs side by side, every bit as the intervals give them
         assert np.array_equal(lo[:, k], r.lo, equal_nan=True) and np.array_equal(hi[:, k], r.hi, equal_nan=True)
 
+
+def test_repeated_subexpressions_are_evaluated_once():
+    s = ca.sin(x[0] + x[1]) * x[2]
+    built_apart = ca.sin(x[0] + x[1]) * x[2]  # the same expression, another graph
+    raw = ca.Function("g", [x], [ca.vertcat(s + 1, built_apart * 2)])
+    f = IntervalFunction(raw)
+    assert len(f._program) < raw.n_instructions()
+    lo, hi = f.boxes(np.array([[0.1, 0.2, -1.0]]), np.array([[0.3, 0.4, 2.0]]))
+    assert (lo <= np.array(raw([0.2, 0.3, 0.5])).T).all() and (np.array(raw([0.2, 0.3, 0.5])).T <= hi).all()

@@ -125,6 +125,11 @@ class IntervalFunction:
         self.engine = engine
         if not f.is_a("SXFunction"):
             raise UnsupportedIntervalOperation(f"'{f.name()}' is not an SX function")
+        # Identical subexpressions built apart share one node (the validated flow's Lie derivatives
+        # and their Jacobians repeat f' f: 5,778 instructions become 2,102 on the planar quadrotor).
+        # Sound as any rewrite that is exactly equal is; merging identical nodes also keeps the bits.
+        sx_in = f.sx_in()
+        f = ca.Function(f.name(), sx_in, ca.cse(f.call(sx_in)), f.name_in(), f.name_out())
         self.name = f.name()
         self.n_in = [f.nnz_in(i) for i in range(f.n_in())]
         self.n_out = [f.nnz_out(i) for i in range(f.n_out())]
