@@ -358,9 +358,10 @@ def certify_cells(closed_loop, slice_: Slice2D, converged_set, certificates, sim
             else:
                 to_integrate.append(cell)
         # Cells are independent: batches go to the simulator's backend (processes, Dask) and are taken
-        # back in order, so the files do not depend on it.  Not to threads: the replay's numpy calls
-        # are too short to let go of the GIL for long (the reversed Van der Pol: 76 s on two
-        # threads, 47 s on one).
+        # back in order, so the files do not depend on it.  Not to threads: the step's numpy calls
+        # are too short to let go of the GIL for long (256 cells of the planar quadrotor, 2 cores:
+        # 74 s on one thread, 100-106 s on two, 87 s on two Dask processes, which also cut the
+        # batches that the step vectorises over).
         backend = InProcess() if isinstance(simulator.backend, ThreadPool) else simulator.backend
         workers = backend.workers
         size = min(s.batch, max(16, -(-len(to_integrate) // (2 * workers))))
