@@ -6,12 +6,7 @@ For each closed loop, 64 small cells of the slice around x* (side ``cell``, cent
 simulated by the problem's own simulator (the compiled RK4 kernel, 2 threads).  Printed per loop:
 microseconds per set-step and per trajectory-step and their ratio; the mean step the a priori
 enclosure allowed; and, at the end, the remainder's size beside the linear part's (what ends a
-cell's integration: ``max_remainder``).  A second table says why the remainder grows: over one
-step of the sets at ``T``, the rate at which the Lohner remainder's bound in its QR frame may grow
-(``log`` of the largest row sum of ``|Q' M Q|``, per second, ``M`` the middle of the step's
-Jacobian enclosure) beside the rate at which ``M`` contracts the loop's own ``P``-norm
-(``log ||L' M L'^-1||_2`` per second, ``P = L L'`` the converged set's matrix).  Writes
-results/validated_cost.md.  Not a test.
+cell's integration: ``max_remainder``).  Writes results/validated_cost.md.  Not a test.
 
     python benchmarks/validated_flow.py
 """
@@ -72,29 +67,12 @@ def measure(name: str, offset: float, cell: float, T: float, step: float) -> dic
             if h.min() < 1e-6:
                 break
     lin, rem = few.radii(flow.P)
-    qr_rate, p_rate = _remainder_rates(flow, few, step)
     return {"loop": name.removesuffix(".toml"), "smooth": flow.smooth, "cells": 64,
             "done": int(done.sum()), "set_steps": int(out.steps.sum()),
             "us_per_set_step": 1e6 * validated / max(int(out.steps.sum()), 1),
             "mean_step": T * done.sum() / max(int(out.steps[done].sum()), 1),
             "traj_steps": int(res.steps.sum()), "us_per_traj_step": 1e6 * plain / max(int(res.steps.sum()), 1),
-            "rem_over_lin": float((rem / lin).max()), "T": T, "cell": cell, "step": step,
-            "qr_rate": qr_rate, "p_rate": p_rate}
-
-
-def _remainder_rates(flow: ValidatedFlow, sets: LohnerSets, h: float) -> tuple[float, float]:
-    """Per second, the largest over ``sets``: the growth of the remainder's bound in its QR frame,
-    and the growth (negative: contraction) of the ``P``-norm under the step's matrix ``M``."""
-    c, w = sets.c, sets.half_widths()
-    hs = np.full(c.shape[0], h)
-    blo, bhi, _ = flow._apriori(c - w, c + w, hs)  # the step's own pieces, as ValidatedFlow.step takes them
-    M, _ = flow._flow_jacobian(c - w, c + w, blo, bhi, hs, c, sets.A, sets.Q, sets.rho, flow.high)
-    MQ = M @ sets.Q
-    Q, _ = np.linalg.qr(MQ)
-    qr = np.abs(np.swapaxes(Q, 1, 2) @ MQ).sum(axis=2).max(axis=1)
-    L = np.linalg.cholesky(flow.P)
-    p_norm = np.linalg.norm(L.T @ M @ np.linalg.inv(L.T), 2, axis=(1, 2))
-    return float(np.log(qr).max() / h), float(np.log(p_norm).max() / h)
+            "rem_over_lin": float((rem / lin).max()), "T": T, "cell": cell}
 
 
 def main() -> None:
@@ -112,14 +90,6 @@ def main() -> None:
         lines.append(f"| {r['loop']} | {'4' if r['smooth'] else '4, 1 at a kink'} | {r['cell']:g} | {r['T']:g} | {r['done']} of "
                      f"{r['cells']} | {r['mean_step']:.3g} | {r['us_per_set_step']:.1f} | {r['us_per_traj_step']:.3g} | "
                      f"{r['us_per_set_step'] / r['us_per_traj_step']:,.0f} | {r['rem_over_lin']:.3g} |")
-    lines += ["",
-              "Why the remainder grows, over one step at T (rates per second; the bound in the QR frame grows by at "
-              "most the first, the P-norm of the step's matrix changes by the second, a negative rate contracting):",
-              "",
-              "| loop | step (s) | remainder bound in the QR frame (1/s) | P-norm of the step's matrix (1/s) |",
-              "|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['loop']} | {r['step']:g} | {r['qr_rate']:+.3g} | {r['p_rate']:+.3g} |")
     text = "\n".join(lines) + "\n"
     print(text)
     write_text_atomic(ROOT / "results" / "validated_cost.md", text)
