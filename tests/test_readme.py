@@ -159,6 +159,24 @@ def test_readme_result_tables_are_the_results_files():
         assert line in paper, line
 
 
+def test_validated_shares_quoted_are_the_results_files():
+    """The certified shares the README's estimator table and docs/concepts.md quote for `validated`
+    are the ones its runs wrote, with their areas and wall times."""
+    row = next(r for r in README.read_text().splitlines() if r.startswith("| `validated`"))
+    concepts = " ".join(_text("docs/concepts.md").split())
+    for name in ("van_der_pol_reversed", "planar_quadrotor_validated"):
+        summary = json.loads((ROOT / "results" / name / "summary.json").read_text())
+        est = summary["estimates"]
+        share = f"{100 * est['validated']['area'] / est['rays']['area']:.1f} % of the rays area"
+        assert share in row and share in (ROOT / "results" / name / "table.md").read_text(), (name, share)
+        assert f"`results/{name}/`" in concepts, name
+    est = json.loads((ROOT / "results" / "planar_quadrotor_validated" / "summary.json").read_text())
+    wall = f"{est['machine']['run_wall_time_s']:.0f} s"
+    assert f"in {wall})" in row and f"in {wall} on 2 cores" in concepts, wall
+    area = f"{est['estimates']['validated']['area']:,.0f} m^2"
+    assert area in concepts, area
+
+
 def test_readme_converged_set_levels_are_the_results():
     section = _section("docs/concepts.md", "## The converged set")
     for row in _rows(section)[1:]:
