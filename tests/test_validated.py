@@ -370,3 +370,49 @@ def test_cells_that_entered_a_contradicted_set_are_not_counted_and_a_clock_is_pa
     assert result.summary()["time_limited"] is False
     three = replace(result, slice=Slice2D(state_names=("x1", "x2"), indices=(0, 1), centre=np.zeros(3)))
     assert result.certificate is not None and three.certificate is None  # slice cells have no 3-D volume
+
+
+def test_balanced_coordinates_let_a_stiff_loop_take_longer_steps_and_stay_sound():
+    """x' = J x with J's row norm 257 and eigenvalues -1, -2: at h = 0.05 the unscaled step's
+    remainder bound (through e^(h |J|) - 1) blows up; in the balanced coordinates (d = 32, 1/4)
+    the same sets reach the target, never before every solution from the cell is inside it
+    (the cell's image is the hull of its corners' images, and the ball is convex)."""
+    from casroa.interval.flow import balancing_scale
+
+    J = np.array([[-1.0, 256.0], [0.0, -2.0]])
+    x = ca.SX.sym("x", 2)
+    rhs = ca.mtimes(ca.DM(J), x)
+    d = balancing_scale(J)
+    assert (np.frexp(d)[0] == 0.5).all() and np.abs(J * d[None, :] / d[:, None]).sum(axis=1).max() < 20
+    level = 1e-4
+    target = QuadraticTarget(name="ball", centre=np.zeros(2), P=np.eye(2), level=level)
+    centre, half = np.array([[0.0, 0.02]]), np.array([[0.002, 0.002]])
+    settings = FlowSettings(step=0.05, horizon=20.0)
+    plain = ValidatedFlow(rhs, x, np.eye(2), settings).integrate(LohnerSets.boxes(centre, half, (0, 1)), [target])
+    balanced = ValidatedFlow(rhs, x, np.eye(2), settings, scale=d)
+    out = balanced.integrate(LohnerSets.boxes(centre, half, (0, 1)), [target])
+    assert plain.entered[0] == -1 and out.entered[0] == 0, (plain.why, out.why)
+    corners = centre[0] + half[0] * np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]])
+    ts = np.linspace(0, out.time[0], 2001)
+    inside = [(np.linalg.norm(corners @ scipy.linalg.expm(J * t).T, axis=1) ** 2 <= level).all() for t in ts]
+    first = ts[int(np.argmax(inside))] if any(inside) else np.inf
+    assert first <= out.time[0] <= first + 1.0, (first, out.time[0])
+    with pytest.raises(ValueError, match="powers of two"):
+        ValidatedFlow(rhs, x, np.eye(2), settings, scale=np.array([0.3, 1.0]))
+
+
+# x1' = -x1 + x1^3 drives a fast x2' = -50 x2 + 2000 x1: the ROA of 0 is |x1| < 1 (any x2), and the
+# Jacobian's row norm at 0 is 2050 against eigenvalues -1 and -50.
+STIFF = '"-x1 + x1**3", "-50*x2 + 2000*x1"'
+
+
+def test_the_estimator_in_balanced_coordinates_is_sound_and_takes_fewer_steps(tmp_path):
+    kw = dict(half_width=1.25, max_depth=2)
+    plain = _cells(tmp_path, STIFF, name="plain", extra="step = 0.01", **kw)
+    balanced = _cells(tmp_path, STIFF, name="balanced", extra="step = 0.01\nbalance = true", **kw)
+    cert = balanced.cells[balanced.cells[:, 3] == CERTIFIED]
+    assert cert.shape[0] > 0 and balanced.check_failures == 0
+    assert (cert[:, 0] >= -1).all() and (cert[:, 0] + cert[:, 2] <= 1).all()  # inside |x1| < 1
+    # At 10 ms the plain sets outgrow their start (the Gronwall factor e^(h 2050)); balanced, most of
+    # the ROA's part of the square (|x1| < 1: 5 of its 6.25) is proven at that step.
+    assert plain.area < 0.5 * balanced.area and balanced.area > 0.8 * 5.0, (plain.area, balanced.area)

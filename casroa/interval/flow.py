@@ -37,6 +37,15 @@ stretched too far is cut in two in flight (:meth:`ValidatedFlow.integrate`), its
 folded into generators so that the cut halves it too.  Discontinuous loops (``sign``, comparisons, ``if_else``)
 are refused; a box that ``atan2``'s cut may cross ends the cell's integration.
 
+A stiff loop may be integrated in balanced coordinates ``y = x / d`` (``d`` powers of two from
+Osborne's balancing of the Jacobian at x*, :func:`balancing_scale`): the step's bounds use the
+Jacobian's row norms (the Gronwall factor ``e^(h |[J](B)|_inf)``, the a priori enclosure), which on
+the planar quadrotor's LQR loop fall from 122 to 45 while its eigenvalues stay.  There its 6.25 m
+cells within 50 m of x* enter at 7.5 ms steps (at 5 ms without it; the work falls by a third),
+while farther out the nonlinear terms still want 5 ms, where balancing gains nothing: so it is an
+option (``balance`` in a problem file), off by default.  Nothing else changes: the sets go to the
+targets in ``x``, exactly.
+
 Rigour rests on the interval rules (see ``docs/concepts.md``) and, as for the converged set's
 proof, on a relative margin (``linear_algebra_margin``) for the floating-point linear algebra: the
 departure of the computed ``Q`` from orthogonality is measured and bounded, the matrix products are
@@ -58,9 +67,21 @@ from casroa.interval.arithmetic import Interval, round_down, round_up
 from casroa.interval.evaluate import IntervalFunction, smoothness
 from casroa.interval.kinks import kink_arguments, with_abs_kinks
 
-__all__ = ["ExpressionTarget", "FlowOutcome", "FlowSettings", "LohnerSets", "QuadraticTarget", "UnsupportedFlow", "ValidatedFlow"]
+__all__ = ["ExpressionTarget", "FlowOutcome", "FlowSettings", "LohnerSets", "QuadraticTarget", "UnsupportedFlow", "ValidatedFlow",
+           "balancing_scale"]
 
 _EPS = np.finfo(float).eps
+
+
+def balancing_scale(J: np.ndarray) -> np.ndarray:
+    """Powers of two ``d`` that balance the rows and columns of ``D^-1 J D`` (Osborne's algorithm,
+    scipy's ``matrix_balance``): a stiff loop's largest row norm, which bounds the Taylor step's
+    remainder and the a priori enclosure, falls toward its spectral radius (the planar quadrotor's
+    LQR loop: 122 to 45), and the same sets take longer steps."""
+    from scipy.linalg import matrix_balance
+
+    _, (d, _) = matrix_balance(np.asarray(J, dtype=float), permute=False, separate=True)
+    return np.asarray(d, dtype=float)
 
 
 class UnsupportedFlow(CasroaError, ValueError):
@@ -361,7 +382,21 @@ class ValidatedFlow:
     """Validated integration of ``x' = rhs(x)`` for Lohner sets (module docstring); ``P`` measures
     the sets' size (the converged set's matrix)."""
 
-    def __init__(self, rhs: ca.SX, x: ca.SX, P: np.ndarray, settings: FlowSettings = FlowSettings()):
+    def __init__(self, rhs: ca.SX, x: ca.SX, P: np.ndarray, settings: FlowSettings = FlowSettings(), *,
+                 scale: np.ndarray | None = None):
+        """``scale``: powers of two ``d``; the sets are then integrated in ``y = x / d`` (``y' = f(d y) / d``),
+        where the Jacobian's row norms are balanced (:func:`balancing_scale`), and handed to the targets
+        and the caller in ``x``.  Exact both ways: scaling by a power of two rounds nothing."""
+        self.scale = None
+        if scale is not None:
+            d = np.asarray(scale, dtype=float).reshape(-1)
+            if d.size != x.numel() or not (np.isfinite(d).all() and (d > 0).all() and (np.frexp(d)[0] == 0.5).all()):
+                raise ValueError(f"scale must be {x.numel()} positive powers of two, not {d.tolist()}")
+            y = ca.SX.sym("y", x.numel())
+            rhs = ca.substitute(rhs, x, ca.DM(d) * y) / ca.DM(d)
+            x = y
+            P = np.asarray(P, dtype=float) * d[:, None] * d[None, :]
+            self.scale = d
         f = ca.Function("flow_f", [x], [rhs])
         kind = smoothness(f)
         if kind == "discontinuous":
@@ -578,6 +613,21 @@ class ValidatedFlow:
                          Q=np.where(ok[:, None, None], Q_new, sets.Q), rho=np.where(ok[:, None], rho, sets.rho))
         return new, ok
 
+    def _scaled(self, sets: LohnerSets, *, down: bool) -> LohnerSets:
+        """A copy of ``sets`` in the flow's coordinates ``y = x / d`` (``down``) or back in ``x``: exact,
+        ``d`` being powers of two.  Into ``y`` the remainder's frame is kept only where it is the
+        identity (a box), else it becomes the box ``|Q| rho`` scaled; back into ``x`` ``Q`` is scaled
+        with the rest (the targets' tests hold for any frame)."""
+        if self.scale is None:
+            return sets.take(np.arange(sets.c.shape[0]))
+        d = 1.0 / self.scale if down else self.scale
+        Q, rho = sets.Q * d[None, :, None], sets.rho.copy()
+        if down:
+            n = sets.c.shape[1]
+            box = round_up(_times(np.abs(Q), sets.rho) * (1 + (n + 2) * _EPS))
+            Q, rho = np.broadcast_to(np.eye(n), Q.shape).copy(), box
+        return LohnerSets(c=sets.c * d, A=sets.A * d[None, :, None], Q=Q, rho=rho)
+
     def integrate(self, sets: LohnerSets, targets: list, *, on_step=None) -> FlowOutcome:
         """Integrate each set until it lies in one of ``targets`` or is given up
         (:class:`FlowSettings`).  A set whose linear part grows past ``split_growth`` times its
@@ -587,7 +637,7 @@ class ValidatedFlow:
         every step."""
         s = self.settings
         m = sets.c.shape[0]
-        pieces = sets.take(np.arange(m))  # a copy: the caller's sets stay as they were
+        pieces = self._scaled(sets, down=True)  # a copy: the caller's sets stay as they were
         owner = np.arange(m)
         lin0, rem0 = pieces.radii(self.P)
         size0 = (lin0 + rem0).copy()
@@ -604,7 +654,7 @@ class ValidatedFlow:
         attempts = np.zeros(m, dtype=np.int64)  # steps tried by all of a set's pieces, the work budget
 
         def arrive(idx):
-            here = pieces.take(idx)
+            here = self._scaled(pieces.take(idx), down=False)
             hit_target = np.full(idx.size, -1)
             for k in range(len(targets) - 1, -1, -1):  # the first target that holds a piece names it
                 hit_target[targets[k].holds(here)] = k

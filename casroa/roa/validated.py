@@ -28,6 +28,7 @@ import time
 from dataclasses import asdict, dataclass, fields
 from functools import cached_property
 
+import casadi as ca
 import numpy as np
 
 from casroa.backends import InProcess, ThreadPool
@@ -35,7 +36,7 @@ from casroa.certificates.cell_union import CellUnionV, lattice_box
 from casroa.errors import InvalidSetting
 from casroa.interrupts import check as check_interrupt
 from casroa.interval.arithmetic import round_down, round_up
-from casroa.interval.flow import ExpressionTarget, FlowSettings, LohnerSets, QuadraticTarget, ValidatedFlow
+from casroa.interval.flow import ExpressionTarget, FlowSettings, LohnerSets, QuadraticTarget, ValidatedFlow, balancing_scale
 from casroa.progress import ProgressHook
 from casroa.roa.slice import Slice2D
 from casroa.simulate.settings import Outcome, count_outcomes
@@ -86,6 +87,10 @@ class ValidatedSettings:
         Integration time per cell; None: the problem's simulation horizon.
     linear_algebra_margin : float
         Relative margin for the floating-point linear algebra (:mod:`casroa.interval.flow`).
+    balance : bool
+        Integrate in coordinates scaled by powers of two that balance the loop's Jacobian at x*
+        (:func:`casroa.interval.flow.balancing_scale`): a stiff loop's step can then be longer where
+        the loop is nearly linear over a cell (false: the states as they are).
     screen : bool
         Simulate each cell's corners and centre first, and integrate only cells where all five
         converge (false: every cell is integrated, and split where its integration fails).
@@ -114,6 +119,7 @@ class ValidatedSettings:
     order: int = FlowSettings.order
     horizon: float | None = None
     linear_algebra_margin: float = FlowSettings.linear_algebra_margin
+    balance: bool = False
     screen: bool = True
     check_points: int = 16
     batch: int = 4096
@@ -297,7 +303,11 @@ def certify_cells(closed_loop, slice_: Slice2D, converged_set, certificates, sim
     ``certificates`` (the converged set among them) the targets; ``simulator`` screens and checks."""
     t0 = time.perf_counter()
     s = settings
-    flow = ValidatedFlow(closed_loop.rhs, closed_loop.x, converged_set.V.P, s.flow(horizon))
+    scale = None
+    if s.balance:
+        jacobian = ca.Function("J", [closed_loop.x], [ca.jacobian(closed_loop.rhs, closed_loop.x)])
+        scale = balancing_scale(np.array(jacobian(slice_.centre)))
+    flow = ValidatedFlow(closed_loop.rhs, closed_loop.x, converged_set.V.P, s.flow(horizon), scale=scale)
     targets = _targets(certificates, closed_loop.x)
     i, j = slice_.indices
     unit = 2 ** (s.max_depth + 1)  # fine lattice units per initial cell (centres of the finest cells on it)
