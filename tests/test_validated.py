@@ -396,7 +396,7 @@ def test_balanced_coordinates_let_a_stiff_loop_take_longer_steps_and_stay_sound(
     ts = np.linspace(0, out.time[0], 2001)
     inside = [(np.linalg.norm(corners @ scipy.linalg.expm(J * t).T, axis=1) ** 2 <= level).all() for t in ts]
     first = ts[int(np.argmax(inside))] if any(inside) else np.inf
-    assert first <= out.time[0] <= first + 1.0, (first, out.time[0])
+    assert inside[-1] and first <= out.time[0] <= first + 1.0, (first, out.time[0])
     with pytest.raises(ValueError, match="powers of two"):
         ValidatedFlow(rhs, x, np.eye(2), settings, scale=np.array([0.3, 1.0]))
 
@@ -416,3 +416,27 @@ def test_the_estimator_in_balanced_coordinates_is_sound_and_takes_fewer_steps(tm
     # At 10 ms the plain sets outgrow their start (the Gronwall factor e^(h 2050)); balanced, most of
     # the ROA's part of the square (|x1| < 1: 5 of its 6.25) is proven at that step.
     assert plain.area < 0.5 * balanced.area and balanced.area > 0.8 * 5.0, (plain.area, balanced.area)
+
+
+def test_sets_go_into_balanced_coordinates_and_back_holding_every_point():
+    """A set with a tilted frame and a remainder: every point of it, scaled into y = x / d, lies in
+    the y-set, and the y-set handed back to x holds it again (the identity frame into y is rounded
+    outward, the rest exact)."""
+    x = ca.SX.sym("x", 3)
+    flow = ValidatedFlow(ca.vertcat(-x[0], -x[1], -x[2]), x, np.eye(3), scale=np.array([8.0, 0.25, 1.0]))
+    rng = np.random.default_rng(3)
+    Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    sets = LohnerSets(c=np.array([[1.0, -2.0, 0.5]]), A=rng.normal(size=(1, 3, 2)), Q=Q[None], rho=np.array([[0.3, 0.1, 0.2]]))
+    down = flow._scaled(sets, down=True)
+    back = flow._scaled(down, down=False)
+    assert np.array_equal(back.c, sets.c) and np.array_equal(back.A, sets.A)
+    for _ in range(200):
+        u, v = rng.uniform(-1, 1, 2), rng.uniform(-1, 1, 3) * sets.rho[0]
+        point = sets.c[0] + sets.A[0] @ u + Q @ v
+        e_y = point / flow.scale - down.c[0] - down.A[0] @ u  # the y-set's remainder for this u
+        assert (np.abs(np.linalg.solve(down.Q[0], e_y)) <= down.rho[0]).all()
+        e_x = point - back.c[0] - back.A[0] @ u
+        assert (np.abs(np.linalg.solve(back.Q[0], e_x)) <= back.rho[0] * (1 + 1e-12)).all()
+    for bad in ([0.3, 1.0, 1.0], [1.0, 1.0], [0.0, 1.0, 1.0], [-2.0, 1.0, 1.0], [np.nan, 1.0, 1.0]):
+        with pytest.raises(ValueError, match="powers of two"):
+            ValidatedFlow(ca.vertcat(-x[0], -x[1], -x[2]), x, np.eye(3), scale=np.array(bad))

@@ -40,10 +40,10 @@ are refused; a box that ``atan2``'s cut may cross ends the cell's integration.
 A stiff loop may be integrated in balanced coordinates ``y = x / d`` (``d`` powers of two from
 Osborne's balancing of the Jacobian at x*, :func:`balancing_scale`): the step's bounds use the
 Jacobian's row norms (the Gronwall factor ``e^(h |[J](B)|_inf)``, the a priori enclosure), which on
-the planar quadrotor's LQR loop fall from 122 to 45 while its eigenvalues stay.  There its 6.25 m
-cells within 50 m of x* enter at 7.5 ms steps (at 5 ms without it; the work falls by a third),
-while farther out the nonlinear terms still want 5 ms, where balancing gains nothing: so it is an
-option (``balance`` in a problem file), off by default.  Nothing else changes: the sets go to the
+the planar quadrotor's LQR loop fall from 122 to 45 while its eigenvalues stay.  There cells near
+x* then take longer steps, while farther out the nonlinear terms over a cell, which balancing does
+not change, still set the step: so it is an option (``balance`` in a problem file), off by
+default.  Nothing else changes: the sets go to the
 targets in ``x``, exactly.
 
 Rigour rests on the interval rules (see ``docs/concepts.md``) and, as for the converged set's
@@ -391,7 +391,8 @@ class ValidatedFlow:
         if scale is not None:
             d = np.asarray(scale, dtype=float).reshape(-1)
             if d.size != x.numel() or not (np.isfinite(d).all() and (d > 0).all() and (np.frexp(d)[0] == 0.5).all()):
-                raise ValueError(f"scale must be {x.numel()} positive powers of two, not {d.tolist()}")
+                raise ValueError(f"scale must be {x.numel()} positive powers of two (balancing_scale gives them), "
+                                 f"not {d.tolist()}")
             y = ca.SX.sym("y", x.numel())
             rhs = ca.substitute(rhs, x, ca.DM(d) * y) / ca.DM(d)
             x = y
@@ -570,7 +571,8 @@ class ValidatedFlow:
 
     def step(self, sets: LohnerSets, h: np.ndarray) -> tuple[LohnerSets, np.ndarray]:
         """One step of every set (steps ``h``): the new sets, and where the step holds (elsewhere the
-        set is returned unchanged and its step must shrink)."""
+        set is returned unchanged and its step must shrink).  On a flow with a ``scale`` the sets are
+        in its coordinates ``y`` (:meth:`_scaled`)."""
         n, N = self.n, sets.c.shape[0]
         c = sets.c
         w = sets.half_widths()
@@ -614,10 +616,11 @@ class ValidatedFlow:
         return new, ok
 
     def _scaled(self, sets: LohnerSets, *, down: bool) -> LohnerSets:
-        """A copy of ``sets`` in the flow's coordinates ``y = x / d`` (``down``) or back in ``x``: exact,
-        ``d`` being powers of two.  Into ``y`` the remainder's frame is kept only where it is the
-        identity (a box), else it becomes the box ``|Q| rho`` scaled; back into ``x`` ``Q`` is scaled
-        with the rest (the targets' tests hold for any frame)."""
+        """A copy of ``sets`` in the flow's coordinates ``y = x / d`` (``down``) or back in ``x``.  The
+        centre and generators scale exactly (``d`` powers of two).  Into ``y`` the remainder becomes
+        the box ``|D^-1 Q| rho``, rounded up, in the identity frame: the step needs an orthogonal
+        frame and ``D^-1 Q`` is not one.  Back into ``x`` ``Q`` is scaled with the rest, exactly (the
+        targets' tests hold for any frame)."""
         if self.scale is None:
             return sets.take(np.arange(sets.c.shape[0]))
         d = 1.0 / self.scale if down else self.scale
