@@ -15,7 +15,8 @@ def _run(ctx):
     if not for_variant(ctx.settings, v):
         return []
     return certify_cells(v.closed_loop, v.slice, v.converged_set, ctx.certificates, ctx.simulator, ctx.settings,
-                         horizon=ctx.problem.spec.simulation.horizon, progress=ctx.progress)
+                         horizon=ctx.problem.spec.simulation.horizon, jacobian=v.equilibrium.jacobian,
+                         progress=ctx.progress)
 
 
 def _cell(e, sc) -> str:

@@ -359,7 +359,6 @@ class CompiledProgram:
             row += m
         return out
 
-
     def rows_of_boxes(self, in_lo: np.ndarray, in_hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Every input nonzero's bounds as a row of ``in_lo``, ``in_hi`` (``(n_inputs, n)``, one column
         per box) -> the outputs' bounds, ``(n_outputs, n)``: the interpreter's own layout, with no
@@ -373,6 +372,7 @@ class CompiledProgram:
         fn(self.rows.ctypes.data_as(_INT_P), len(self.rows), _doubles(self.constants), self.n_work, _doubles(in_lo),
            _doubles(in_hi), _doubles(out_lo), _doubles(out_hi), _doubles(w_lo), _doubles(w_hi), n)
         return out_lo, out_hi
+
 
 def compile_program(program, n_in: list[int], n_out: list[int]) -> CompiledProgram | None:
     """``program``: ``(op, inputs, outputs, constant)`` per instruction, as IntervalFunction holds it.

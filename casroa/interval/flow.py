@@ -21,9 +21,10 @@ algorithm).  One step of length ``h``, every bound in outward-rounded interval a
    the states move together (a thrust ``-K x`` over a thin, tilted cell of a stiff loop ranges over
    ``sum |K_i| w_i`` on its box, and hardly at all on the cell); on the planar quadrotor this was
    the first term of the remainder, and a 10 m cell blew up within 2 s without it.  The mean-value
-   theorem on the convex hull of ``X`` gives ``phi_h(x) - phi_h(c) in [V] (x - c)``.  A loop with kinks takes the smooth step where
-   the a priori boxes keep every kink's argument of one strict sign (it is smooth there,
-   :mod:`casroa.interval.kinks`), the first-order one where they meet a kink.
+   theorem on the convex hull of ``X`` gives ``phi_h(x) - phi_h(c) in [V] (x - c)``.  A loop with
+   kinks takes the smooth step where the a priori boxes keep every kink's argument of one strict
+   sign (it is smooth there, :mod:`casroa.interval.kinks`), the first-order one where they meet a
+   kink.
 4. The new set: ``c'`` the middle of step 2's box, ``A' = M A`` (``M`` the middle of ``[V]``),
    ``Q'`` from the QR factorisation of ``M Q``, and ``rho'`` bounding ``Q'^-1`` of everything else:
    ``M Q v``, ``([V] - M)(x - c)``, step 2's half-width and the rounding of ``M A``.
@@ -43,8 +44,7 @@ Jacobian's row norms (the Gronwall factor ``e^(h |[J](B)|_inf)``, the a priori e
 the planar quadrotor's LQR loop fall from 122 to 45 while its eigenvalues stay.  There cells near
 x* then take longer steps, while farther out the nonlinear terms over a cell, which balancing does
 not change, still set the step: so it is an option (``balance`` in a problem file), off by
-default.  Nothing else changes: the sets go to the
-targets in ``x``, exactly.
+default.  Nothing else changes: the sets go to the targets in ``x``, exactly.
 
 Rigour rests on the interval rules (see ``docs/concepts.md``) and, as for the converged set's
 proof, on a relative margin (``linear_algebra_margin``) for the floating-point linear algebra: the
@@ -297,7 +297,6 @@ class FlowOutcome:
     why: np.ndarray
     steps: np.ndarray
     pieces: np.ndarray
-
 
 
 def _times(M: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -620,11 +619,11 @@ class ValidatedFlow:
         centre and generators scale exactly (``d`` powers of two).  Into ``y`` the remainder becomes
         the box ``|D^-1 Q| rho``, rounded up, in the identity frame: the step needs an orthogonal
         frame and ``D^-1 Q`` is not one.  Back into ``x`` ``Q`` is scaled with the rest, exactly (the
-        targets' tests hold for any frame)."""
+        targets' tests hold for any frame).  Without a scale, ``sets`` themselves."""
         if self.scale is None:
-            return sets.take(np.arange(sets.c.shape[0]))
+            return sets
         d = 1.0 / self.scale if down else self.scale
-        Q, rho = sets.Q * d[None, :, None], sets.rho.copy()
+        Q, rho = sets.Q * d[None, :, None], sets.rho
         if down:
             n = sets.c.shape[1]
             box = round_up(_times(np.abs(Q), sets.rho) * (1 + (n + 2) * _EPS))
@@ -640,7 +639,7 @@ class ValidatedFlow:
         every step."""
         s = self.settings
         m = sets.c.shape[0]
-        pieces = self._scaled(sets, down=True)  # a copy: the caller's sets stay as they were
+        pieces = self._scaled(sets.take(np.arange(m)), down=True)  # a copy: the caller's sets stay as they were
         owner = np.arange(m)
         lin0, rem0 = pieces.radii(self.P)
         size0 = (lin0 + rem0).copy()

@@ -28,7 +28,6 @@ import time
 from dataclasses import asdict, dataclass, fields
 from functools import cached_property
 
-import casadi as ca
 import numpy as np
 
 from casroa.backends import InProcess, ThreadPool
@@ -298,15 +297,13 @@ def _polynomial_target(cert, x) -> ExpressionTarget:
 
 
 def certify_cells(closed_loop, slice_: Slice2D, converged_set, certificates, simulator, settings: ValidatedSettings,
-                  *, horizon: float, progress: ProgressHook | None = None) -> ValidatedResult:
+                  *, horizon: float, jacobian: np.ndarray, progress: ProgressHook | None = None) -> ValidatedResult:
     """The quadtree of the module docstring.  ``converged_set`` gives the flow's norm;
-    ``certificates`` (the converged set among them) the targets; ``simulator`` screens and checks."""
+    ``certificates`` (the converged set among them) the targets; ``simulator`` screens and checks;
+    ``jacobian``, the loop's at x* (its equilibrium's), is what ``balance`` balances."""
     t0 = time.perf_counter()
     s = settings
-    scale = None
-    if s.balance:
-        jacobian = ca.Function("J", [closed_loop.x], [ca.jacobian(closed_loop.rhs, closed_loop.x)])
-        scale = balancing_scale(np.array(jacobian(slice_.centre)))
+    scale = balancing_scale(jacobian) if s.balance else None
     flow = ValidatedFlow(closed_loop.rhs, closed_loop.x, converged_set.V.P, s.flow(horizon), scale=scale)
     targets = _targets(certificates, closed_loop.x)
     i, j = slice_.indices
