@@ -6,12 +6,16 @@ it, so every backend gives bit-identical results.  The thread pool is real
 parallelism for the compiled engine (ctypes releases the GIL during a call).
 For Dask, the simulator is sent to each worker once (it pickles as its C source
 and rebuilds from the kernel cache there).
+
+A run's parallelism is its backend's and its forked provers' (``--jobs``): BLAS is held to one
+thread per process while a run lasts (:func:`one_blas_thread`).
 """
 
 from __future__ import annotations
 
 import abc
 import concurrent.futures as cf
+import contextlib
 import logging
 import multiprocessing
 import os
@@ -23,11 +27,24 @@ from typing import Callable, Iterator, Sequence
 from casroa.errors import CasroaError
 
 __all__ = ["BACKENDS", "Backend", "BackendError", "DaskBackend", "ForkedWorkers", "InProcess", "ThreadPool",
-           "WorkerLost", "make_backend"]
+           "WorkerLost", "make_backend", "one_blas_thread"]
 
 log = logging.getLogger(__name__)
 
 BACKENDS = ("inprocess", "pool", "dask")
+
+
+@contextlib.contextmanager
+def one_blas_thread():
+    """numpy's and scipy's BLAS on one thread each for the block, restored after; torch's OpenMP
+    threads are left alone (the training sets its own).  casroa's matrices are small: OpenBLAS's
+    extra threads only spin (the planar quadrotor's robust proof of the nominal loop: 34.5 s on one
+    BLAS thread, 35.3 s on two, which burnt 62 s of CPU, the same level and rho*), and beside the
+    run's own workers they take cores from them.  Forked workers inherit the limit."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
 
 
 class BackendError(CasroaError, RuntimeError):

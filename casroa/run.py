@@ -21,7 +21,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Iterator, Mapping, Sequence
 
-from casroa.backends import Backend, DaskBackend, make_backend
+from casroa.backends import Backend, DaskBackend, make_backend, one_blas_thread
 from casroa.cache_dirs import network_cache_dir
 from casroa.certificates.certificate import Certificate
 from casroa.c_library import CompileError
@@ -464,7 +464,7 @@ def run_problem(problem: str | os.PathLike | ProblemSpec, out: str | os.PathLike
         folder.check_writable(spec.path)
         folder.check_owner(spec.path, spec.name)
     # The lock changes no result: a run refused while building leaves them as they were.
-    with contextlib.nullcontext() if folder is None else folder.lock():
+    with contextlib.nullcontext() if folder is None else folder.lock(), one_blas_thread():
         return _build_and_run(spec, names, folder, started=started, jobs=jobs, backend=backend, kind=kind,
                               scheduler=scheduler, resume=resume, retrain=retrain, cache_dir=cache_dir,
                               progress=progress)

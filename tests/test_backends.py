@@ -343,3 +343,36 @@ def test_workers_end_when_their_parent_is_killed_with_sigkill():
         time.sleep(0.1)
         alive = [p for p in pids if _running(p)]
     assert not alive, alive
+
+
+def _blas_threads() -> list[int]:
+    from threadpoolctl import threadpool_info
+
+    return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+
+def test_a_run_holds_blas_to_one_thread_and_gives_the_threads_back(monkeypatch):
+    import os
+
+    import scipy.linalg  # noqa: F401 - scipy's own OpenBLAS loaded too
+
+    from casroa.backends import one_blas_thread
+
+    before = _blas_threads()
+    with one_blas_thread():
+        assert _blas_threads() and set(_blas_threads()) == {1}
+        r, w = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # a forked prover keeps the limit
+            os.write(w, bytes(_blas_threads()))
+            os._exit(0)
+        os.waitpid(pid, 0)
+        assert set(os.read(r, 64)) == {1}
+    assert _blas_threads() == before
+    import casroa.run
+
+    seen = []
+    monkeypatch.setattr(casroa.run, "_build_and_run", lambda *a, **k: seen.append(_blas_threads()))
+    casroa.run.run_problem(str(__import__("pathlib").Path(__file__).parent.parent / "problems" /
+                               "van_der_pol_reversed.toml"), estimators=["rays"])
+    assert seen and set(seen[0]) == {1}
