@@ -218,3 +218,17 @@ def test_a_shell_retried_to_the_same_outer_level_reuses_its_taylor_models(monkey
     cached = prove_robust_level(loop, np.zeros(2), P, settings)
     assert cached.level == reference.level and len(cached.shells) == len(reference.shells)
     assert len(boxes) == len(set(boxes)) < len(programs)  # each box once, fewer boxes than programs
+
+
+def test_a_loop_with_kinks_weighs_more_per_shell_than_a_longer_smooth_one():
+    from casroa.estimators.robust import shell_cost
+
+    x = ca.SX.sym("x", 2)
+    kinked = ca.Function("f", [x], [ca.vertcat(-x[0] - 0.3 * ca.fabs(x[0]) * x[0], -x[1] * ca.fabs(x[1]))])
+    smooth = x
+    for _ in range(200):
+        smooth = ca.tanh(ca.mtimes(ca.DM([[0.5, 0.1], [0.2, 0.4]]), smooth))
+    smooth = ca.Function("g", [x], [smooth])
+    assert smooth.n_instructions() > 20 * kinked.n_instructions()
+    assert shell_cost(kinked) == 4 + kinked.n_instructions() / 2000
+    assert shell_cost(kinked) > shell_cost(smooth) > 1

@@ -8,6 +8,8 @@ import logging
 import math
 from dataclasses import dataclass, field, replace
 
+import casadi as ca
+
 from casroa.certificates.certificate import CertificateStatus
 from casroa.certificates.converged_set import certificate_candidate
 from casroa.certificates.robust import RobustSosSettings, certify_robust
@@ -21,11 +23,12 @@ from casroa.estimators.base import (
 from casroa.estimators.loops import certificate_matrix, model_loop
 from casroa.formatting import area
 
-__all__ = ["ESTIMATOR", "ROBUST_MODELS", "RobustSpec"]
+__all__ = ["ESTIMATOR", "ROBUST_MODELS", "RobustSpec", "shell_cost"]
 
 log = logging.getLogger(__name__)
 
 ROBUST_MODELS = ("plant", "learned", "nominal")
+_KINKS = (ca.OP_FABS, ca.OP_FMIN, ca.OP_FMAX)  # each splits the Taylor models into regions
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -92,11 +95,22 @@ def _run(ctx):
     return out
 
 
+def shell_cost(loop: ca.Function) -> float:
+    """About how many seconds one shell of a closed loop's robust proof costs: one SDP per kink
+    region (``2^kinks``, the loop's ``|v|``, ``fmin`` and ``fmax``; about 1 s each on the planar
+    quadrotor) and a Taylor-model replay that grows with the loop's instructions (about 1 s per
+    2,000: the learned model's 2,088, a tanh network inside)."""
+    kinks = sum(loop.instruction_id(k) in _KINKS for k in range(loop.n_instructions()))
+    return 2.0 ** min(kinks, 8) + loop.n_instructions() / 2000
+
+
 def _weight(problem, variant, spec) -> float:
-    """The part's closed loops' size in CasADi instructions: the learned model's (a tanh network
-    inside) takes longer than the plant's."""
-    return float(sum(model_loop(problem, variant, m)[0].function().n_instructions() for m in spec.models
-                     if m != "learned" or problem.learned_model is not None))
+    """:func:`shell_cost` of the part's loops, so the longest parts are forked first.  Measured on the
+    paper's problem: the re-designed plant loop (110 instructions, 2 kinks) took 57 s, its learned
+    loop 42 s; by instructions alone the plant's was forked last and ran on alone for the last 35 s
+    of the main job (165 s; 149 s with this order)."""
+    return sum(shell_cost(model_loop(problem, variant, m)[0].function()) for m in spec.models
+               if m != "learned" or problem.learned_model is not None)
 
 
 def _cell(e, sc) -> str:
