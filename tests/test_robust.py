@@ -232,3 +232,43 @@ def test_a_loop_with_kinks_weighs_more_per_shell_than_a_longer_smooth_one():
     assert smooth.n_instructions() > 20 * kinked.n_instructions()
     assert shell_cost(kinked) == 4 + kinked.n_instructions() / 2000
     assert shell_cost(kinked) > shell_cost(smooth) > 1
+
+
+def test_the_rho_search_drops_starts_past_its_iteration_limit_and_keeps_the_bound_the_others_find(monkeypatch):
+    import casroa.certificates.upper_bound as ub
+
+    loop = _pendulum()
+    P = _lyapunov(loop, np.zeros(2))
+    iterations = []
+    nlpsol = ca.nlpsol
+
+    def counting(*args, **kw):
+        solver = nlpsol(*args, **kw)
+
+        class Counted:
+            def __call__(self, **a):
+                out = solver(**a)
+                iterations.append(solver.stats()["iter_count"])
+                return out
+
+            def stats(self):
+                return solver.stats()
+        return Counted()
+
+    monkeypatch.setattr(ub.ca, "nlpsol", counting)
+    full, _ = level_upper_bound(loop, np.zeros(2), P, guess_level=1.0, n_starts=20, seed=0)
+    most = max(iterations)
+    iterations.clear()
+    # A limit above what every start needs: the same bound to the bit.
+    same, _ = level_upper_bound(loop, np.zeros(2), P, guess_level=1.0, n_starts=20, seed=0, max_iter=most)
+    assert same == full and np.isfinite(full)
+    iterations.clear()
+    none, _ = level_upper_bound(loop, np.zeros(2), P, guess_level=1.0, n_starts=20, seed=0, max_iter=1)
+    assert none == np.inf and max(iterations) <= 1  # no start converges in one iteration: none is kept
+    for bad in (0, 2.5, -3):
+        with pytest.raises(InvalidSetting, match="rho_max_iter"):
+            RobustSosSettings(rho_max_iter=bad)
+        from casroa.certificates.quadratic_sos.estimator import SosSettings
+
+        with pytest.raises(InvalidSetting, match="rho_max_iter"):
+            SosSettings(rho_max_iter=bad)

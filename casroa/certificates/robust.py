@@ -100,6 +100,10 @@ class RobustSosSettings:
         Points of the proven set where ``Vdot < 0`` is checked by sampling (a cross-check).
     n_starts : int
         IPOPT starts of the bound ``rho*``.
+    rho_max_iter : int
+        IPOPT iterations per start of ``rho*``: a start not converged by then is dropped (a start
+        that converges within them is the same whatever the limit; a lower one saves the time of
+        the starts that fail).
     seed : int
         Of the sampled check and the starts (the problem's seed).
     max_memory_gb : float
@@ -118,6 +122,7 @@ class RobustSosSettings:
     bits: int = 40
     n_check_points: int = 100_000
     n_starts: int = 40
+    rho_max_iter: int = 1000
     seed: int = 0
     max_memory_gb: float = 0.0
 
@@ -126,6 +131,8 @@ class RobustSosSettings:
             raise InvalidSetting("order", "an integer in 0..7 (0: automatic)", self.order)
         if not self.growth > 1:
             raise InvalidSetting("growth", "> 1", self.growth)
+        if not (isinstance(self.rho_max_iter, int) and self.rho_max_iter >= 1):
+            raise InvalidSetting("rho_max_iter", "an integer >= 1", self.rho_max_iter)
         if not 0 < self.tolerance < self.growth - 1:
             raise InvalidSetting("tolerance", "in (0, growth - 1)", self.tolerance)
         if not 0 < self.decrease < 1:
@@ -372,7 +379,8 @@ def certify_robust(closed_loop, x_star, P, *, P_source: str, settings: RobustSos
     upper = float("nan")
     if not bad:
         upper, _ = level_upper_bound(closed_loop, x_star, P, guess_level=max(proof.level, 1e-9),
-                                     n_starts=settings.n_starts, seed=settings.seed)
+                                     n_starts=settings.n_starts, seed=settings.seed,
+                                     max_iter=settings.rho_max_iter)
     cert = Certificate(level=certified_level(proof.level), status=CertificateStatus.PROVEN, method=proof.method,
                        wall_time=time.perf_counter() - t0,
                        details=RobustProof(proof=proof, P_source=P_source, rho_upper=upper, settings=settings), **base)

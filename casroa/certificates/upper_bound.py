@@ -13,14 +13,16 @@ __all__ = ["level_upper_bound"]
 
 
 def level_upper_bound(closed_loop, x_star, S, *, guess_level: float, n_starts: int, seed: int,
-                      order: int = 2):
+                      order: int = 2, max_iter: int = 1000):
     """Smallest ``V`` found (multi-start IPOPT) with ``Vdot >= 0`` away from x*: an upper
     bound on the level any certificate for this ``V`` can reach.
 
     Points are written ``z = s L^-T w`` with ``|w| = 1`` (``S = L L^T``), so ``V = s^2``;
     the constraint ``Vdot / s^order >= 0`` keeps the solver away from ``z = 0``, where
     ``Vdot / s^order`` tends to a negative value (``order`` is the lowest degree of ``Vdot``:
-    2, or more for a degenerate linearisation).
+    2, or more for a degenerate linearisation).  ``max_iter``: IPOPT's iterations per start; a
+    start that has not converged by then is dropped (it only costs: most of the search's time on
+    the planar quadrotor went to starts that ran to 1,000 iterations and failed).
     """
     nx = closed_loop.nx
     L = np.linalg.cholesky(S)
@@ -32,7 +34,7 @@ def level_upper_bound(closed_loop, x_star, S, *, guess_level: float, n_starts: i
     vdot = 2 * ca.dot(ca.mtimes(ca.DM(S), z), f)
     nlp = {"x": ca.vertcat(w, sc), "f": sc**2, "g": ca.vertcat(ca.dot(w, w) - 1, vdot / sc**order)}
     solver = ca.nlpsol("roa_level_bound", "ipopt", nlp,
-                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 1000,
+                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": int(max_iter),
                         "ipopt.bound_relax_factor": 0.0, "show_eval_warnings": False})  # IPOPT steps back from a NaN
     rng = np.random.default_rng(seed)
     best, best_z = np.inf, None

@@ -70,6 +70,10 @@ class SosSettings:
         Points of the set where ``Vdot < 0`` is checked by sampling (a cross-check).
     n_starts : int
         IPOPT starts of the bound ``rho*`` (a point with ``Vdot >= 0``).
+    rho_max_iter : int
+        IPOPT iterations per start of ``rho*``: a start not converged by then is dropped (a start
+        that converges within them is the same whatever the limit; a lower one saves the time of
+        the starts that fail).
     taylor_degree : int
         If set, a closed loop that is not polynomial is replaced by its Taylor truncation at x* (an
         explicit approximation, reported as such: it certifies the truncation); else it is refused.
@@ -93,6 +97,7 @@ class SosSettings:
     use_symmetry: bool = True
     n_check_points: int = 100_000
     n_starts: int = 40
+    rho_max_iter: int = 1000
     taylor_degree: int | None = None
     seed: int = 0
     max_memory_gb: float = 0.0
@@ -118,6 +123,8 @@ class SosSettings:
             raise InvalidSetting("backoff", "in [0, 0.5)", self.backoff)
         if not self.max_level > 0:
             raise InvalidSetting("max_level", "a positive number (inf: none)", self.max_level)
+        if not (isinstance(self.rho_max_iter, int) and self.rho_max_iter >= 1):
+            raise InvalidSetting("rho_max_iter", "an integer >= 1", self.rho_max_iter)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -264,7 +271,7 @@ def certify_roa(closed_loop, x_star, S, settings: SosSettings = SosSettings(), *
                 rho_upper, upper_point = level_upper_bound(closed_loop, x_star, S,
                                                            guess_level=max(levels[-1].rho, 1e-9),
                                                            n_starts=settings.n_starts, seed=settings.seed,
-                                                           order=order)
+                                                           order=order, max_iter=settings.rho_max_iter)
             kept = max((lv.rho for lv in levels if lv.verified), default=0.0)
             before = max((lv.rho for lv in levels[:-1] if lv.verified), default=0.0)
             costs = [lv.build_time_s + lv.solve_time_s for lv in levels]
@@ -317,7 +324,8 @@ def certify_roa(closed_loop, x_star, S, settings: SosSettings = SosSettings(), *
     best = _kept_level(levels)
     if rho_upper is None:
         rho_upper, upper_point = level_upper_bound(closed_loop, x_star, S, guess_level=max(best.rho, 1e-9),
-                                                   n_starts=settings.n_starts, seed=settings.seed, order=order)
+                                                   n_starts=settings.n_starts, seed=settings.seed, order=order,
+                                                   max_iter=settings.rho_max_iter)
     proof = SosProof(levels=tuple(levels), rho=best.rho if best.verified else 0.0, verified=best.verified,
                      rho_upper=rho_upper, upper_point=upper_point, approximation=approx, truncated=truncated,
                      polynomial_error=err, equilibrium_residual=eq_res, symmetry=gens, settings=settings,
