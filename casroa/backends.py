@@ -156,6 +156,11 @@ class DaskBackend(Backend):
         finally:
             self._client.cancel(futures)
 
+    @property
+    def client(self):
+        """The ``dask.distributed`` client (the provers submit their parts through it)."""
+        return self._client
+
     def describe(self):
         return {"backend": "dask", "workers": self.workers, "scheduler": self.address or "LocalCluster"}
 

@@ -3,8 +3,9 @@
 The provers (``sos``, ``interval``, ``robust`` one model at a time: :attr:`Estimator.parts`) are
 pure Python and exact arithmetic, which threads cannot spread over cores; :class:`Provers` runs
 their parts in processes forked from the built problem (nothing of a task is pickled; only the
-certificates come back), longest first, and hands them back in the registry's order, so the
-files are those of a run with one job.  A variant whose closed loop is an exact translate of an
+certificates come back), or on the run's Dask cluster (:class:`DaskParts`: each worker builds the
+problem itself once, from the problem file's spec and the trained network's files), longest
+first, and hands them back in the registry's order, so the files are those of a run with one job.  A variant whose closed loop is an exact translate of an
 earlier one's (:mod:`casroa.certificates.translate`) takes that one's certificates, moved
 (:func:`translated`).
 """
@@ -15,16 +16,20 @@ import concurrent.futures as cf
 import functools
 import logging
 import pickle
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Mapping
 
-from casroa.backends import ForkedWorkers, WorkerLost
+from casroa.backends import DaskBackend, ForkedWorkers, WorkerLost, one_blas_thread
 from casroa.estimators import ESTIMATORS, EstimationContext
 from casroa.interrupts import check as check_interrupt
-from casroa.problems.build import Problem, Variant
+from casroa.problems.build import Problem, Variant, build_problem
+from casroa.problems.spec import ProblemSpec
 from casroa.progress import reporting
 from casroa.progress import step as report_step
 
-__all__ = ["Provers", "prove_part", "translated"]
+__all__ = ["DaskParts", "Provers", "prove_part", "translated"]
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +61,89 @@ def _run_part(problem: Problem, variant: Variant, name: str, settings) -> tuple[
         return "failed", f"{type(exc).__name__}: {exc}"
 
 
+# The files of a trained network's cache entry (casroa.learning.pipeline): a worker given them
+# reuses the network instead of training it again.
+_NETWORK_FILES = ("training.json", "network.json", "network.npz", "dataset.npz")
+
+
+@dataclass(frozen=True, eq=False)
+class _ProblemSource:
+    """What a cluster worker builds the run's problem from: the spec, and the trained network's
+    cache entry (its folder name and files; empty without a learned model)."""
+
+    spec: ProblemSpec
+    network_key: str
+    network: Mapping[str, bytes]
+
+    @staticmethod
+    def of(problem: Problem) -> "_ProblemSource":
+        learning = problem.learning
+        folder = None if learning is None else learning.cache_path
+        files = {} if folder is None else {f: (folder / f).read_bytes() for f in _NETWORK_FILES
+                                           if (folder / f).is_file()}
+        return _ProblemSource(spec=problem.spec, network_key="" if learning is None else learning.key, network=files)
+
+    def build(self) -> Problem:
+        with tempfile.TemporaryDirectory(prefix="casroa-network-") as tmp:
+            if self.network:
+                folder = Path(tmp) / self.network_key
+                folder.mkdir()
+                for name, data in self.network.items():
+                    (folder / name).write_bytes(data)
+            return build_problem(self.spec, cache_dir=Path(tmp))
+
+
+def _prove_on_cluster(source: _ProblemSource, variant_name: str, name: str, settings) -> tuple[str, object]:
+    """:func:`_run_part` on a Dask worker.  The worker builds the problem once per run (kept on the
+    worker, by the source's identity) and proves the part on one BLAS thread."""
+    from dask.distributed import get_worker
+
+    try:
+        worker = get_worker()
+        kept = getattr(worker, "casroa_problem", None)
+        if kept is None or kept[0] is not source:  # the source object is the run's: a new run sends its own
+            kept = (source, source.build())
+            worker.casroa_problem = kept  # one problem per worker: the last run's is dropped
+        variant = next(v for v in kept[1].variants if v.name == variant_name)
+        with one_blas_thread():
+            return "ok", pickle.dumps(prove_part(kept[1], variant, name, settings))
+    except BaseException as exc:  # noqa: BLE001 - reported, and reproduced in the parent
+        return "failed", f"{type(exc).__name__}: {exc}"
+
+
+class DaskParts:
+    """The provers' parts on a Dask cluster, each handed back as a ``concurrent.futures.Future`` of
+    ``("ok", pickled results)`` or ``("failed", why)``, as :class:`ForkedWorkers` hands them: the
+    parts' source (spec and network) is sent to every worker once; a lost worker or a cancelled
+    part reads ``"failed"`` and is proven again in the run's process."""
+
+    def __init__(self, backend: DaskBackend, problem: Problem, parts: list):
+        self._client = backend.client
+        self._parts = parts
+        self._remote = []
+        self._source = self._client.scatter(_ProblemSource.of(problem), broadcast=True)
+
+    def submit(self, index: int, priority: int = 0) -> cf.Future:
+        v, name, part = self._parts[index]
+        remote = self._client.submit(_prove_on_cluster, self._source, v.name, name, part, pure=False,
+                                     priority=priority)
+        self._remote.append(remote)
+        handle = cf.Future()
+
+        def done(f):
+            try:
+                handle.set_result(f.result())
+            except BaseException as exc:  # noqa: BLE001 - a lost worker, a cancelled part
+                handle.set_result(("failed", f"on the Dask cluster: {type(exc).__name__}: {exc}"))
+        remote.add_done_callback(done)
+        return handle
+
+    def close(self) -> None:
+        if self._remote:
+            self._client.cancel(self._remote)
+            self._remote = []
+
+
 def _moved_here(problem: Problem, variant: Variant, name: str, part, variants: set) -> bool:
     """Whether a part is taken, moved, from the earlier variant the loop is a translate of (then it
     runs in the run's process, after that one's): only where that variant proves it too."""
@@ -75,12 +163,13 @@ class Provers:
     an earlier variant (:attr:`Estimator.moves`) is not forked: :meth:`results` runs it, once the
     earlier variant's are in."""
 
-    def __init__(self, problem: Problem, variants, names, workers: int, *, early: "Provers | None" = None):
+    def __init__(self, problem: Problem, variants, names, workers: int, *, early: "Provers | None" = None,
+                 dask: DaskBackend | None = None):
         self.problem = problem
         self._handles: dict[tuple[str, str], list] = {} if early is None else dict(early._handles)
         self._workers = None
         self._early = early
-        if workers < 1 or not ForkedWorkers.available():
+        if workers < 1 or (dask is None and not ForkedWorkers.available()):
             return
         parts = [(v, name, part) for name in reversed(names) if ESTIMATORS[name].parts is not None
                  for v in variants if (v.name, name) not in self._handles
@@ -97,14 +186,19 @@ class Provers:
         weight = [ESTIMATORS[name].weight(problem, v, part) if ESTIMATORS[name].weight else 0.0
                   for v, name, part in forked]
         order = sorted(range(len(forked)), key=lambda i: (kinds.index(forked[i][1]), -weight[i], i))
-        tasks = [functools.partial(_run_part, problem, v, name, part) for v, name, part in forked]
-        self._workers = ForkedWorkers(tasks, min(workers, len(tasks)))
+        if dask is not None:  # each submitted with its rank, so the cluster starts the longest first
+            self._workers = DaskParts(dask, problem, forked)
+            submit = lambda i: self._workers.submit(i, priority=len(order) - order.index(i))  # noqa: E731
+        else:
+            tasks = [functools.partial(_run_part, problem, v, name, part) for v, name, part in forked]
+            self._workers = ForkedWorkers(tasks, min(workers, len(tasks)))
+            submit = self._workers.submit
         try:
-            handles = {i: self._workers.submit(i) for i in order}
+            handles = {i: submit(i) for i in order}
         except BaseException:
             self.close()
             raise
-        submitted = iter(range(len(tasks)))
+        submitted = iter(range(len(forked)))
         for (v, name, part), m in zip(parts, moves):
             handle = None if m else handles[next(submitted)]
             self._handles.setdefault((v.name, name), []).append((part, handle))
@@ -139,7 +233,8 @@ class Provers:
 
     @staticmethod
     def workers(jobs: int, on_dask: bool) -> int:
-        """How many worker processes prove beside the run: ``jobs``, none with one job or on Dask."""
+        """How many worker processes are forked to prove beside the run: ``jobs``, none with one job
+        or on Dask (the cluster's workers prove there: ``Provers(..., dask=backend)``)."""
         return 0 if jobs < 2 or on_dask else jobs
 
     def close(self) -> None:

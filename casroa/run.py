@@ -182,7 +182,9 @@ def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, bac
         else:
             variants.append(variant)
     order = [n for n in ESTIMATORS if n in names]
-    provers = Provers(problem, variants, order, Provers.workers(jobs, isinstance(backend, DaskBackend)), early=early)
+    dask = backend if isinstance(backend, DaskBackend) else None
+    provers = Provers(problem, variants, order, dask.workers if dask is not None else Provers.workers(jobs, False),
+                      early=early, dask=dask)
     sims, certificates, later = {}, {}, {}
     found: dict[str, dict[str, Certificate]] = {}  # variant -> certificate name -> it, for its translates
     kw = dict(jobs=jobs, backend=backend, progress=progress, checkpoint_dir=checkpoint_dir, resume=resume,

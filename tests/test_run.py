@@ -200,3 +200,21 @@ def test_the_first_variants_proofs_start_before_the_training_and_change_nothing(
     # nominal loop moved: casroa.certificates.translate), two workers.
     assert pools == [(1, 1), (2, 2)]
     assert _without_times(two.summary) == _without_times(one.summary)
+
+
+@pytest.mark.slow
+def test_on_dask_the_provers_run_on_the_cluster_from_the_network_sent_and_give_the_same_files(tmp_path,
+                                                                                               learned_problem):
+    from casroa.backends import DaskBackend
+
+    data = ROOT / "tests" / "data" / "small_learned.toml"
+    cache = learned_problem[1]
+    one = casroa.run_problem(data, tmp_path / "one", jobs=1, estimators=["interval"], cache_dir=cache)
+    with DaskBackend(workers=2) as dask:
+        two = casroa.run_problem(data, tmp_path / "two", backend=dask, estimators=["interval"], cache_dir=cache)
+        # Which workers built the problem, and whether from the network sent to them (not trained again).
+        built = dask.client.run(lambda dask_worker: getattr(dask_worker, "casroa_problem", (None, None))[1]
+                                and dask_worker.casroa_problem[1].learning.cached)
+    assert any(built.values()) and all(b in (None, True) for b in built.values()), built
+    assert _without_times(two.summary) == _without_times(one.summary)
+    assert list(two.summary["estimates"]) == list(one.summary["estimates"])
