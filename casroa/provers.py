@@ -1,11 +1,12 @@
-"""The provers' parts in worker processes forked from the run, and the proofs a translate takes, moved.
+"""The provers' parts in worker processes (forked, or a Dask cluster's), and the proofs a translate takes, moved.
 
 The provers (``sos``, ``interval``, ``robust`` one model at a time: :attr:`Estimator.parts`) are
 pure Python and exact arithmetic, which threads cannot spread over cores; :class:`Provers` runs
 their parts in processes forked from the built problem (nothing of a task is pickled; only the
 certificates come back), or on the run's Dask cluster (:class:`DaskParts`: each worker builds the
-problem itself once, from the problem file's spec and the trained network's files), longest
-first, and hands them back in the registry's order, so the files are those of a run with one job.  A variant whose closed loop is an exact translate of an
+problem itself once, from the problem file's spec and the trained network's files, and checks it
+is the run's), longest first, and hands them back in the registry's order, so the files are those
+of a run with one job.  A variant whose closed loop is an exact translate of an
 earlier one's (:mod:`casroa.certificates.translate`) takes that one's certificates, moved
 (:func:`translated`).
 """
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import functools
+import hashlib
 import logging
 import pickle
 import tempfile
@@ -21,7 +23,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping
 
-from casroa.backends import DaskBackend, ForkedWorkers, WorkerLost, one_blas_thread
+import numpy as np
+
+from casroa.backends import BackendError, DaskBackend, ForkedWorkers, WorkerLost, one_blas_thread
+from casroa.errors import CasroaError
 from casroa.estimators import ESTIMATORS, EstimationContext
 from casroa.interrupts import check as check_interrupt
 from casroa.problems.build import Problem, Variant, build_problem
@@ -66,31 +71,55 @@ def _run_part(problem: Problem, variant: Variant, name: str, settings) -> tuple[
 _NETWORK_FILES = ("training.json", "network.json", "network.npz", "dataset.npz")
 
 
+def _fingerprint(problem: Problem) -> str:
+    """What a part's proof rests on: every usable variant's closed loop (serialized to the bit), its
+    equilibrium and converged set, and the network's training key."""
+    h = hashlib.sha256(getattr(problem.learning, "key", "").encode())
+    for v in problem.variants:
+        if v.failure is None:
+            h.update(v.name.encode())
+            h.update(v.closed_loop.function().serialize().encode())
+            h.update(np.asarray(v.equilibrium.x_star, dtype=float).tobytes())
+            h.update(repr((v.converged_set.level, np.asarray(v.converged_set.V.P, float).tolist())).encode())
+    return h.hexdigest()
+
+
 @dataclass(frozen=True, eq=False)
 class _ProblemSource:
-    """What a cluster worker builds the run's problem from: the spec, and the trained network's
-    cache entry (its folder name and files; empty without a learned model)."""
+    """What a cluster worker builds the run's problem from: the spec, the trained network's cache
+    entry (its folder name and files; empty without a learned model), and the fingerprint the
+    worker's build must have (:func:`_fingerprint`)."""
 
     spec: ProblemSpec
     network_key: str
     network: Mapping[str, bytes]
+    fingerprint: str
 
-    @staticmethod
-    def of(problem: Problem) -> "_ProblemSource":
+    @classmethod
+    def of(cls, problem: Problem) -> "_ProblemSource":
         learning = problem.learning
         folder = None if learning is None else learning.cache_path
         files = {} if folder is None else {f: (folder / f).read_bytes() for f in _NETWORK_FILES
                                            if (folder / f).is_file()}
-        return _ProblemSource(spec=problem.spec, network_key="" if learning is None else learning.key, network=files)
+        return cls(spec=problem.spec, network_key="" if learning is None else learning.key, network=files,
+                   fingerprint=_fingerprint(problem))
 
     def build(self) -> Problem:
-        with tempfile.TemporaryDirectory(prefix="casroa-network-") as tmp:
+        """The problem, built on one BLAS thread; :class:`CasroaError` where it is not the run's (the
+        worker has other versions, or had to train a network of its own)."""
+        with tempfile.TemporaryDirectory(prefix="casroa-network-") as tmp, one_blas_thread():
             if self.network:
                 folder = Path(tmp) / self.network_key
                 folder.mkdir()
                 for name, data in self.network.items():
                     (folder / name).write_bytes(data)
-            return build_problem(self.spec, cache_dir=Path(tmp))
+            problem = build_problem(self.spec, cache_dir=Path(tmp))
+        if problem.learning is not None and not problem.learning.cached:
+            raise CasroaError("the worker did not find the run's network and trained its own")
+        if _fingerprint(problem) != self.fingerprint:
+            raise CasroaError("the worker's build of the problem is not the run's (other versions of casroa, "
+                              "CasADi or the user's model module on the worker?)")
+        return problem
 
 
 def _prove_on_cluster(source: _ProblemSource, variant_name: str, name: str, settings) -> tuple[str, object]:
@@ -102,12 +131,18 @@ def _prove_on_cluster(source: _ProblemSource, variant_name: str, name: str, sett
         worker = get_worker()
         kept = getattr(worker, "casroa_problem", None)
         if kept is None or kept[0] is not source:  # the source object is the run's: a new run sends its own
-            kept = (source, source.build())
-            worker.casroa_problem = kept  # one problem per worker: the last run's is dropped
+            try:
+                built = source.build()
+            except Exception as exc:  # noqa: BLE001 - remembered, so the run's other parts do not rebuild
+                built = exc
+            kept = (source, built)
+            worker.casroa_problem = kept  # one problem per worker (one thread each): the last run's is dropped
+        if isinstance(kept[1], Exception):
+            raise kept[1]
         variant = next(v for v in kept[1].variants if v.name == variant_name)
         with one_blas_thread():
             return "ok", pickle.dumps(prove_part(kept[1], variant, name, settings))
-    except BaseException as exc:  # noqa: BLE001 - reported, and reproduced in the parent
+    except Exception as exc:  # noqa: BLE001 - reported, and proven again in the parent
         return "failed", f"{type(exc).__name__}: {exc}"
 
 
@@ -121,7 +156,10 @@ class DaskParts:
         self._client = backend.client
         self._parts = parts
         self._remote = []
-        self._source = self._client.scatter(_ProblemSource.of(problem), broadcast=True)
+        try:
+            self._source = self._client.scatter(_ProblemSource.of(problem), broadcast=True)
+        except Exception as exc:  # noqa: BLE001 - the caller proves in the run's process instead
+            raise BackendError(f"the Dask workers could not take the problem: {exc}") from exc
 
     def submit(self, index: int, priority: int = 0) -> cf.Future:
         v, name, part = self._parts[index]
@@ -139,6 +177,8 @@ class DaskParts:
         return handle
 
     def close(self) -> None:
+        """Cancels the parts not finished.  Dask cannot stop a part already running: it runs to its
+        end on its worker and its result is dropped (a LocalCluster of the run's closes with it)."""
         if self._remote:
             self._client.cancel(self._remote)
             self._remote = []
@@ -156,7 +196,7 @@ def _moved_here(problem: Problem, variant: Variant, name: str, part, variants: s
 
 class Provers:
     """The parts of the provers (:attr:`Estimator.parts`) of every variant, proven in worker
-    processes forked after the build, the longest kinds first (robust, then interval, then sos,
+    processes forked after the build (or on the Dask cluster given as ``dask``), the longest kinds first (robust, then interval, then sos,
     the registry's order reversed; within a kind by :attr:`Estimator.weight`) so the last to
     finish is short; :meth:`results` waits for one estimator's parts, showing a heartbeat on its
     bar.  A part that a translate takes, moved, from
@@ -187,8 +227,14 @@ class Provers:
                   for v, name, part in forked]
         order = sorted(range(len(forked)), key=lambda i: (kinds.index(forked[i][1]), -weight[i], i))
         if dask is not None:  # each submitted with its rank, so the cluster starts the longest first
-            self._workers = DaskParts(dask, problem, forked)
-            submit = lambda i: self._workers.submit(i, priority=len(order) - order.index(i))  # noqa: E731
+            try:
+                self._workers = DaskParts(dask, problem, forked)
+            except BackendError as exc:
+                log.warning("%s: the proofs run in this process, one after the other", exc)
+                return
+
+            def submit(i: int) -> cf.Future:
+                return self._workers.submit(i, priority=len(order) - order.index(i))
         else:
             tasks = [functools.partial(_run_part, problem, v, name, part) for v, name, part in forked]
             self._workers = ForkedWorkers(tasks, min(workers, len(tasks)))
@@ -226,6 +272,7 @@ class Provers:
             if status == "ok":
                 out += pickle.loads(value)
                 continue
+            check_interrupt()  # a part lost to an interrupt is not proven again
             log.info("%s / %s: the worker's proof failed (%s); proving it here", variant.name, name, value)
             with reporting(hook):
                 out += prove_part(self.problem, variant, name, part)

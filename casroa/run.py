@@ -158,7 +158,8 @@ def estimate(problem: Problem, name: str, variant: Variant | None = None, *, cer
     sim = _simulator(problem, variant, jobs=jobs, backend=backend)
     ctx = _context(problem, variant, name, sim, [variant.converged_set, *certificates], jobs=jobs, backend=backend,
                    progress=progress)
-    results = ESTIMATORS[name].run(ctx)
+    with one_blas_thread():  # the digits of run_problem's, whoever calls
+        results = ESTIMATORS[name].run(ctx)
     return results if isinstance(results, list) else [results]
 
 
@@ -169,8 +170,9 @@ def run_estimators(problem: Problem, names: Sequence[str], *, jobs: int = 1, bac
     registry's order (so a caller can save each one at once).
 
     With ``jobs`` > 1 (and a backend in this machine) the provers' parts run in forked worker
-    processes from the start, beside the simulations; the results come in the same order, so the
-    files are the same as a run with one job.  With ``checkpoint_dir`` a resumable estimator saves
+    processes from the start, beside the simulations, and on a Dask backend on its cluster
+    (whatever ``jobs``); the results come in the same order, so the files are the same as a run
+    with one job.  Every estimator runs on one BLAS thread (:func:`one_blas_thread`).  With ``checkpoint_dir`` a resumable estimator saves
     its finished work there (removed when it completes); ``resume`` continues from it instead of
     starting afresh.  ``early``: provers started while the problem was built (the first variant's,
     during the training), whose parts are not forked again; closed with the rest.
@@ -225,11 +227,12 @@ def _one_estimator(problem, variant, name, sim, certificates, provers: Provers, 
         hook.plan(None, label, unit="steps")
     check_interrupt()  # a signal recorded during the last estimator lands here at the latest
     if provers.forked(variant, name):
-        results = provers.results(variant, name, hook, found)
+        with one_blas_thread():  # a part proven again here, as in the worker
+            results = provers.results(variant, name, hook, found)
     else:
         ctx = _context(problem, variant, name, sim, certificates, jobs=jobs, backend=backend, checkpoint=checkpoint,
                        progress=None if est.proves else hook, found=found)
-        with reporting(hook if est.proves else None):
+        with reporting(hook if est.proves else None), one_blas_thread():
             results = est.run(ctx)
     check_interrupt()
     if checkpoint is not None:

@@ -265,7 +265,7 @@ def test_the_rho_search_drops_starts_past_its_iteration_limit_and_keeps_the_boun
     iterations.clear()
     none, _ = level_upper_bound(loop, np.zeros(2), P, guess_level=1.0, n_starts=20, seed=0, max_iter=1)
     assert none == np.inf and max(iterations) <= 1  # no start converges in one iteration: none is kept
-    for bad in (0, 2.5, -3):
+    for bad in (0, 2.5, -3, True):
         with pytest.raises(InvalidSetting, match="rho_max_iter"):
             RobustSosSettings(rho_max_iter=bad)
         from casroa.certificates.quadratic_sos.estimator import SosSettings

@@ -218,3 +218,19 @@ def test_on_dask_the_provers_run_on_the_cluster_from_the_network_sent_and_give_t
     assert any(built.values()) and all(b in (None, True) for b in built.values()), built
     assert _without_times(two.summary) == _without_times(one.summary)
     assert list(two.summary["estimates"]) == list(one.summary["estimates"])
+
+
+def test_a_cluster_workers_build_must_be_the_runs_or_it_proves_nothing(tmp_path):
+    import dataclasses
+
+    from casroa.errors import CasroaError
+    from casroa.provers import _fingerprint, _ProblemSource
+
+    source = _ProblemSource.of(casroa.build_problem(casroa.load_problem(VDP)))
+    assert source.network == {} and _fingerprint(source.build()) == source.fingerprint  # the same build, to the bit
+    # The run's loop had mu = 1.1; a worker with other code builds the file's mu = 1 under the same names.
+    other = tmp_path / "vdp.toml"
+    other.write_text(VDP.read_text().replace("mu = 1.0", "mu = 1.1"))
+    run = _fingerprint(casroa.build_problem(casroa.load_problem(other)))
+    with pytest.raises(CasroaError, match="not the run's"):
+        dataclasses.replace(source, fingerprint=run).build()

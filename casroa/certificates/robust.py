@@ -131,7 +131,8 @@ class RobustSosSettings:
             raise InvalidSetting("order", "an integer in 0..7 (0: automatic)", self.order)
         if not self.growth > 1:
             raise InvalidSetting("growth", "> 1", self.growth)
-        if not (isinstance(self.rho_max_iter, int) and self.rho_max_iter >= 1):
+        if not (isinstance(self.rho_max_iter, int) and not isinstance(self.rho_max_iter, bool)
+                and self.rho_max_iter >= 1):
             raise InvalidSetting("rho_max_iter", "an integer >= 1", self.rho_max_iter)
         if not 0 < self.tolerance < self.growth - 1:
             raise InvalidSetting("tolerance", "in (0, growth - 1)", self.tolerance)

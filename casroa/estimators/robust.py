@@ -22,13 +22,13 @@ from casroa.estimators.base import (
 )
 from casroa.estimators.loops import certificate_matrix, model_loop
 from casroa.formatting import area
+from casroa.interval.kinks import KINKS
 
 __all__ = ["ESTIMATOR", "ROBUST_MODELS", "RobustSpec", "shell_cost"]
 
 log = logging.getLogger(__name__)
 
 ROBUST_MODELS = ("plant", "learned", "nominal")
-_KINKS = (ca.OP_FABS, ca.OP_FMIN, ca.OP_FMAX)  # each splits the Taylor models into regions
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -100,8 +100,8 @@ def shell_cost(loop: ca.Function) -> float:
     region (``2^kinks``, the loop's ``|v|``, ``fmin`` and ``fmax``; about 1 s each on the planar
     quadrotor) and a Taylor-model replay that grows with the loop's instructions (about 1 s per
     2,000: the learned model's 2,088, a tanh network inside)."""
-    kinks = sum(loop.instruction_id(k) in _KINKS for k in range(loop.n_instructions()))
-    return 2.0 ** min(kinks, 8) + loop.n_instructions() / 2000
+    kinks = sum(loop.instruction_id(k) in KINKS for k in range(loop.n_instructions()))
+    return 2.0 ** min(kinks, 8) + loop.n_instructions() / 2000  # 8: taylor_models' 256 regions at most
 
 
 def _weight(problem, variant, spec) -> float:

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import casadi as ca
 
-__all__ = ["kink_arguments", "with_abs_kinks"]
+__all__ = ["KINKS", "kink_arguments", "with_abs_kinks"]
 
-_KINKS = (ca.OP_FABS, ca.OP_FMIN, ca.OP_FMAX)
+KINKS = (ca.OP_FABS, ca.OP_FMIN, ca.OP_FMAX)  # the operations whose sign splits a box into regions
 
 
 def _replay(expr: ca.SX, x: ca.SX, rewrite: bool) -> tuple[ca.SX, list[ca.SX]]:
@@ -55,7 +55,7 @@ def _replay(expr: ca.SX, x: ca.SX, rewrite: bool) -> tuple[ca.SX, list[ca.SX]]:
 
 def _has_kinks(expr: ca.SX, x: ca.SX) -> bool:
     f = ca.Function("kinks", [x], [expr])
-    return any(f.instruction_id(k) in _KINKS for k in range(f.n_instructions()))
+    return any(f.instruction_id(k) in KINKS for k in range(f.n_instructions()))
 
 
 def with_abs_kinks(expr: ca.SX, x: ca.SX) -> ca.SX:

@@ -72,8 +72,9 @@ class SosSettings:
         IPOPT starts of the bound ``rho*`` (a point with ``Vdot >= 0``).
     rho_max_iter : int
         IPOPT iterations per start of ``rho*``: a start not converged by then is dropped (a start
-        that converges within them is the same whatever the limit; a lower one saves the time of
-        the starts that fail).
+        that converges within them is the same whatever the limit).  Here ``rho*`` also decides
+        where ``"auto"`` stops, so a lower limit that drops the best start can change the degrees
+        tried and the level kept.
     taylor_degree : int
         If set, a closed loop that is not polynomial is replaced by its Taylor truncation at x* (an
         explicit approximation, reported as such: it certifies the truncation); else it is refused.
@@ -123,7 +124,8 @@ class SosSettings:
             raise InvalidSetting("backoff", "in [0, 0.5)", self.backoff)
         if not self.max_level > 0:
             raise InvalidSetting("max_level", "a positive number (inf: none)", self.max_level)
-        if not (isinstance(self.rho_max_iter, int) and self.rho_max_iter >= 1):
+        if not (isinstance(self.rho_max_iter, int) and not isinstance(self.rho_max_iter, bool)
+                and self.rho_max_iter >= 1):
             raise InvalidSetting("rho_max_iter", "an integer >= 1", self.rho_max_iter)
 
 
