@@ -22,9 +22,11 @@ import os
 import signal
 import sys
 import threading
+import time
 from typing import Callable, Iterator, Sequence
 
 from casroa.errors import CasroaError
+from casroa.interrupts import check as check_interrupt
 
 __all__ = ["BACKENDS", "Backend", "BackendError", "DaskBackend", "ForkedWorkers", "InProcess", "ThreadPool",
            "WorkerLost", "make_backend", "one_blas_thread"]
@@ -145,7 +147,15 @@ class DaskBackend(Backend):
         futures = self._client.map(fn, [remote] * len(items), list(items), pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
         try:
-            for fut in as_completed(futures):
+            done = as_completed(futures)
+            while not done.is_empty():
+                # The pieces can wait long for a worker (a prover's part holds it for a minute):
+                # an interrupt is taken while waiting, not when the next piece ends.
+                if not done.has_ready():
+                    check_interrupt()
+                    time.sleep(0.1)
+                    continue
+                fut = next(done)
                 try:
                     result = fut.result()
                 except CasroaError:

@@ -376,3 +376,21 @@ def test_a_run_holds_blas_to_one_thread_and_gives_the_threads_back(monkeypatch):
     casroa.run.run_problem(str(__import__("pathlib").Path(__file__).parent.parent / "problems" /
                                "van_der_pol_reversed.toml"), estimators=["rays"])
     assert seen and set(seen[0]) == {1}
+
+
+@pytest.mark.slow
+def test_an_interrupt_lands_while_the_dask_pieces_wait_for_a_busy_worker():
+    import os
+    import signal
+    import threading
+    import time
+
+    from casroa.interrupts import Interrupted, deferred_interrupts
+
+    with DaskBackend(workers=1) as dask, deferred_interrupts():
+        # The one worker is held by the first piece for 30 s, as a prover's part holds it.
+        threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGINT)).start()
+        t0 = time.perf_counter()
+        with pytest.raises(Interrupted):
+            list(dask.imap(lambda payload, item: __import__("time").sleep(30) or item, None, [1, 2]))
+        assert time.perf_counter() - t0 < 5  # taken while waiting, not when the piece ends
