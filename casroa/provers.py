@@ -141,8 +141,8 @@ def _prove_on_cluster(source: _ProblemSource, variant_name: str, name: str, sett
             raise kept[1]
         variant = next(v for v in kept[1].variants if v.name == variant_name)
         with one_blas_thread():
-            return "ok", pickle.dumps(prove_part(kept[1], variant, name, settings))
-    except Exception as exc:  # noqa: BLE001 - reported, and proven again in the parent
+            return _run_part(kept[1], variant, name, settings)
+    except Exception as exc:  # noqa: BLE001 - the build's or the worker's: reported, and proven again in the parent
         return "failed", f"{type(exc).__name__}: {exc}"
 
 

@@ -22,7 +22,7 @@ from casroa.estimators.base import (
 )
 from casroa.estimators.loops import certificate_matrix, model_loop
 from casroa.formatting import area
-from casroa.interval.kinks import KINKS
+from casroa.interval.kinks import count_kinks
 
 __all__ = ["ESTIMATOR", "ROBUST_MODELS", "RobustSpec", "shell_cost"]
 
@@ -100,8 +100,7 @@ def shell_cost(loop: ca.Function) -> float:
     region (``2^kinks``, the loop's ``|v|``, ``fmin`` and ``fmax``; about 1 s each on the planar
     quadrotor) and a Taylor-model replay that grows with the loop's instructions (about 1 s per
     2,000: the learned model's 2,088, a tanh network inside)."""
-    kinks = sum(loop.instruction_id(k) in KINKS for k in range(loop.n_instructions()))
-    return 2.0 ** min(kinks, 8) + loop.n_instructions() / 2000  # 8: taylor_models' 256 regions at most
+    return 2.0 ** min(count_kinks(loop), 8) + loop.n_instructions() / 2000  # 8: taylor_models' 256 regions at most
 
 
 def _weight(problem, variant, spec) -> float:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import casadi as ca
 
-__all__ = ["KINKS", "kink_arguments", "with_abs_kinks"]
+__all__ = ["KINKS", "count_kinks", "kink_arguments", "with_abs_kinks"]
 
 KINKS = (ca.OP_FABS, ca.OP_FMIN, ca.OP_FMAX)  # the operations whose sign splits a box into regions
 
@@ -53,9 +53,13 @@ def _replay(expr: ca.SX, x: ca.SX, rewrite: bool) -> tuple[ca.SX, list[ca.SX]]:
     return ca.reshape(ca.vertcat(*out), expr.shape[0], expr.shape[1]), arguments
 
 
+def count_kinks(f: ca.Function) -> int:
+    """How many of ``f``'s instructions are kinks (``|.|``, ``fmin``, ``fmax``)."""
+    return sum(f.instruction_id(k) in KINKS for k in range(f.n_instructions()))
+
+
 def _has_kinks(expr: ca.SX, x: ca.SX) -> bool:
-    f = ca.Function("kinks", [x], [expr])
-    return any(f.instruction_id(k) in KINKS for k in range(f.n_instructions()))
+    return count_kinks(ca.Function("kinks", [x], [expr])) > 0
 
 
 def with_abs_kinks(expr: ca.SX, x: ca.SX) -> ca.SX:
