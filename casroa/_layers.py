@@ -4,7 +4,7 @@ layers, never from a room of its own layer or of a higher one, and never from th
 (``casroa/__init__.py`` only names what is exported).  Nothing here is imported by casroa."""
 
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("errors", "_version", "jsonable", "formatting", "progress", "interrupts", "exact", "_layers"),  # leaves
+    ("errors", "_version", "jsonable", "formatting", "progress", "interrupts", "exact", "heap", "_layers"),  # leaves
     ("atomic", "cache_dirs", "toml_tables"),
     ("c_library",),  # C compiled into the kernel cache
     ("interval",),  # kernels: outward-rounded intervals

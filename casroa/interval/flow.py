@@ -62,6 +62,7 @@ import casadi as ca
 import numpy as np
 
 from casroa.errors import CasroaError, InvalidSetting
+from casroa.heap import roomy_heap
 from casroa.interrupts import check as check_interrupt
 from casroa.interval.arithmetic import Interval, round_down, round_up
 from casroa.interval.evaluate import IntervalFunction, smoothness
@@ -636,7 +637,12 @@ class ValidatedFlow:
         start is cut in two across its longest side, each half integrated on from there (a cell
         near the ROA's boundary is stretched along it, and one linearisation cannot follow it
         whole); the set is in a target when every piece is.  ``on_step(n_active)`` is called after
-        every step."""
+        every step.  The steps run with a roomier heap (:func:`casroa.heap.roomy_heap`): their
+        temporaries are large, and made anew at every step."""
+        with roomy_heap():
+            return self._integrate(sets, targets, on_step)
+
+    def _integrate(self, sets: LohnerSets, targets: list, on_step) -> FlowOutcome:
         s = self.settings
         m = sets.c.shape[0]
         pieces = self._scaled(sets.take(np.arange(m)), down=True)  # a copy: the caller's sets stay as they were
