@@ -121,8 +121,9 @@ def test_the_certificate_in_summary_json_evaluates_to_the_same_set(vdp_result):
 ])
 def test_bad_lyapunov_keys_exit_2_naming_the_key(tmp_path, capsys, line, key, words):
     path = _vdp(tmp_path)
-    path.write_text(path.read_text().replace("[estimators.volume]", f"[estimators.lyapunov]\n{line}\n\n"
-                                                                   "[estimators.volume]"))
+    text = path.read_text()
+    assert text.count("[estimators.lyapunov]\n") == 1  # the benchmark's own table takes the bad key
+    path.write_text(text.replace("[estimators.lyapunov]\n", f"[estimators.lyapunov]\n{line}\n"))
     with pytest.raises(ProblemFileError) as info:
         load_problem(path)
     assert f"key '{key}'" in str(info.value) and words in str(info.value)
