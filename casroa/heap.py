@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import ctypes.util
 import functools
 import os
 
@@ -27,9 +26,10 @@ PAD_BYTES = 64 * 1024 * 1024
 
 @functools.cache
 def _mallopt():
-    """glibc's ``mallopt``, or None (another C library, or none found)."""
+    """glibc's ``mallopt`` from the symbols the process already has (no library search, which runs
+    other programs), or None (another C library)."""
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc = ctypes.CDLL(None)
         if not hasattr(libc, "gnu_get_libc_version"):
             return None
         fn = libc.mallopt
@@ -41,12 +41,13 @@ def _mallopt():
 
 @contextlib.contextmanager
 def roomy_heap(pad_bytes: int = PAD_BYTES):
-    """glibc's heap keeps ``pad_bytes`` at its top for the block (module docstring); its default after."""
+    """glibc's heap keeps ``pad_bytes`` at its top for the block (module docstring); its default
+    after.  Yields whether the pad was set."""
     mallopt = None if "MALLOC_TOP_PAD_" in os.environ else _mallopt()
     if mallopt is None or mallopt(_M_TOP_PAD, int(pad_bytes)) != 1:
-        yield
+        yield False
         return
     try:
-        yield
+        yield True
     finally:
         mallopt(_M_TOP_PAD, _GLIBC_DEFAULT_PAD)

@@ -30,21 +30,25 @@ def faults(rounds=100):
     return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - start
 
 faults()
-with roomy_heap() if sys.argv[1] == "roomy" else contextlib.nullcontext():
+with roomy_heap() if sys.argv[1] == "roomy" else contextlib.nullcontext(False) as applied:
     inside = faults()
-print(inside, faults())
+print(inside, faults(), applied)
 """
 
 
-def _run(mode: str) -> tuple[int, int]:
-    out = subprocess.run([sys.executable, "-c", _LOOP, mode], capture_output=True, text=True, check=True)
-    inside, after = out.stdout.split()
-    return int(inside), int(after)
+def _run(mode: str) -> tuple[int, int, bool]:
+    # Only what the interpreter needs of the environment: the tests before this one may have set
+    # variables (the CLI's OPENBLAS_NUM_THREADS, CC, the caches) that change a process's heap.
+    env = {k: v for k, v in os.environ.items() if k in ("PATH", "HOME", "LANG", "TMPDIR", "VIRTUAL_ENV")}
+    out = subprocess.run([sys.executable, "-c", _LOOP, mode], capture_output=True, text=True, check=True, env=env)
+    inside, after, applied = out.stdout.split()
+    return int(inside), int(after), applied == "True"
 
 
 def test_roomy_heap_keeps_the_pages_and_gives_the_default_back():
-    plain, _ = _run("plain")
-    roomy, after = _run("roomy")
+    plain, _, _ = _run("plain")
+    roomy, after, applied = _run("roomy")
+    assert applied  # glibc's mallopt took the pad
     assert plain > 2000, plain  # glibc's default pad: the heap's top goes back and forth, page by page
     assert roomy < plain / 20, (roomy, plain)
     assert after > plain / 4, (after, plain)  # the default is back after the block
