@@ -6,22 +6,22 @@ import sys
 
 import pytest
 
-from casroa.heap import _mallopt
+from casroa.heap import _mallopt, roomy_heap
 
-pytestmark = pytest.mark.skipif(_mallopt() is None or "MALLOC_TOP_PAD_" in os.environ,
-                                reason="glibc's mallopt is not there, or the user set the pad")
+glibc = pytest.mark.skipif(_mallopt() is None, reason="glibc's mallopt is not there")
 
-# A loop shaped like a Lohner step's (temporaries of a few hundred kB, made and dropped), in a fresh
-# process so the heap starts the same each time: its minor page faults, inside roomy_heap or not,
-# and after the block.
+# A loop shaped like a Lohner step's (temporaries made and dropped, of `rows` x 6 x 14 doubles: 300
+# rows are 200 kB, 3000 rows 2 MB), in a fresh process so the heap starts the same each time: its
+# minor page faults inside roomy_heap or not, after the block, and whether the block kept the heap.
+# The warm-up makes and frees only the small size, so a large size meets a heap with no history.
 _LOOP = """
 import contextlib, resource, sys
 import numpy as np
 from casroa.heap import roomy_heap
 
-def faults(rounds=100):
+def faults(rows, rounds=100):
     start = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    a = np.ones((300, 6, 14))
+    a = np.ones((rows, 6, 14))
     for _ in range(rounds):
         b = a * 2.0
         c = b + a
@@ -29,26 +29,42 @@ def faults(rounds=100):
         del b, c, d
     return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - start
 
-faults()
+rows = int(sys.argv[2])
+faults(300)
 with roomy_heap() if sys.argv[1] == "roomy" else contextlib.nullcontext(False) as applied:
-    inside = faults()
-print(inside, faults(), applied)
+    inside = faults(rows)
+print(inside, faults(rows), applied)
 """
 
 
-def _run(mode: str) -> tuple[int, int, bool]:
-    # Only what the interpreter needs of the environment: the tests before this one may have set
-    # variables (the CLI's OPENBLAS_NUM_THREADS, CC, the caches) that change a process's heap.
-    env = {k: v for k, v in os.environ.items() if k in ("PATH", "HOME", "LANG", "TMPDIR", "VIRTUAL_ENV")}
-    out = subprocess.run([sys.executable, "-c", _LOOP, mode], capture_output=True, text=True, check=True, env=env)
+def _run(mode: str, rows: int = 300, **env) -> tuple[int, int, bool]:
+    base = {k: v for k, v in os.environ.items() if not (k.startswith("MALLOC_") or k == "GLIBC_TUNABLES")}
+    out = subprocess.run([sys.executable, "-c", _LOOP, mode, str(rows)], capture_output=True, text=True,
+                         check=True, env={**base, **env})
     inside, after, applied = out.stdout.split()
     return int(inside), int(after), applied == "True"
 
 
-def test_roomy_heap_keeps_the_pages_and_gives_the_default_back():
-    plain, _, _ = _run("plain")
-    roomy, after, applied = _run("roomy")
-    assert applied  # glibc's mallopt took the pad
-    assert plain > 2000, plain  # glibc's default pad: the heap's top goes back and forth, page by page
+@glibc
+@pytest.mark.parametrize("rows", [300, 3000])
+def test_roomy_heap_keeps_the_pages_and_gives_the_pad_back(rows):
+    plain, _, _ = _run("plain", rows)
+    roomy, after, applied = _run("roomy", rows)
+    assert applied
+    assert plain > 2000, plain  # glibc's defaults: the temporaries' pages come and go
     assert roomy < plain / 20, (roomy, plain)
-    assert after > plain / 4, (after, plain)  # the default is back after the block
+    if rows == 300:  # small blocks live in the heap: with the default pad back, its top comes and goes again
+        assert after > plain / 4, (after, plain)
+
+
+@glibc
+def test_roomy_heap_leaves_the_users_malloc_settings_alone():
+    plain, _, _ = _run("plain", MALLOC_MMAP_THRESHOLD_="131072")
+    roomy, _, applied = _run("roomy", MALLOC_MMAP_THRESHOLD_="131072")
+    assert not applied and roomy > plain / 2, (roomy, plain)
+
+
+def test_roomy_heap_refuses_a_pad_it_cannot_pass_to_malloc():
+    with pytest.raises(ValueError, match="pad_bytes"):
+        with roomy_heap(2 ** 31):
+            pass
