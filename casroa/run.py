@@ -226,14 +226,14 @@ def _one_estimator(problem, variant, name, sim, certificates, provers: Provers, 
     if hook is not None and est.proves:  # a prover's steps are counted, not its trajectories
         hook.plan(None, label, unit="steps")
     check_interrupt()  # a signal recorded during the last estimator lands here at the latest
-    if provers.forked(variant, name):
-        with one_blas_thread():  # a part proven again here, as in the worker
+    with one_blas_thread():  # as in the workers, for a part proven again here too
+        if provers.forked(variant, name):
             results = provers.results(variant, name, hook, found)
-    else:
-        ctx = _context(problem, variant, name, sim, certificates, jobs=jobs, backend=backend, checkpoint=checkpoint,
-                       progress=None if est.proves else hook, found=found)
-        with reporting(hook if est.proves else None), one_blas_thread():
-            results = est.run(ctx)
+        else:
+            ctx = _context(problem, variant, name, sim, certificates, jobs=jobs, backend=backend,
+                           checkpoint=checkpoint, progress=None if est.proves else hook, found=found)
+            with reporting(hook if est.proves else None):
+                results = est.run(ctx)
     check_interrupt()
     if checkpoint is not None:
         checkpoint.remove()
