@@ -6,7 +6,10 @@ For each closed loop, 64 small cells of the slice around x* (side ``cell``, cent
 simulated by the problem's own simulator (the compiled RK4 kernel, 2 threads).  Printed per loop:
 microseconds per set-step and per trajectory-step and their ratio; the mean step the a priori
 enclosure allowed; and, at the end, the remainder's size beside the linear part's (what ends a
-cell's integration: ``max_remainder``).  Writes results/validated_cost.md.  Not a test.
+cell's integration: ``max_remainder``).  Smooth loops are integrated twice, as first-order and as
+second-order sets (``set_order = 2``, :mod:`casroa.interval.second_order`), the second's cost
+printed as a ratio to the first's, measured in the same run.  Writes results/validated_cost.md.  Not a
+test.
 
     python benchmarks/validated_flow.py
 """
@@ -32,7 +35,7 @@ LOOPS = [
 ]
 
 
-def measure(name: str, offset: float, cell: float, T: float, step: float) -> dict:
+def measure(name: str, offset: float, cell: float, T: float, step: float, set_order: int = 1) -> dict:
     problem = build_problem(load_problem(ROOT / "problems" / name))
     v = problem.main
     i, j = v.slice.indices
@@ -44,8 +47,9 @@ def measure(name: str, offset: float, cell: float, T: float, step: float) -> dic
     half[:, [i, j]] = cell / 2
     flow = ValidatedFlow(v.closed_loop.rhs, v.closed_loop.x, v.converged_set.V.P,
                          FlowSettings(step=step, horizon=T, max_growth=1e12, max_remainder=1e12,
-                                      split_growth=1e12, max_pieces=1))
-    sets = LohnerSets.boxes(C, half, (i, j), generators=2 + 2 * C.shape[1])
+                                      split_growth=1e12, max_pieces=1, set_order=set_order))
+    generators = 2 + (C.shape[1] if set_order == 2 else 2 * C.shape[1])  # as the validated estimator's
+    sets = LohnerSets.boxes(C, half, (i, j), generators=generators)
     t0 = time.perf_counter()
     out = flow.integrate(sets, [])
     validated = time.perf_counter() - t0
@@ -56,7 +60,9 @@ def measure(name: str, offset: float, cell: float, T: float, step: float) -> dic
     res = sim.run(C)
     plain = time.perf_counter() - t0
     # The sizes at the end: one more integration of a few cells, kept.
-    few = LohnerSets.boxes(C[:4], half[:4], (i, j), generators=2 + 2 * C.shape[1])
+    few = LohnerSets.boxes(C[:4], half[:4], (i, j), generators=generators)
+    if set_order == 2:
+        few = few.with_curvature()
     t, h = 0.0, np.full(4, step)
     while t < T:
         new, ok = flow.step(few, np.minimum(h, T - t))
@@ -67,7 +73,7 @@ def measure(name: str, offset: float, cell: float, T: float, step: float) -> dic
             if h.min() < 1e-6:
                 break
     lin, rem = few.radii(flow.P)
-    return {"loop": name.removesuffix(".toml"), "smooth": flow.smooth, "cells": 64,
+    return {"loop": name.removesuffix(".toml"), "smooth": flow.smooth, "set_order": set_order, "cells": 64,
             "done": int(done.sum()), "set_steps": int(out.steps.sum()),
             "us_per_set_step": 1e6 * validated / max(int(out.steps.sum()), 1),
             "mean_step": T * done.sum() / max(int(out.steps[done].sum()), 1),
@@ -76,20 +82,27 @@ def measure(name: str, offset: float, cell: float, T: float, step: float) -> dic
 
 
 def main() -> None:
-    rows = [measure(*loop) for loop in LOOPS]
+    rows = []
+    for loop in LOOPS:
+        rows.append(measure(*loop))
+        if rows[-1]["smooth"]:
+            rows.append(measure(*loop, set_order=2))
+            rows[-1]["vs_first"] = rows[-1]["us_per_set_step"] / rows[-2]["us_per_set_step"]
     lines = ["# Validated integration beside plain simulation",
              "",
              "`python benchmarks/validated_flow.py`: 64 cells per loop on a ring around x*, integrated as Lohner sets "
              "(order 4, 1 on a step whose boxes meet a kink) for T seconds; their centres simulated by the compiled RK4 "
              "kernel (2 threads). One run, one machine.",
              "",
-             "| loop | step order | cell side | T (s) | cells reaching T | mean step (s) | us per set-step | "
-             "us per trajectory-step | ratio | remainder / linear part at T |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "| loop | step order | set order | cell side | T (s) | cells reaching T | mean step (s) | us per set-step | "
+             "us per trajectory-step | ratio | set-step vs first-order sets | remainder / linear part at T |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['loop']} | {'4' if r['smooth'] else '4, 1 at a kink'} | {r['cell']:g} | {r['T']:g} | {r['done']} of "
-                     f"{r['cells']} | {r['mean_step']:.3g} | {r['us_per_set_step']:.1f} | {r['us_per_traj_step']:.3g} | "
-                     f"{r['us_per_set_step'] / r['us_per_traj_step']:,.0f} | {r['rem_over_lin']:.3g} |")
+        vs = f"{r['vs_first']:.2f}x" if "vs_first" in r else "-"
+        lines.append(f"| {r['loop']} | {'4' if r['smooth'] else '4, 1 at a kink'} | {r['set_order']} | {r['cell']:g} | "
+                     f"{r['T']:g} | {r['done']} of {r['cells']} | {r['mean_step']:.3g} | {r['us_per_set_step']:.1f} | "
+                     f"{r['us_per_traj_step']:.3g} | {r['us_per_set_step'] / r['us_per_traj_step']:,.0f} | {vs} | "
+                     f"{r['rem_over_lin']:.3g} |")
     text = "\n".join(lines) + "\n"
     print(text)
     write_text_atomic(ROOT / "results" / "validated_cost.md", text)

@@ -38,6 +38,13 @@ stretched too far is cut in two in flight (:meth:`ValidatedFlow.integrate`), its
 folded into generators so that the cut halves it too.  Discontinuous loops (``sign``, comparisons, ``if_else``)
 are refused; a box that ``atan2``'s cut may cross ends the cell's integration.
 
+What this set boxes into its remainder at every step is the flow's curvature over it,
+``1/2 D^2 phi[A u, A u]``, quadratic in the cell's side; far from x* that outgrows the cell.  With
+``set_order = 2`` (smooth loops) the sets carry it as a quadratic part in their own coordinates,
+``c + A u + 1/2 B[u, u] + Q v``, and the remainder takes only third-order terms
+(:mod:`casroa.interval.second_order`); a set that has shrunk to ``flatten_below`` of its start, where
+the flow is nearly linear over it, goes on as a first-order one.
+
 A stiff loop may be integrated in balanced coordinates ``y = x / d`` (``d`` powers of two from
 Osborne's balancing of the Jacobian at x*, :func:`balancing_scale`): the step's bounds use the
 Jacobian's row norms (the Gronwall factor ``e^(h |[J](B)|_inf)``, the a priori enclosure), which on
@@ -64,6 +71,7 @@ import numpy as np
 from casroa.errors import CasroaError, InvalidSetting
 from casroa.heap import roomy_heap
 from casroa.interrupts import check as check_interrupt
+from casroa.interval import second_order
 from casroa.interval.arithmetic import Interval, round_down, round_up
 from casroa.interval.evaluate import IntervalFunction, smoothness
 from casroa.interval.kinks import kink_arguments, with_abs_kinks
@@ -121,6 +129,17 @@ class FlowSettings:
         too nonlinear over it, a smaller cell does better.
     linear_algebra_margin : float
         Relative margin for the floating-point linear algebra (module docstring).
+    set_order : int
+        1: first-order Lohner sets (the flow's linear part followed, its curvature boxed into the
+        remainder); 2: second-order ones, which carry the curvature over the set as a quadratic part
+        (:mod:`casroa.interval.second_order`; smooth loops only).
+    curvature_order : int
+        With ``set_order = 2``: the Taylor order of the enclosure of ``D^2 phi_h`` at a set's centre
+        (at most ``order``); its error is of order ``h^(curvature_order + 1)``, its cost grows fast.
+    flatten_below : float
+        With ``set_order = 2``: a set whose linear part's ``P``-norm radius has fallen below this
+        fraction of its start becomes a first-order one (its quadratic part into the remainder): the
+        flow is then nearly linear over it, and the first-order step costs a third.  0: never.
     """
 
     step: float = 0.05
@@ -133,8 +152,14 @@ class FlowSettings:
     max_pieces: int = 256
     max_steps: int = 50_000
     linear_algebra_margin: float = 1e-9
+    set_order: int = 1
+    curvature_order: int = 4
+    flatten_below: float = 0.5
 
     def __post_init__(self):
+        if not (isinstance(self.flatten_below, (int, float)) and not isinstance(self.flatten_below, bool)
+                and 0 <= self.flatten_below < 1):
+            raise InvalidSetting("flatten_below", "a number in [0, 1)", self.flatten_below)
         for name in ("step", "min_step", "horizon", "max_growth", "max_remainder", "split_growth"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
@@ -151,18 +176,26 @@ class FlowSettings:
                 raise InvalidSetting(name, "a positive integer", v)
         if not (isinstance(self.order, int) and not isinstance(self.order, bool) and 1 <= self.order <= 8):
             raise InvalidSetting("order", "an integer in [1, 8]", self.order)
+        if not (isinstance(self.curvature_order, int) and not isinstance(self.curvature_order, bool)
+                and 1 <= self.curvature_order <= 8):
+            raise InvalidSetting("curvature_order", "an integer in [1, 8]", self.curvature_order)
+        if self.set_order not in (1, 2) or isinstance(self.set_order, bool):
+            raise InvalidSetting("set_order", "1 or 2", self.set_order)
         if not 0 <= self.linear_algebra_margin < 1:
             raise InvalidSetting("linear_algebra_margin", "in [0, 1)", self.linear_algebra_margin)
 
 
 @dataclass(kw_only=True, eq=False)
 class LohnerSets:
-    """Rows of Lohner sets ``c + A u + Q v``, ``|u|_inf <= 1``, ``|v| <= rho`` (module docstring)."""
+    """Rows of Lohner sets ``c + A u + Q v``, ``|u|_inf <= 1``, ``|v| <= rho`` (module docstring); with ``B``,
+    second-order sets ``c + A u + 1/2 B[u, u] + Q v`` (:mod:`casroa.interval.second_order`)."""
 
     c: np.ndarray  # (N, n)
     A: np.ndarray  # (N, n, m)
     Q: np.ndarray  # (N, n, n)
     rho: np.ndarray  # (N, n), >= 0
+    B: np.ndarray | None = None  # (N, n, m, m)
+    curved: np.ndarray | None = None  # (N,) with B: the sets that take the second-order step (the others' B is 0)
 
     @classmethod
     def boxes(cls, centre: np.ndarray, half: np.ndarray, sides: tuple[int, ...], generators: int = 0) -> "LohnerSets":
@@ -174,25 +207,77 @@ class LohnerSets:
             A[:, i, k] = half[:, i]
         return cls(c=centre.copy(), A=A, Q=np.broadcast_to(np.eye(n), (N, n, n)).copy(), rho=np.zeros((N, n)))
 
+    def with_curvature(self) -> "LohnerSets":
+        """The same sets as second-order ones (``B`` zero where there is none)."""
+        if self.B is not None:
+            return self
+        N, n, m = self.A.shape
+        return LohnerSets(c=self.c, A=self.A, Q=self.Q, rho=self.rho, B=np.zeros((N, n, m, m)),
+                          curved=np.ones(N, dtype=bool))
+
+    def uncurve(self, rows: np.ndarray) -> None:
+        """The sets ``rows`` made first-order ones, in place: the quadratic part's centre added to ``c``,
+        its half-widths (and the shift's rounding) into the remainder through ``Q^-1 = Q^T + D``
+        (``|D|_2 <= 2 eta``, ``eta < 0.01`` for a frame that passed the step's test), ``B`` zero."""
+        if not rows.size:
+            return
+        c, Q = self.c[rows], self.Q[rows]
+        n = c.shape[1]
+        shift, half = second_order.quadratic_bounds(self.B[rows])
+        c_new = c + shift
+        rest = round_up(half + 2 * _EPS * (np.abs(c) + np.abs(shift)))
+        eta = 0.01
+        back = _times(np.abs(Q).swapaxes(1, 2), rest) * (1 + (n + 2) * _EPS)
+        back = back + (2 * eta / (1 - eta) * (1 + eta) * np.linalg.norm(rest, axis=1))[:, None]
+        self.rho[rows] = round_up(self.rho[rows] + round_up(back * (1 + 4 * _EPS)))
+        self.c[rows] = c_new
+        self.B[rows] = 0.0
+        self.curved[rows] = False
+
+    def flat(self) -> "LohnerSets":
+        """A first-order Lohner set holding each set (itself, without ``B``): the quadratic part as a
+        shifted centre and ``n`` more generators (:func:`casroa.interval.second_order.flatten`)."""
+        if self.B is None:
+            return self
+        c, A = second_order.flatten(self.c, self.A, self.B, self.Q, self.rho)
+        return LohnerSets(c=c, A=A, Q=self.Q, rho=self.rho)
+
     def take(self, rows) -> "LohnerSets":
-        return LohnerSets(c=self.c[rows], A=self.A[rows], Q=self.Q[rows], rho=self.rho[rows])
+        if self.B is None:
+            return LohnerSets(c=self.c[rows], A=self.A[rows], Q=self.Q[rows], rho=self.rho[rows])
+        return LohnerSets(c=self.c[rows], A=self.A[rows], Q=self.Q[rows], rho=self.rho[rows], B=self.B[rows],
+                          curved=self.curved[rows])
 
     def put(self, rows, other: "LohnerSets") -> None:
         self.c[rows], self.A[rows], self.Q[rows], self.rho[rows] = other.c, other.A, other.Q, other.rho
+        if self.B is not None:
+            self.B[rows], self.curved[rows] = other.B, other.curved
 
     def concat(self, other: "LohnerSets") -> "LohnerSets":
-        return LohnerSets(c=np.vstack([self.c, other.c]), A=np.concatenate([self.A, other.A]),
-                          Q=np.concatenate([self.Q, other.Q]), rho=np.vstack([self.rho, other.rho]))
+        out = LohnerSets(c=np.vstack([self.c, other.c]), A=np.concatenate([self.A, other.A]),
+                         Q=np.concatenate([self.Q, other.Q]), rho=np.vstack([self.rho, other.rho]))
+        if self.B is not None:
+            out.B, out.curved = np.concatenate([self.B, other.B]), np.concatenate([self.curved, other.curved])
+        return out
 
     def halves(self, P: np.ndarray) -> tuple["LohnerSets", "LohnerSets"]:
         """Each set cut in two across the side of ``A`` longest in the ``P``-norm: ``u_k`` in ``[0, 1]``
-        and in ``[-1, 0]``, centres ``c +- A_k / 2``; their rounding goes to the remainder (through
-        ``Q^-1``, whose norm is below 1.01 for a frame that passed the step's orthogonality test)."""
+        and in ``[-1, 0]``, centres ``c +- A_k / 2`` (and, with ``B``, the quadratic part rewritten in
+        the half's own ``u_k``, :func:`casroa.interval.second_order.halve`); their rounding goes to the
+        remainder (through ``Q^-1``, whose norm is below 1.01 for a frame that passed the step's
+        orthogonality test)."""
         N = self.c.shape[0]
         # First the remainder into generators (a frame that passed the step's test has eta < 0.01),
         # so that the cut halves it too.
-        A, rho = _absorb(self.A, self.Q, self.rho, 0.01, P)
+        A, B, rho = _absorb(self.A, self.Q, self.rho, 0.01, P, B=self.B)
         col = np.sqrt(np.abs(_column_forms(A, P))).argmax(axis=1)
+        if B is not None:
+            out = []
+            for sign in (1.0, -1.0):
+                c, A_h, B_h, err = second_order.halve(self.c, A, B, col, sign)
+                r = round_up(rho + (np.linalg.norm(err, axis=1) * 1.1)[:, None])
+                out.append(LohnerSets(c=c, A=A_h, Q=self.Q.copy(), rho=r, B=B_h, curved=self.curved.copy()))
+            return out[0], out[1]
         half = A[np.arange(N), :, col] * 0.5  # exact (a power of two)
         A[np.arange(N), :, col] = half
         up, down = self.c + half, self.c - half
@@ -202,14 +287,19 @@ class LohnerSets:
                 LohnerSets(c=down, A=A.copy(), Q=self.Q.copy(), rho=rho.copy()))
 
     def half_widths(self) -> np.ndarray:
-        """Of the bounding box about ``c``: ``|A| 1 + |Q| rho``, rounded up."""
+        """Of the bounding box about ``c`` (the flattened set's, with ``B``): ``|A| 1 + |Q| rho``, rounded up."""
+        if self.B is not None:
+            return self.flat().half_widths()
         n = self.c.shape[1]
         s = np.abs(self.A).sum(axis=2) + _times(np.abs(self.Q), self.rho)
         return round_up(s * (1 + 2 * n * _EPS))
 
     def radii(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Upper bounds of ``|A u|_P`` and ``|Q v|_P`` over the set: ``sqrt(1^T |A^T P A| 1)`` and
-        ``sqrt(rho^T |Q^T P Q| rho)``."""
+        ``sqrt(rho^T |Q^T P Q| rho)`` (the flattened set's, with ``B``: the quadratic part counts as
+        linear)."""
+        if self.B is not None:
+            return self.flat().radii(P)
         n = self.c.shape[1]
         grow = 1 + 4 * (n + 2) * _EPS * 4
         AtPA = np.abs(_congruence(self.A, P))
@@ -327,11 +417,13 @@ def _mr_product(am, ar, bm, br):
     return mid, rad
 
 
-def _absorb(A: np.ndarray, Q: np.ndarray, rho: np.ndarray, eta: np.ndarray, P: np.ndarray):
+def _absorb(A: np.ndarray, Q: np.ndarray, rho: np.ndarray, eta: np.ndarray, P: np.ndarray, *, B=None):
     """The remainder turned into generators, so the flow carries it linearly from now on instead of
     stretching its box (a zonotope's step): of the columns of ``[A, Q diag(rho)]`` the ``m`` longest
     in the ``P``-norm stay in ``A``; the others (Girard's reduction), and the rounding of
-    ``Q diag(rho)``, go back into the remainder through ``Q^-1 = Q^T + D``, ``|D|_2 <= 2 eta``."""
+    ``Q diag(rho)``, go back into the remainder through ``Q^-1 = Q^T + D``, ``|D|_2 <= 2 eta``.  With
+    a quadratic part ``B`` (the new columns have none) its rows and columns follow theirs, and its
+    terms in a dropped column go to the remainder too: ``(A, B, rho)``."""
     N, n, m = A.shape
     with np.errstate(all="ignore"):
         G = np.concatenate([A, Q * rho[:, None, :]], axis=2)
@@ -339,10 +431,45 @@ def _absorb(A: np.ndarray, Q: np.ndarray, rho: np.ndarray, eta: np.ndarray, P: n
         order = np.argsort(-norms, axis=1, kind="stable")
         G = np.take_along_axis(G, order[:, None, :], axis=2)
         rest = np.abs(G[:, :, m:]).sum(axis=2) + 2 * _EPS * _times(np.abs(Q), rho)
+        if B is not None:
+            Bx = np.zeros((N, n, m + n, m + n))
+            Bx[:, :, :m, :m] = B
+            Bx = np.take_along_axis(Bx, order[:, None, :, None], axis=2)
+            Bx = np.take_along_axis(Bx, order[:, None, None, :], axis=3)
+            dropped = np.ones((m + n, m + n))
+            dropped[:m, :m] = 0.0  # the terms with a dropped u_k or u_l
+            rest = rest + 0.5 * (np.abs(Bx) * dropped).sum(axis=(2, 3)) * (1 + 4 * (m + n) ** 2 * _EPS)
+            B = Bx[:, :, :m, :m].copy()
         rest = round_up(rest * (1 + (n + m + 2) * _EPS))
         back = _times(np.abs(Q).swapaxes(1, 2), rest) * (1 + (n + 2) * _EPS)
         back = back + (2 * eta / (1 - eta) * (1 + eta) * np.linalg.norm(rest, axis=1))[:, None]
-    return G[:, :, :m].copy(), round_up(back * (1 + 4 * _EPS))
+    return G[:, :, :m].copy(), B, round_up(back * (1 + 4 * _EPS))
+
+
+def _derivatives(e: ca.SX, x: ca.SX, order: int) -> ca.SX:
+    """Every ``d^k e_r / dx_c dx_i ...`` (``k = order``) as one column in C order, ``[r, c, i, ...]``: the
+    evaluated rows reshape to the tensor without a copy."""
+    n, rows = x.numel(), e.numel()
+    d = ca.vec(e)
+    for _ in range(order):
+        d = ca.vec(ca.jacobian(d, x))  # column-major: the new index is the slowest
+    # d's index is r + rows c + rows n i + ...: reversed, to r n^k + c n^(k-1) + ... + the last.
+    idx = np.arange(rows * n ** order).reshape((n,) * order + (rows,)).transpose(*range(order, -1, -1)).ravel()
+    return ca.densify(d[idx.tolist()])
+
+
+def _sparse_derivatives(e: ca.SX, x: ca.SX, order: int) -> tuple[ca.SX, second_order.SparseTensor]:
+    """The structural nonzeros of :func:`_derivatives`' tensor as a column, and their pattern."""
+    n = x.numel()
+    d = ca.vec(e)
+    for _ in range(order):
+        d = ca.vec(ca.jacobian(d, x))
+    idx = np.arange(e.numel() * n ** order).reshape((n,) * order + (e.numel(),)).transpose(*range(order, -1, -1)).ravel()
+    d = d[idx.tolist()]
+    rows = np.asarray(d.sparsity().row(), dtype=np.int64)
+    nz = d.nonzeros()
+    index = np.stack(np.unravel_index(rows, (e.numel(),) + (n,) * order), axis=1) if rows.size else np.zeros((0, order + 1))
+    return (ca.vertcat(*nz) if nz else ca.SX.zeros(1)), second_order.SparseTensor(index, e.numel())
 
 
 class _Series:
@@ -350,7 +477,7 @@ class _Series:
     ``f^[k+1] = (f^[k])' f``, exact in CasADi), the remainder's ``f^[p+1]``, and for the flow's
     Jacobian their Jacobians (``jacobian=False``: the first-order form, from ``[J]`` alone)."""
 
-    def __init__(self, rhs: ca.SX, x: ca.SX, order: int, *, jacobian: bool):
+    def __init__(self, rhs: ca.SX, x: ca.SX, order: int, *, jacobian: bool, hessian: bool = False):
         self.order = order
         lie = [x, rhs]
         for _ in range(order):
@@ -368,6 +495,15 @@ class _Series:
                                                            [ca.densify(ca.jacobian(higher, x))]))
             self.remainder_jac = IntervalFunction(ca.Function("flow_remainder_jac", [x],
                                                               [ca.densify(ca.jacobian(lie[order + 1], x))]))
+        self.series_hess = self.remainder_hess = None
+        if hessian:  # for second-order sets: D^2 of the whole series (k >= 1), and of f^[p+1] (and its D)
+            if self.remainder_jac is None:
+                self.remainder_jac = IntervalFunction(ca.Function("flow_remainder_jac", [x],
+                                                                  [ca.densify(ca.jacobian(lie[order + 1], x))]))
+            whole = sum((hs ** k / math.factorial(k) * lie[k] for k in range(1, order + 1)), ca.SX.zeros(x.numel()))
+            self.series_hess = IntervalFunction(ca.Function("flow_series_hess", [x, hs], [_derivatives(whole, x, 2)]))
+            self.remainder_hess = IntervalFunction(ca.Function("flow_remainder_hess", [x],
+                                                               [_derivatives(lie[order + 1], x, 2)]))
 
     def factor(self, h: np.ndarray) -> Interval:
         """``h^(p+1) / (p+1)!``, enclosed."""
@@ -417,7 +553,22 @@ class ValidatedFlow:
             if self.smooth else None
         # Order p where the loop is smooth over the step's boxes (everywhere, without kinks); first
         # order, from the Clarke-safe form, on boxes that meet a kink.
+        self.second_order = settings.set_order == 2
+        if self.second_order and not self.smooth:
+            raise UnsupportedFlow("set_order = 2 needs a smooth closed loop, and this one has kinks (|x|, fmin or "
+                                  "fmax): their second derivatives do not exist; use set_order = 1")
         self.high = _Series(rhs, x, settings.order, jacobian=True)
+        # D^2 phi_h(c) by a series of its own order: its remainder's Hessian is the largest expression
+        # of the step (29,000 instructions at order 4 on the planar quadrotor, 10,800 at order 3).
+        self.curvature = _Series(rhs, x, min(settings.order, settings.curvature_order), jacobian=False,
+                                 hessian=True) if self.second_order else None
+        # D^3 f, for the second-order step's cubic term ([r, c, i, j] in Fortran order).
+        self.hess_c = self.third = None
+        if self.second_order:  # D^2 f and D^3 f by their nonzeros (few: the curvature is in a few states)
+            e2, self.hess_pattern = _sparse_derivatives(rhs, x, 2)
+            e3, self.third_pattern = _sparse_derivatives(rhs, x, 3)
+            self.hess_c = IntervalFunction(ca.Function("flow_hess_nz", [x], [e2]))
+            self.third = IntervalFunction(ca.Function("flow_third_nz", [x], [e3]))
         self.low = None if self.smooth else _Series(clarke, x, 1, jacobian=False)
         kinks = kink_arguments(rhs, x)
         self.kinks = None if kinks is None else IntervalFunction(ca.Function("flow_kinks", [x], [kinks]))
@@ -507,10 +658,11 @@ class ValidatedFlow:
             mid = 0.5 * (lo + hi)
             return mid, round_up(np.maximum(hi - mid, mid - lo))
 
-    def _flow_jacobian(self, xlo, xhi, blo, bhi, h, c, A, Q, rho, series: "_Series"):
+    def _flow_jacobian(self, xlo, xhi, blo, bhi, h, c, A, Q, rho, series: "_Series", *, point: bool = False):
         """``[V]``, an enclosure of the flow map's Jacobian over the set ``c + A u + Q v`` (its box
         ``X``) for a step ``h`` whose solutions stay in ``B`` (module docstring, step 3), by ``series``:
-        midpoint and radius stacks."""
+        midpoint and radius stacks.  ``point``: the set is its centre alone (``xlo = xhi = c``), where
+        the plain enclosure is already the centred one."""
         n = self.n
         eye = np.broadcast_to(np.eye(n), (h.size, n, n))
         hb = h[:, None, None]
@@ -527,7 +679,7 @@ class ValidatedFlow:
         # The series' Jacobian over X: I + h [J] (the centred form over the set) + its higher terms;
         # and h^(p+1)/(p+1)! [D f^[p+1]](B) [V~] for the rest.
         Hm_, Hr_ = self._matrix(series.series_jac, xlo, xhi, h)
-        Jm1, Jr1 = self._jacobian_over_set(c, A, Q, rho, xlo, xhi)
+        Jm1, Jr1 = self._matrix(self.jac, xlo, xhi) if point else self._jacobian_over_set(c, A, Q, rho, xlo, xhi)
         with np.errstate(all="ignore"):
             Sm = eye + hb * Jm1 + Hm_
             Sr = round_up((hb * Jr1 + Hr_) * (1 + 4 * _EPS) + 4 * _EPS * (1 + hb * np.abs(Jm1) + np.abs(Hm_)))
@@ -572,15 +724,14 @@ class ValidatedFlow:
     def step(self, sets: LohnerSets, h: np.ndarray) -> tuple[LohnerSets, np.ndarray]:
         """One step of every set (steps ``h``): the new sets, and where the step holds (elsewhere the
         set is returned unchanged and its step must shrink).  On a flow with a ``scale`` the sets are
-        in its coordinates ``y`` (:meth:`_scaled`)."""
-        n, N = self.n, sets.c.shape[0]
+        in its coordinates ``y`` (:meth:`_scaled`).  Sets with a quadratic part take the second-order
+        step (:meth:`_second_order_step`)."""
+        if sets.B is not None:
+            return self._mixed_step(sets, h)
         c = sets.c
         w = sets.half_widths()
         xlo, xhi = round_down(c - w), round_up(c + w)
-        blo, bhi, ok = self._apriori(np.vstack([xlo, c]), np.vstack([xhi, c]), np.concatenate([h, h]))
-        ok = ok[:N] & ok[N:]
-        bclo, bchi = blo[N:], bhi[N:]
-        blo, bhi = blo[:N], bhi[:N]
+        blo, bhi, bclo, bchi, ok = self._apriori_pair(xlo, xhi, c, h)
         # The centre (step 2), order p where the loop is smooth over both a priori boxes.
         smooth = self.kink_free(blo, bhi) & self.kink_free(bclo, bchi)
         elo, ehi = self._by_smoothness(smooth, self._centre, c, bclo, bchi, h)
@@ -594,25 +745,135 @@ class ValidatedFlow:
             A_new = Vm @ sets.A
             z = z + _times(Vr, w)  # ([V] - M)(x - c)
             z = z + (m + 2) * _EPS * (np.abs(Vm) @ np.abs(sets.A)).sum(axis=2)  # M A rounded
-            MQ = Vm @ sets.Q
+        Q_new, rho, eta = self._reframe(Vm, sets.Q, sets.rho, z)
+        ok &= (np.isfinite(c_new).all(axis=1) & np.isfinite(rho).all(axis=1) & np.isfinite(A_new).all(axis=(1, 2))
+               & (eta < 0.01))
+        new = LohnerSets(c=np.where(ok[:, None], c_new, c), A=np.where(ok[:, None, None], A_new, sets.A),
+                         Q=np.where(ok[:, None, None], Q_new, sets.Q), rho=np.where(ok[:, None], rho, sets.rho))
+        return new, ok
+
+    def _mixed_step(self, sets: LohnerSets, h: np.ndarray) -> tuple[LohnerSets, np.ndarray]:
+        """Second-order sets: the curved ones by :meth:`_second_order_step`, the others (``B`` zero) by the
+        first-order step."""
+        cur = sets.curved
+        if cur.all():
+            return self._second_order_step(sets, h)
+        out, ok = sets.take(np.arange(sets.c.shape[0])), np.zeros(cur.size, dtype=bool)
+        rows = np.flatnonzero(cur)
+        if rows.size:
+            new, ok[rows] = self._second_order_step(sets.take(rows), h[rows])
+            out.put(rows, new)
+        rows = np.flatnonzero(~cur)
+        first = sets.take(rows)
+        new, ok[rows] = self.step(LohnerSets(c=first.c, A=first.A, Q=first.Q, rho=first.rho), h[rows])
+        out.c[rows], out.A[rows], out.Q[rows], out.rho[rows] = new.c, new.A, new.Q, new.rho
+        return out, ok
+
+    def _apriori_pair(self, xlo, xhi, c, h):
+        """The a priori boxes of the sets' boxes and of their centres, and where both were found."""
+        N = c.shape[0]
+        blo, bhi, ok = self._apriori(np.vstack([xlo, c]), np.vstack([xhi, c]), np.concatenate([h, h]))
+        return blo[:N], bhi[:N], blo[N:], bhi[N:], ok[:N] & ok[N:]
+
+    def _reframe(self, Vm, Q, rho, z):
+        """Step 4's frame: ``Q'`` from the QR factorisation of ``M Q``, and ``rho'`` bounding ``Q'^-1`` of
+        ``M Q v`` and of the box ``z`` (everything else the step left out); with ``eta``, the measured
+        departure of ``Q'`` from orthogonality."""
+        n = self.n
+        with np.errstate(all="ignore"):
+            MQ = Vm @ Q
             Q_new, R = np.linalg.qr(MQ)
             # Keep the frame's orientation (R with a positive diagonal): deterministic, and Q^T M Q ~ R.
             sign = np.where(np.diagonal(R, axis1=1, axis2=2) < 0, -1.0, 1.0)
             Q_new = Q_new * sign[:, None, :]
             QtMQ = np.swapaxes(Q_new, 1, 2) @ MQ
-            err = (2 * n + 4) * _EPS * (np.abs(np.swapaxes(Q_new, 1, 2)) @ (np.abs(Vm) @ np.abs(sets.Q)))
-            y = _times(np.abs(MQ) + err, sets.rho) + z  # |M Q v + z|, componentwise bound
-            rho = (_times(np.abs(QtMQ) + err, sets.rho)
+            err = (2 * n + 4) * _EPS * (np.abs(np.swapaxes(Q_new, 1, 2)) @ (np.abs(Vm) @ np.abs(Q)))
+            y = _times(np.abs(MQ) + err, rho) + z  # |M Q v + z|, componentwise bound
+            rho = (_times(np.abs(QtMQ) + err, rho)
                    + _times(np.abs(Q_new).swapaxes(1, 2), z) * (1 + (n + 2) * _EPS))
             # Q_new^-1 = Q_new^T + D, |D|_2 <= 2 eta for eta = |Q^T Q - I| (measured) well below 1.
             eta = np.linalg.norm(np.swapaxes(Q_new, 1, 2) @ Q_new - np.eye(n), axis=(1, 2)) + 4 * n * n * _EPS
             eta = eta * (1 + self.settings.linear_algebra_margin)
             rho = rho + (2 * eta / (1 - eta) * (1 + eta) * np.linalg.norm(y, axis=1))[:, None]
             rho = round_up(rho * (1 + 4 * _EPS))
-        ok &= (np.isfinite(c_new).all(axis=1) & np.isfinite(rho).all(axis=1) & np.isfinite(A_new).all(axis=(1, 2))
-               & (eta < 0.01))
-        new = LohnerSets(c=np.where(ok[:, None], c_new, c), A=np.where(ok[:, None, None], A_new, sets.A),
-                         Q=np.where(ok[:, None, None], Q_new, sets.Q), rho=np.where(ok[:, None], rho, sets.rho))
+        return Q_new, rho, eta
+
+    def _tensor(self, fn: IntervalFunction, lo, hi, order: int, h=None):
+        """A derivative tensor of ``order`` indices after the row over boxes (``[r, c, i, ...]``, a function
+        of :func:`_derivatives`): its midpoint and radius."""
+        n = self.n
+        a, b = self._eval(fn, lo, hi) if h is None else self._eval_h(fn, lo, hi, h)
+        shape = (-1,) + (n,) * (order + 1)
+        # Written in C order (_derivatives); the evaluator's rows are boxes' columns: one copy into rows.
+        a, b = np.ascontiguousarray(a).reshape(shape), np.ascontiguousarray(b).reshape(shape)
+        with np.errstate(all="ignore"):
+            mid = 0.5 * (a + b)
+            return mid, round_up(np.maximum(b - mid, mid - a))
+
+    def _nonzeros(self, fn: IntervalFunction, pattern, lo, hi):
+        """A tensor's nonzeros (:func:`_sparse_derivatives`) over boxes: midpoint and radius ``(N, nnz)``."""
+        a, b = self._eval(fn, lo, hi)
+        a, b = np.ascontiguousarray(a[:, :pattern.index.shape[0]]), np.ascontiguousarray(b[:, :pattern.index.shape[0]])
+        with np.errstate(all="ignore"):
+            mid = 0.5 * (a + b)
+            return mid, round_up(np.maximum(b - mid, mid - a))
+
+    def _second_derivative(self, c, bclo, bchi, h):
+        """``D^2 phi_h(c)`` enclosed (:mod:`casroa.interval.second_order`): the series' Hessian at ``c`` and
+        the Lagrange remainder over the centre's a priori box, as midpoint and radius ``(N, n, n, n)``."""
+        n, series = self.n, self.curvature
+        Sm, Sr = self._tensor(series.series_hess, c, c, 2, h)
+        Gm, Gr = self._tensor(series.remainder_hess, bclo, bchi, 2)
+        Dm, Dr = self._matrix(series.remainder_jac, bclo, bchi)
+        Jm, Jr = self._matrix(self.jac, bclo, bchi)
+        Hm, Hr = self._nonzeros(self.hess_c, self.hess_pattern, bclo, bchi)
+        with np.errstate(all="ignore"):
+            L = round_up((np.abs(Jm) + Jr).sum(axis=2).max(axis=1) * (1 + 2 * n * _EPS))
+            b = Interval.point(round_up(h * L)).exp().hi - 1.0
+            b = round_up(b * (1 + 2 * _EPS))
+            H_norm = round_up(((np.abs(Hm) + Hr) @ self.hess_pattern.rows).max(axis=1) * (1 + 2 * n * n * _EPS))
+            beta = round_up(h * Interval.point(round_up(3 * h * L)).exp().hi * H_norm * (1 + 4 * _EPS))
+            G = np.abs(Gm) + Gr
+            bb = b[:, None, None, None]
+            # |G[V, V]| with |V_aj| <= delta_aj + b: G_ijk + b (sum_a G_iak + sum_a G_ija) + b^2 sum_ab G_iab
+            GV = (G + bb * (G.sum(axis=2, keepdims=True) + G.sum(axis=3, keepdims=True))
+                  + bb * bb * G.sum(axis=(2, 3), keepdims=True))
+            DW = (beta[:, None] * (np.abs(Dm) + Dr).sum(axis=2))[:, :, None, None]  # |D f^[p+1] W|, W <= beta
+            k = series.factor(h).hi[:, None, None, None]
+            R = round_up(k * round_up((GV + DW) * (1 + 4 * (n * n + 2) * _EPS)) * (1 + 2 * _EPS))
+        return Sm, round_up(Sr + R)
+
+    def _second_order_step(self, sets: LohnerSets, h: np.ndarray) -> tuple[LohnerSets, np.ndarray]:
+        """The step of :mod:`casroa.interval.second_order` for sets with a quadratic part ``B``."""
+        n = self.n
+        c, A, B, Q, rho = sets.c, sets.A, sets.B, sets.Q, sets.rho
+        w = second_order.widths(A, B, Q, rho)
+        xlo, xhi = round_down(c - w), round_up(c + w)
+        blo, bhi, bclo, bchi, ok = self._apriori_pair(xlo, xhi, c, h)
+        elo, ehi = self._centre(c, bclo, bchi, h, self.high)
+        with np.errstate(all="ignore"):
+            c_new = 0.5 * (elo + ehi)
+            z = np.maximum(round_up(ehi - c_new), round_up(c_new - elo))
+            # D phi_h(c): the flow Jacobian's enclosure at the centre alone (a set of no width).
+            Dm, Dr = self._flow_jacobian(c, c, bclo, bchi, h, c, None, Q, None, self.high, point=True)
+            Nm, Nr = self._second_derivative(c, bclo, bchi, h)
+            # The cubic term over the set's a priori box.
+            Jm, Jr = self._matrix(self.jac, blo, bhi)
+            J_abs = np.abs(Jm) + Jr
+            L = round_up(J_abs.sum(axis=2).max(axis=1) * (1 + 2 * n * _EPS))
+            Hm, Hr = self._nonzeros(self.hess_c, self.hess_pattern, blo, bhi)
+            Tm, Tr = self._nonzeros(self.third, self.third_pattern, blo, bhi)
+            rest = second_order.widths(A[:, :, 2:], B, Q, rho)  # beside the two thinnest-kept generators
+            cubic = second_order.third_order_bound(h, A, rest, J_abs, self.hess_pattern, np.abs(Hm) + Hr,
+                                                   self.third_pattern, Tm, Tr, L, thin=2)
+            A_new, B_new, z2 = second_order.second_order_terms(A, B, Q, rho, Dm, Nm, Nr, Dr, w)
+            z = round_up(round_up(z + z2) + cubic)
+        Q_new, rho_new, eta = self._reframe(Dm, Q, rho, z)
+        ok &= (np.isfinite(c_new).all(axis=1) & np.isfinite(rho_new).all(axis=1)
+               & np.isfinite(A_new).all(axis=(1, 2)) & np.isfinite(B_new).all(axis=(1, 2, 3)) & (eta < 0.01))
+        new = LohnerSets(c=np.where(ok[:, None], c_new, c), A=np.where(ok[:, None, None], A_new, A),
+                         Q=np.where(ok[:, None, None], Q_new, Q), rho=np.where(ok[:, None], rho_new, rho),
+                         B=np.where(ok[:, None, None, None], B_new, B), curved=sets.curved.copy())
         return new, ok
 
     def _scaled(self, sets: LohnerSets, *, down: bool) -> LohnerSets:
@@ -629,7 +890,8 @@ class ValidatedFlow:
             n = sets.c.shape[1]
             box = round_up(_times(np.abs(Q), sets.rho) * (1 + (n + 2) * _EPS))
             Q, rho = np.broadcast_to(np.eye(n), Q.shape).copy(), box
-        return LohnerSets(c=sets.c * d, A=sets.A * d[None, :, None], Q=Q, rho=rho)
+        return LohnerSets(c=sets.c * d, A=sets.A * d[None, :, None], Q=Q, rho=rho,
+                          B=None if sets.B is None else sets.B * d[None, :, None, None])
 
     def integrate(self, sets: LohnerSets, targets: list, *, on_step=None) -> FlowOutcome:
         """Integrate each set until it lies in one of ``targets`` or is given up
@@ -646,6 +908,8 @@ class ValidatedFlow:
         s = self.settings
         m = sets.c.shape[0]
         pieces = self._scaled(sets.take(np.arange(m)), down=True)  # a copy: the caller's sets stay as they were
+        if self.second_order:
+            pieces = pieces.with_curvature()
         owner = np.arange(m)
         lin0, rem0 = pieces.radii(self.P)
         size0 = (lin0 + rem0).copy()
@@ -662,7 +926,7 @@ class ValidatedFlow:
         attempts = np.zeros(m, dtype=np.int64)  # steps tried by all of a set's pieces, the work budget
 
         def arrive(idx):
-            here = self._scaled(pieces.take(idx), down=False)
+            here = self._scaled(pieces.take(idx), down=False).flat()  # a first-order set holding each
             hit_target = np.full(idx.size, -1)
             for k in range(len(targets) - 1, -1, -1):  # the first target that holds a piece names it
                 hit_target[targets[k].holds(here)] = k
@@ -709,6 +973,8 @@ class ValidatedFlow:
             spent = idx[live[idx] & (attempts[owner[idx]] > s.max_steps)]
             if spent.size:
                 give_up(spent, "steps")
+            if pieces.B is not None:  # sets shrunk well below their start: the flow is nearly linear over them
+                pieces.uncurve(good[live[good] & pieces.curved[good] & (lin < s.flatten_below * lin0[owner[good]])])
             wide = good[live[good] & (lin > s.split_growth * lin0[owner[good]])]
             if wide.size:
                 more = np.bincount(owner[wide], minlength=m)

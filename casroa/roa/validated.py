@@ -86,6 +86,16 @@ class ValidatedSettings:
         Integration time per cell; None: the problem's simulation horizon.
     linear_algebra_margin : float
         Relative margin for the floating-point linear algebra (:mod:`casroa.interval.flow`).
+    set_order : int
+        1: first-order Lohner sets; 2: second-order ones, which carry the flow's curvature over the
+        cell (:mod:`casroa.interval.second_order`; smooth loops only): larger cells far out, at more
+        work per step.
+    curvature_order : int
+        With ``set_order = 2``: the Taylor order of the step's second-derivative enclosure (at most
+        ``order``).
+    flatten_below : float
+        With ``set_order = 2``: a set shrunk below this fraction of its start continues as a
+        first-order one (0: never).
     balance : bool
         Integrate in coordinates scaled by powers of two that balance the loop's Jacobian at x*
         (:func:`casroa.interval.flow.balancing_scale`): a stiff loop's step can then be longer where
@@ -118,6 +128,9 @@ class ValidatedSettings:
     order: int = FlowSettings.order
     horizon: float | None = None
     linear_algebra_margin: float = FlowSettings.linear_algebra_margin
+    set_order: int = FlowSettings.set_order
+    curvature_order: int = FlowSettings.curvature_order
+    flatten_below: float = FlowSettings.flatten_below
     balance: bool = False
     screen: bool = True
     check_points: int = 16
@@ -435,8 +448,10 @@ def _integrate_cells(payload, cells: np.ndarray):
     # The set holds the cell as its corners are written (lo2, lo2 + side), every rounding covered.
     half = np.zeros_like(C)
     half[:, [i, j]] = 0.5 * side * (1 + 1e-12) + 4 * np.finfo(float).eps * (np.abs(centre2) + np.abs(lo2) + side)
-    return flow.integrate(LohnerSets.boxes(C, half, (i, j), generators=2 + 2 * C.shape[1]), targets,
-                          on_step=on_step)
+    # Room for the remainder folded into generators when a set is cut: 2 n columns for first-order
+    # sets; n for second-order ones, whose quadratic part grows with the square of their count.
+    extra = C.shape[1] if flow.second_order else 2 * C.shape[1]
+    return flow.integrate(LohnerSets.boxes(C, half, (i, j), generators=2 + extra), targets, on_step=on_step)
 
 
 def _check(cells: np.ndarray, slice_: Slice2D, simulator, s: ValidatedSettings, times) -> tuple[tuple, int]:
