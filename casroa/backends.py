@@ -28,8 +28,8 @@ from typing import Callable, Iterator, Sequence
 from casroa.errors import CasroaError
 from casroa.interrupts import check as check_interrupt
 
-__all__ = ["BACKENDS", "Backend", "BackendError", "DaskBackend", "ForkedWorkers", "InProcess", "ThreadPool",
-           "WorkerLost", "make_backend", "one_blas_thread"]
+__all__ = ["BACKENDS", "Backend", "BackendError", "DaskBackend", "ForkedBackend", "ForkedWorkers", "InProcess",
+           "ThreadPool", "WorkerLost", "make_backend", "one_blas_thread"]
 
 log = logging.getLogger(__name__)
 
@@ -192,6 +192,37 @@ def make_backend(kind: str = "inprocess", *, jobs: int = 1, scheduler: str | Non
     if kind == "dask":
         return DaskBackend(scheduler, workers=jobs)
     raise BackendError(f"backend must be one of {', '.join(BACKENDS)}, got {kind!r}")
+
+
+class ForkedBackend(Backend):
+    """``workers`` processes forked for each :meth:`imap`, which hold ``fn``, ``payload`` and the items as
+    they were at the fork (nothing of them is pickled, only the results): for pure-Python and numpy
+    work whose calls are too short to let go of the GIL, where threads give nothing (the validated
+    integration's steps).  The workers are killed when the map ends, finished or interrupted.  Linux
+    only (:meth:`ForkedWorkers.available`)."""
+
+    def __init__(self, workers: int):
+        if workers < 1:
+            raise BackendError(f"forked workers need at least 1 worker, got {workers}")
+        self.workers = workers
+
+    def imap(self, fn, payload, items):
+        import functools
+
+        items = list(items)
+        if not items:
+            return
+        pool = ForkedWorkers([functools.partial(fn, payload, item) for item in items], min(self.workers, len(items)))
+        try:
+            futures = {pool.submit(i): i for i in range(len(items))}
+            pending = set(futures)
+            while pending:
+                check_interrupt()
+                done, pending = cf.wait(pending, timeout=0.2, return_when=cf.FIRST_COMPLETED)
+                for fut in sorted(done, key=futures.get):
+                    yield futures[fut], fut.result()
+        finally:
+            pool.close()
 
 
 class WorkerLost(CasroaError, RuntimeError):

@@ -1,6 +1,7 @@
 """Every backend gives the same results, including a real Dask LocalCluster on loopback;
 the grid checkpoint resumes an interrupted run to the same result."""
 
+import os
 import pickle
 
 import numpy as np
@@ -9,6 +10,7 @@ import pytest
 from casroa.backends import (
     BackendError,
     DaskBackend,
+    ForkedBackend,
     ForkedWorkers,
     InProcess,
     ThreadPool,
@@ -394,3 +396,26 @@ def test_an_interrupt_lands_while_the_dask_pieces_wait_for_a_busy_worker():
         with pytest.raises(Interrupted):
             list(dask.imap(lambda payload, item: __import__("time").sleep(30) or item, None, [1, 2]))
         assert time.perf_counter() - t0 < 5  # taken while waiting, not when the piece ends
+
+
+def _slow_square(payload, item):
+    """A task that holds the GIL (pure Python), as the validated integration's short numpy calls do."""
+    if item == payload["bad"]:
+        raise ValueError(f"item {item} is bad")
+    total = 0
+    for k in range(20_000):
+        total += k % 7
+    return os.getpid(), item * item + total * 0
+
+
+def test_forked_backend_maps_in_processes_of_its_own_and_gives_every_result_and_error():
+    backend = ForkedBackend(2)
+    out = dict(backend.imap(_slow_square, {"bad": None}, list(range(7))))
+    assert {k: v[1] for k, v in out.items()} == {k: k * k for k in range(7)}
+    pids = {v[0] for v in out.values()}
+    assert os.getpid() not in pids and 1 <= len(pids) <= 2  # forked workers, at most two
+    with pytest.raises(ValueError, match="item 3 is bad"):
+        dict(backend.imap(_slow_square, {"bad": 3}, list(range(7))))
+    assert list(backend.imap(_slow_square, {"bad": None}, [])) == []
+    with pytest.raises(BackendError, match="at least 1"):
+        ForkedBackend(0)

@@ -293,7 +293,7 @@ def test_the_estimator_runs_from_the_cli_and_draws_its_cells(tmp_path):
 def test_cells_do_not_depend_on_the_backend_or_the_batches(tmp_path):
     problem = _problem(tmp_path, CUBIC)
     (one,) = estimate(problem, "validated", jobs=1)
-    (two,) = estimate(problem, "validated", jobs=2)  # the simulations on two threads, the cells in one
+    (two,) = estimate(problem, "validated", jobs=2)  # the simulations on two threads, the cells in two forked processes
     small = _problem(tmp_path, CUBIC, name="small", extra="batch = 7")
     (batched,) = estimate(small, "validated", jobs=2)
     assert np.array_equal(one.cells, two.cells) and np.array_equal(one.cells, batched.cells)

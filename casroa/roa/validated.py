@@ -30,7 +30,7 @@ from functools import cached_property
 
 import numpy as np
 
-from casroa.backends import InProcess, ThreadPool
+from casroa.backends import ForkedBackend, ForkedWorkers, InProcess, ThreadPool
 from casroa.certificates.cell_union import CellUnionV, lattice_box
 from casroa.errors import InvalidSetting
 from casroa.interrupts import check as check_interrupt
@@ -377,12 +377,15 @@ def certify_cells(closed_loop, slice_: Slice2D, converged_set, certificates, sim
                 leaves.append((*cell, NOT_CONVERGING, -1, 0.0))
             else:
                 to_integrate.append(cell)
-        # Cells are independent: batches go to the simulator's backend (processes, Dask) and are taken
-        # back in order, so the files do not depend on it.  Not to threads: the step's numpy calls
-        # are too short to let go of the GIL for long (256 cells of the planar quadrotor, 2 cores:
-        # 74 s on one thread, 100-106 s on two, 87 s on two Dask processes, which also cut the
-        # batches that the step vectorises over).
-        backend = InProcess() if isinstance(simulator.backend, ThreadPool) else simulator.backend
+        # Cells are independent: batches go to the simulator's backend (Dask) or to processes forked
+        # here, and are taken back in order, so the files do not depend on it.  Not to threads: the
+        # step's numpy calls are too short to let go of the GIL for long (256 cells of the planar
+        # quadrotor, 2 cores: 74 s on one thread, 100-106 s on two; second-order sets, 85.5 s in this
+        # process, 52.0 s in two forked ones, batches of 64 cells).
+        backend = simulator.backend
+        if isinstance(backend, ThreadPool):
+            backend = ForkedBackend(backend.workers) if backend.workers > 1 and ForkedWorkers.available() \
+                else InProcess()
         workers = backend.workers
         size = min(s.batch, max(16, -(-len(to_integrate) // (2 * workers))))
         parts = [to_integrate[k:k + size] for k in range(0, len(to_integrate), size)]
