@@ -46,6 +46,7 @@ def test_non_finite_numbers_round_trip_as_strings():
     assert math.isnan(loads('{"a": NaN}')["a"])  # an older file with a bare NaN still reads
 
 
+@pytest.mark.slow  # 12-15 s: the fast tier's two longest
 def test_a_run_with_a_certificate_that_has_no_area_writes_strict_json(tmp_path, capsys):
     out = tmp_path / "o"  # the SOS program refuses drag (not polynomial): its area is not a number
     assert cli.main(["run", str(ROOT / "problems" / "planar_quadrotor_payload.toml"), "--out", str(out),

@@ -406,6 +406,7 @@ def test_balanced_coordinates_let_a_stiff_loop_take_longer_steps_and_stay_sound(
 STIFF = '"-x1 + x1**3", "-50*x2 + 2000*x1"'
 
 
+@pytest.mark.slow  # 12-15 s: the fast tier's two longest
 def test_the_estimator_in_balanced_coordinates_is_sound_and_takes_fewer_steps(tmp_path):
     kw = dict(half_width=1.25, max_depth=2)
     plain = _cells(tmp_path, STIFF, name="plain", extra="step = 0.01", **kw)
