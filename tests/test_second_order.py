@@ -191,3 +191,17 @@ def test_quadratic_bounds_hold_every_value():
         u = rng.uniform(-1, 1, 3)
         q = 0.5 * np.einsum("ikl,k,l->i", B[0], u, u)
         assert (np.abs(q - shift[0]) <= half[0]).all()
+
+
+@pytest.mark.parametrize("rhs", [ca.vertcat(-X[1], X[0] - X[1] + X[0] ** 2), ca.vertcat(-X[1], X[0] - X[1])],
+                         ids=["quadratic", "linear"])
+def test_loops_without_third_or_second_derivatives_take_the_step(rhs):
+    """No structural nonzero in D^3 f (and in D^2 f, linear): the step runs and holds every solution."""
+    fun = ca.Function("g", [X], [rhs])
+    flow = ValidatedFlow(rhs, X, np.eye(2), FlowSettings(step=0.05, set_order=2))
+    start = _cell(d=0.05, centre=(0.3, -0.2)).with_curvature()
+    U, X0 = _samples(start)
+    sets, t = _integrate(flow, start, steps=10)
+    X_true = np.array([scipy.integrate.solve_ivp(lambda _, z: np.array(fun(z)).ravel(), (0, t), x0, rtol=1e-11,
+                                                 atol=1e-12).y[:, -1] for x0 in X0])
+    assert _outside(sets, U, X_true) <= 1.0

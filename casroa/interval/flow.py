@@ -287,7 +287,8 @@ class LohnerSets:
                 LohnerSets(c=down, A=A.copy(), Q=self.Q.copy(), rho=rho.copy()))
 
     def half_widths(self) -> np.ndarray:
-        """Of the bounding box about ``c`` (the flattened set's, with ``B``): ``|A| 1 + |Q| rho``, rounded up."""
+        """Of the bounding box about ``c``: ``|A| 1 + |Q| rho``, rounded up.  With ``B``, the flattened set's,
+        about *its* centre ``flat().c`` (the quadratic part shifts it), not about ``c``."""
         if self.B is not None:
             return self.flat().half_widths()
         n = self.c.shape[1]
@@ -562,7 +563,7 @@ class ValidatedFlow:
         # of the step (29,000 instructions at order 4 on the planar quadrotor, 10,800 at order 3).
         self.curvature = _Series(rhs, x, min(settings.order, settings.curvature_order), jacobian=False,
                                  hessian=True) if self.second_order else None
-        # D^3 f, for the second-order step's cubic term ([r, c, i, j] in Fortran order).
+        # D^2 f and D^3 f, for the second-order step's cubic term ([r, c, i, ...] in C order, _derivatives).
         self.hess_c = self.third = None
         if self.second_order:  # D^2 f and D^3 f by their nonzeros (few: the curvature is in a few states)
             e2, self.hess_pattern = _sparse_derivatives(rhs, x, 2)

@@ -119,7 +119,8 @@ class SparseTensor:
     has 32 of 1,296 entries, its ``D^2 f`` 22 of 216."""
 
     def __init__(self, index: np.ndarray, n: int):
-        self.index = np.asarray(index, dtype=np.int64).reshape(-1, np.asarray(index).shape[-1] if np.size(index) else 1)
+        index = np.asarray(index, dtype=np.int64)
+        self.index = index if index.ndim == 2 else index.reshape(-1, 1)  # (0, k + 1) where there is no nonzero
         self.n = n
         self.rows = np.zeros((self.index.shape[0], n))  # nonzero -> its output row, a 0/1 matrix
         self.rows[np.arange(self.index.shape[0]), self.index[:, 0]] = 1.0
@@ -141,7 +142,7 @@ class SparseTensor:
             shape = (N, self.index.shape[0]) + (1,) * (k - 1) + (g,)
             terms = terms[..., None] * Gk.reshape(shape)
             absolute = absolute[..., None] * np.abs(Gk).reshape(shape)
-        flat = terms.reshape(N, self.index.shape[0], -1)
+        flat = terms.reshape(N, self.index.shape[0], g ** len(generators))
         out = np.einsum("nep,er->nrp", flat, self.rows).reshape((N, self.n) + (g,) * len(generators))
         err = np.einsum("nep,er->nrp", absolute.reshape(flat.shape), self.rows).sum(axis=2)
         return out, _up(err * (self.index.shape[0] + len(generators) + 2) * 2 * _EPS, 1)
@@ -213,7 +214,10 @@ def _transition_bound(h, J_abs, L, iterations: int = 4) -> tuple[np.ndarray, np.
     keeps the matrix's pattern."""
     N, n, _ = J_abs.shape
     eye = np.eye(n)
-    b = round_up(np.expm1(np.minimum(h * L, 700.0)) * (1 + 8 * _EPS))  # expm1: at most 1 ulp off, widened
+    # expm1 widened by 8 ulps: the same assumption on the C library as the interval rules' (ELEMENTARY_ULPS);
+    # no bound where e^(h L) overflows (the step is then refused: its remainder is not finite).
+    with np.errstate(over="ignore", invalid="ignore"):
+        b = np.where(h * L <= 700.0, round_up(np.expm1(np.minimum(h * L, 700.0)) * (1 + 8 * _EPS)), np.inf)
     E = np.broadcast_to(b[:, None, None], (N, n, n)).copy()
     hJ = _up(h[:, None, None] * J_abs, 1)
     for _ in range(iterations):
@@ -249,7 +253,7 @@ def second_order_terms(A, B, Q, rho, M, N_mid, N_rad, D_rad, w):
     cross = ((along_q + along_a) @ wq[..., None])[..., 0] + _contract(N_rad, wa, wq) + _contract(N_rad, wq, wa)
     z = z + _up(0.5 * cross, 2 * n * m + 4)
     z = z + _up(0.5 * _contract(absN, wq, wq), n * n)
-    # Rounding: M A (n terms), M B (n terms), A^T N_i A (n terms, then m), the sum B' (one), each at
+    # Rounding: M A (n terms), M B (n terms), A^T N_i A (n terms, then n), the sum B' (one), each at
     # most gamma |.||.| entrywise; the quadratic part's errors count at u_k u_l <= 1 with the 1/2.
     absM = np.abs(M)
     z = z + (n + 2) * _EPS * 2 * (absM @ absA).sum(axis=2)
