@@ -16,6 +16,7 @@ from __future__ import annotations
 import abc
 import concurrent.futures as cf
 import contextlib
+import functools
 import logging
 import multiprocessing
 import os
@@ -207,8 +208,6 @@ class ForkedBackend(Backend):
         self.workers = workers
 
     def imap(self, fn, payload, items):
-        import functools
-
         items = list(items)
         if not items:
             return

@@ -221,16 +221,11 @@ class LohnerSets:
         (``|D|_2 <= 2 eta``, ``eta < 0.01`` for a frame that passed the step's test), ``B`` zero."""
         if not rows.size:
             return
-        c, Q = self.c[rows], self.Q[rows]
-        n = c.shape[1]
+        c = self.c[rows]
         shift, half = second_order.quadratic_bounds(self.B[rows])
-        c_new = c + shift
         rest = round_up(half + 2 * _EPS * (np.abs(c) + np.abs(shift)))
-        eta = 0.01
-        back = _times(np.abs(Q).swapaxes(1, 2), rest) * (1 + (n + 2) * _EPS)
-        back = back + (2 * eta / (1 - eta) * (1 + eta) * np.linalg.norm(rest, axis=1))[:, None]
-        self.rho[rows] = round_up(self.rho[rows] + round_up(back * (1 + 4 * _EPS)))
-        self.c[rows] = c_new
+        self.rho[rows] = round_up(self.rho[rows] + _into_frame(self.Q[rows], rest, 0.01))
+        self.c[rows] = c + shift
         self.B[rows] = 0.0
         self.curved[rows] = False
 
@@ -418,6 +413,23 @@ def _mr_product(am, ar, bm, br):
     return mid, rad
 
 
+def _mid_rad(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds as a midpoint and a radius that covers both, rounded up."""
+    with np.errstate(all="ignore"):
+        mid = 0.5 * (lo + hi)
+        return mid, round_up(np.maximum(hi - mid, mid - lo))
+
+
+def _into_frame(Q: np.ndarray, rest: np.ndarray, eta: float) -> np.ndarray:
+    """A box ``rest`` (componentwise, in ``x``) as a remainder box in the frame ``Q``: ``|Q^-1| rest`` with
+    ``Q^-1 = Q^T + D``, ``|D|_2 <= 2 eta``, rounded up."""
+    n = Q.shape[1]
+    with np.errstate(all="ignore"):
+        back = _times(np.abs(Q).swapaxes(1, 2), rest) * (1 + (n + 2) * _EPS)
+        back = back + (2 * eta / (1 - eta) * (1 + eta) * np.linalg.norm(rest, axis=1))[:, None]
+        return round_up(back * (1 + 4 * _EPS))
+
+
 def _absorb(A: np.ndarray, Q: np.ndarray, rho: np.ndarray, eta: np.ndarray, P: np.ndarray, *, B=None):
     """The remainder turned into generators, so the flow carries it linearly from now on instead of
     stretching its box (a zonotope's step): of the columns of ``[A, Q diag(rho)]`` the ``m`` longest
@@ -442,31 +454,29 @@ def _absorb(A: np.ndarray, Q: np.ndarray, rho: np.ndarray, eta: np.ndarray, P: n
             rest = rest + 0.5 * (np.abs(Bx) * dropped).sum(axis=(2, 3)) * (1 + 4 * (m + n) ** 2 * _EPS)
             B = Bx[:, :, :m, :m].copy()
         rest = round_up(rest * (1 + (n + m + 2) * _EPS))
-        back = _times(np.abs(Q).swapaxes(1, 2), rest) * (1 + (n + 2) * _EPS)
-        back = back + (2 * eta / (1 - eta) * (1 + eta) * np.linalg.norm(rest, axis=1))[:, None]
-    return G[:, :, :m].copy(), B, round_up(back * (1 + 4 * _EPS))
+    return G[:, :, :m].copy(), B, _into_frame(Q, rest, eta)
 
 
-def _derivatives(e: ca.SX, x: ca.SX, order: int) -> ca.SX:
-    """Every ``d^k e_r / dx_c dx_i ...`` (``k = order``) as one column in C order, ``[r, c, i, ...]``: the
-    evaluated rows reshape to the tensor without a copy."""
+def _c_order_derivatives(e: ca.SX, x: ca.SX, order: int) -> ca.SX:
+    """Every ``d^k e_r / dx_c dx_i ...`` (``k = order``) as one sparse column in C order, ``[r, c, i, ...]``."""
     n, rows = x.numel(), e.numel()
     d = ca.vec(e)
     for _ in range(order):
         d = ca.vec(ca.jacobian(d, x))  # column-major: the new index is the slowest
     # d's index is r + rows c + rows n i + ...: reversed, to r n^k + c n^(k-1) + ... + the last.
     idx = np.arange(rows * n ** order).reshape((n,) * order + (rows,)).transpose(*range(order, -1, -1)).ravel()
-    return ca.densify(d[idx.tolist()])
+    return d[idx.tolist()]
+
+
+def _derivatives(e: ca.SX, x: ca.SX, order: int) -> ca.SX:
+    """:func:`_c_order_derivatives`, dense: the evaluated rows reshape to the tensor without a copy."""
+    return ca.densify(_c_order_derivatives(e, x, order))
 
 
 def _sparse_derivatives(e: ca.SX, x: ca.SX, order: int) -> tuple[ca.SX, second_order.SparseTensor]:
     """The structural nonzeros of :func:`_derivatives`' tensor as a column, and their pattern."""
     n = x.numel()
-    d = ca.vec(e)
-    for _ in range(order):
-        d = ca.vec(ca.jacobian(d, x))
-    idx = np.arange(e.numel() * n ** order).reshape((n,) * order + (e.numel(),)).transpose(*range(order, -1, -1)).ravel()
-    d = d[idx.tolist()]
+    d = _c_order_derivatives(e, x, order)
     rows = np.asarray(d.sparsity().row(), dtype=np.int64)
     nz = d.nonzeros()
     index = np.stack(np.unravel_index(rows, (e.numel(),) + (n,) * order), axis=1) if rows.size else np.zeros((0, order + 1))
@@ -488,19 +498,17 @@ class _Series:
         self.series = IntervalFunction(ca.Function("flow_series", [x, hs], [series]))
         self.remainder = IntervalFunction(ca.Function("flow_remainder", [x], [lie[order + 1]]))
         self.series_jac = self.remainder_jac = None
+        if jacobian or hessian:
+            self.remainder_jac = IntervalFunction(ca.Function("flow_remainder_jac", [x],
+                                                              [ca.densify(ca.jacobian(lie[order + 1], x))]))
         if jacobian:
             # The series' Jacobian less its first-order part I + h J, which the step encloses apart,
             # in a centred form over the set itself (ValidatedFlow._jacobian_over_set).
             higher = sum((hs ** k / math.factorial(k) * lie[k] for k in range(2, order + 1)), ca.SX.zeros(x.numel()))
             self.series_jac = IntervalFunction(ca.Function("flow_series_jac", [x, hs],
                                                            [ca.densify(ca.jacobian(higher, x))]))
-            self.remainder_jac = IntervalFunction(ca.Function("flow_remainder_jac", [x],
-                                                              [ca.densify(ca.jacobian(lie[order + 1], x))]))
         self.series_hess = self.remainder_hess = None
-        if hessian:  # for second-order sets: D^2 of the whole series (k >= 1), and of f^[p+1] (and its D)
-            if self.remainder_jac is None:
-                self.remainder_jac = IntervalFunction(ca.Function("flow_remainder_jac", [x],
-                                                                  [ca.densify(ca.jacobian(lie[order + 1], x))]))
+        if hessian:  # for second-order sets: D^2 of the whole series (k >= 1), and of f^[p+1]
             whole = sum((hs ** k / math.factorial(k) * lie[k] for k in range(1, order + 1)), ca.SX.zeros(x.numel()))
             self.series_hess = IntervalFunction(ca.Function("flow_series_hess", [x, hs], [_derivatives(whole, x, 2)]))
             self.remainder_hess = IntervalFunction(ca.Function("flow_remainder_hess", [x],
@@ -563,9 +571,10 @@ class ValidatedFlow:
         # of the step (29,000 instructions at order 4 on the planar quadrotor, 10,800 at order 3).
         self.curvature = _Series(rhs, x, min(settings.order, settings.curvature_order), jacobian=False,
                                  hessian=True) if self.second_order else None
-        # D^2 f and D^3 f, for the second-order step's cubic term ([r, c, i, ...] in C order, _derivatives).
+        # D^2 f and D^3 f for the second-order step, by their nonzeros (few: the curvature is in a few
+        # states), in C order [r, c, i, ...] (_sparse_derivatives).
         self.hess_c = self.third = None
-        if self.second_order:  # D^2 f and D^3 f by their nonzeros (few: the curvature is in a few states)
+        if self.second_order:
             e2, self.hess_pattern = _sparse_derivatives(rhs, x, 2)
             e3, self.third_pattern = _sparse_derivatives(rhs, x, 3)
             self.hess_c = IntervalFunction(ca.Function("flow_hess_nz", [x], [e2]))
@@ -590,10 +599,7 @@ class ValidatedFlow:
         radius stacks (CasADi is column-major)."""
         n = self.n
         a, b = self._eval(fn, lo, hi) if h is None else self._eval_h(fn, lo, hi, h)
-        a, b = a.reshape(-1, n, n, order="F"), b.reshape(-1, n, n, order="F")
-        with np.errstate(all="ignore"):
-            mid = 0.5 * (a + b)
-            return mid, round_up(np.maximum(b - mid, mid - a))
+        return _mid_rad(a.reshape(-1, n, n, order="F"), b.reshape(-1, n, n, order="F"))
 
     def _eval_h(self, fn: IntervalFunction, lo, hi, h) -> tuple[np.ndarray, np.ndarray]:
         with np.errstate(all="ignore"):
@@ -656,8 +662,16 @@ class ValidatedFlow:
             hi = np.minimum(Jm + Jr, round_up(cm + round_up(rad)))
             bad = ~(np.isfinite(lo) & np.isfinite(hi)).all(axis=(1, 2))
             lo[bad], hi[bad] = (Jm - Jr)[bad], (Jm + Jr)[bad]
-            mid = 0.5 * (lo + hi)
-            return mid, round_up(np.maximum(hi - mid, mid - lo))
+        return _mid_rad(lo, hi)
+
+    def _gronwall(self, Jm, Jr, h):
+        """``L``, a bound of the row norm of ``[J]``, and ``b >= e^(h L) - 1``, which bounds ``|Phi - I|``
+        entrywise over a step where ``[J]`` holds (Gronwall)."""
+        n = self.n
+        with np.errstate(all="ignore"):
+            L = round_up((np.abs(Jm) + Jr).sum(axis=2).max(axis=1) * (1 + 2 * n * _EPS))
+            b = Interval.point(round_up(h * L)).exp().hi - 1.0
+            return L, round_up(b * (1 + 2 * _EPS))
 
     def _flow_jacobian(self, xlo, xhi, blo, bhi, h, c, A, Q, rho, series: "_Series", *, point: bool = False):
         """``[V]``, an enclosure of the flow map's Jacobian over the set ``c + A u + Q v`` (its box
@@ -668,10 +682,7 @@ class ValidatedFlow:
         eye = np.broadcast_to(np.eye(n), (h.size, n, n))
         hb = h[:, None, None]
         Jm, Jr = self._matrix(self.jac, blo, bhi)
-        with np.errstate(all="ignore"):
-            norm = round_up((np.abs(Jm) + Jr).sum(axis=2).max(axis=1) * (1 + 2 * n * _EPS))
-            b = Interval.point(round_up(h * norm)).exp().hi - 1.0
-            b = round_up(b * (1 + 2 * _EPS))
+        _, b = self._gronwall(Jm, Jr, h)
         Vm, Vr = eye, np.broadcast_to(b[:, None, None], (h.size, n, n))
         if series.series_jac is None:  # first order: I + h [J](B) [V~]
             Pm, Pr = _mr_product(Jm, Jr, Vm, Vr)
@@ -806,18 +817,13 @@ class ValidatedFlow:
         a, b = self._eval(fn, lo, hi) if h is None else self._eval_h(fn, lo, hi, h)
         shape = (-1,) + (n,) * (order + 1)
         # Written in C order (_derivatives); the evaluator's rows are boxes' columns: one copy into rows.
-        a, b = np.ascontiguousarray(a).reshape(shape), np.ascontiguousarray(b).reshape(shape)
-        with np.errstate(all="ignore"):
-            mid = 0.5 * (a + b)
-            return mid, round_up(np.maximum(b - mid, mid - a))
+        return _mid_rad(np.ascontiguousarray(a).reshape(shape), np.ascontiguousarray(b).reshape(shape))
 
     def _nonzeros(self, fn: IntervalFunction, pattern, lo, hi):
         """A tensor's nonzeros (:func:`_sparse_derivatives`) over boxes: midpoint and radius ``(N, nnz)``."""
         a, b = self._eval(fn, lo, hi)
-        a, b = np.ascontiguousarray(a[:, :pattern.index.shape[0]]), np.ascontiguousarray(b[:, :pattern.index.shape[0]])
-        with np.errstate(all="ignore"):
-            mid = 0.5 * (a + b)
-            return mid, round_up(np.maximum(b - mid, mid - a))
+        k = pattern.index.shape[0]
+        return _mid_rad(np.ascontiguousarray(a[:, :k]), np.ascontiguousarray(b[:, :k]))
 
     def _second_derivative(self, c, bclo, bchi, h):
         """``D^2 phi_h(c)`` enclosed (:mod:`casroa.interval.second_order`): the series' Hessian at ``c`` and
@@ -828,10 +834,8 @@ class ValidatedFlow:
         Dm, Dr = self._matrix(series.remainder_jac, bclo, bchi)
         Jm, Jr = self._matrix(self.jac, bclo, bchi)
         Hm, Hr = self._nonzeros(self.hess_c, self.hess_pattern, bclo, bchi)
+        L, b = self._gronwall(Jm, Jr, h)
         with np.errstate(all="ignore"):
-            L = round_up((np.abs(Jm) + Jr).sum(axis=2).max(axis=1) * (1 + 2 * n * _EPS))
-            b = Interval.point(round_up(h * L)).exp().hi - 1.0
-            b = round_up(b * (1 + 2 * _EPS))
             H_norm = round_up(((np.abs(Hm) + Hr) @ self.hess_pattern.rows).max(axis=1) * (1 + 2 * n * n * _EPS))
             beta = round_up(h * Interval.point(round_up(3 * h * L)).exp().hi * H_norm * (1 + 4 * _EPS))
             G = np.abs(Gm) + Gr
@@ -846,7 +850,6 @@ class ValidatedFlow:
 
     def _second_order_step(self, sets: LohnerSets, h: np.ndarray) -> tuple[LohnerSets, np.ndarray]:
         """The step of :mod:`casroa.interval.second_order` for sets with a quadratic part ``B``."""
-        n = self.n
         c, A, B, Q, rho = sets.c, sets.A, sets.B, sets.Q, sets.rho
         w = second_order.widths(A, B, Q, rho)
         xlo, xhi = round_down(c - w), round_up(c + w)
@@ -861,7 +864,7 @@ class ValidatedFlow:
             # The cubic term over the set's a priori box.
             Jm, Jr = self._matrix(self.jac, blo, bhi)
             J_abs = np.abs(Jm) + Jr
-            L = round_up(J_abs.sum(axis=2).max(axis=1) * (1 + 2 * n * _EPS))
+            L, _ = self._gronwall(Jm, Jr, h)
             Hm, Hr = self._nonzeros(self.hess_c, self.hess_pattern, blo, bhi)
             Tm, Tr = self._nonzeros(self.third, self.third_pattern, blo, bhi)
             rest = second_order.widths(A[:, :, 2:], B, Q, rho)  # beside the two thinnest-kept generators
