@@ -118,7 +118,11 @@ HAND_READ: dict[str, list[tuple[str, str, str]]] = {
         ("term", "str", f"A built-in additive term: {', '.join(f'`{n}`' for n in BUILTIN_TERMS)}."),
         ("module", "str", "As for `[model]`: a module defining `factory`."),
         ("factory", "str", "The function of `module` that builds the term."),
-        ("parameters", "table", "Keyword arguments of the term (`dm`, `Dr`, `Df`, ...)."),
+        ("parameters", "table", "Keyword arguments of the term (`dm`, `Dr`, `Df`, ...). `term = \"network\"` takes "
+                                "`file`: a network casroa saved (the stem of a `.json` / `.npz` pair, such as a run "
+                                "writes into `results/<name>/network.*`), relative to the problem file; the plant is "
+                                "the model plus its prediction on the velocity rows (a model with a learned part, "
+                                "`problems/planar_quadrotor_learned_model.toml`)."),
     ],
     "slice": [
         ("states", "list", "The two states of the plane the slice estimators measure, through x* (required)."),

@@ -19,7 +19,8 @@ from typing import Callable
 from casroa.errors import InvalidSetting, ModelDefinitionError, ModelError, ProblemFileError
 from casroa.problems.spec import ComponentSpec
 from casroa.systems import (
-    PayloadDragDisturbance, PayloadDragDisturbance3D, cubic_strip, planar_quadrotor, quadrotor3d, van_der_pol_reversed,
+    PayloadDragDisturbance, PayloadDragDisturbance3D, cubic_strip, network_disturbance, planar_quadrotor, quadrotor3d,
+    van_der_pol_reversed,
 )
 from casroa.systems.base import ControlSystem
 from casroa.systems.equations import EquationError, system_from_equations
@@ -35,7 +36,11 @@ BUILTIN_SYSTEMS: dict[str, Callable] = {
 BUILTIN_TERMS: dict[str, Callable] = {
     "payload_drag": PayloadDragDisturbance,
     "payload_drag_3d": PayloadDragDisturbance3D,
+    "network": network_disturbance,
 }
+# The built-ins' parameters that name files: relative to the problem file (as a user module is), so a
+# problem and the network it uses move together; checked before the factory sees them.
+FILE_PARAMETERS: dict[Callable, dict[str, tuple[str, ...]]] = {network_disturbance: {"file": (".json", ".npz")}}
 
 
 # An importable module must be named with at least one dot ("mypackage.models"): a bare name such as
@@ -109,16 +114,17 @@ def build_component(problem_path: Path, comp: ComponentSpec, builtins: dict[str,
     for name, value in comp.parameters.items():
         if _non_finite(value):
             raise ProblemFileError(problem_path, f"{comp.key}.parameters.{name}", "finite numbers", value)
+    parameters = _with_files(problem_path, comp, FILE_PARAMETERS.get(fn, {}))
     try:
         sig = inspect.signature(fn)
-        sig.bind(**comp.parameters)
+        sig.bind(**parameters)
     except TypeError as exc:
         accepted = [p for p in inspect.signature(fn).parameters]
         raise ProblemFileError(problem_path, f"{comp.key}.parameters", f"parameters among {accepted}",
                                sorted(comp.parameters), detail=str(exc)) from None
     where = f"{comp.key}.{builtin_key}" if comp.name is not None else f"{comp.key}.factory"
     try:
-        obj = fn(**comp.parameters)
+        obj = fn(**parameters)
     except ModelDefinitionError as exc:
         # The factory ran but built an inconsistent model (shapes, stray symbols): the code is at fault.
         raise ProblemFileError(problem_path, where, f"a factory that builds a consistent {expected_type.__name__}",
@@ -134,6 +140,28 @@ def build_component(problem_path: Path, comp: ComponentSpec, builtins: dict[str,
         raise ProblemFileError(problem_path, f"{comp.key}.factory", f"a function returning a {expected_type.__name__}",
                                f"{type(obj).__name__}")
     return obj
+
+
+def _with_files(problem_path: Path, comp: ComponentSpec, files: dict[str, tuple[str, ...]]) -> dict:
+    """``comp``'s parameters with those in ``files`` (name: the suffixes that must exist beside the
+    stem) made paths relative to the problem file."""
+    out = dict(comp.parameters)
+    for name, suffixes in files.items():
+        if name not in out:
+            continue
+        given = out[name]
+        if not isinstance(given, str) or not given:
+            raise ProblemFileError(problem_path, f"{comp.key}.parameters.{name}", "a path relative to the problem file",
+                                   given)
+        stem = Path(problem_path).parent / given
+        stem = stem.with_suffix("") if stem.suffix in suffixes else stem
+        missing = [stem.name + s for s in suffixes if not stem.with_name(stem.name + s).is_file()]
+        if missing:
+            raise ProblemFileError(problem_path, f"{comp.key}.parameters.{name}",
+                                   f"a saved network: {' and '.join(suffixes)} files (relative to the problem file)",
+                                   given, detail=f"no {', '.join(missing)} in {stem.parent}")
+        out[name] = str(stem)
+    return out
 
 
 def _shown(text: str, limit: int = 120) -> str:

@@ -6,8 +6,9 @@ from casroa.systems.disturbances import PayloadDragDisturbance as PayloadDragDis
 from casroa.systems.disturbances import PayloadDragDisturbance3D as PayloadDragDisturbance3D
 from casroa.systems.examples import cubic_strip as cubic_strip
 from casroa.systems.examples import van_der_pol_reversed as van_der_pol_reversed
+from casroa.systems.learned import network_disturbance as network_disturbance
 from casroa.systems.planar_quadrotor import planar_quadrotor as planar_quadrotor
 from casroa.systems.quadrotor3d import quadrotor3d as quadrotor3d
 
 __all__ = ["AdditiveTerm", "ControlSystem", "PayloadDragDisturbance", "PayloadDragDisturbance3D", "cubic_strip",
-           "planar_quadrotor", "quadrotor3d", "van_der_pol_reversed"]
+           "network_disturbance", "planar_quadrotor", "quadrotor3d", "van_der_pol_reversed"]

@@ -18,13 +18,14 @@ import casadi as ca
 
 from casroa.errors import ModelError
 from casroa.nn.embed import mlp_expression
+from casroa.nn.io import load_mlp
 from casroa.nn.mlp import MLP
 from casroa.systems.base import AdditiveTerm, ControlSystem
 from casroa.systems.rotation import rotation_zyx
 from casroa.systems.trig import trig_pair
 
 __all__ = ["BODY_FEATURES", "FeatureMap", "LABEL_ROWS", "LearnedDisturbance", "body_velocity_features",
-           "body_velocity_features_3d", "feature_map"]
+           "body_velocity_features_3d", "feature_map", "network_disturbance"]
 
 BODY_FEATURES = ("bvx", "bvy", "theta", "u1", "u2")
 LABEL_ROWS = ("vx", "vy")
@@ -96,3 +97,10 @@ class LearnedDisturbance(AdditiveTerm):
 
     def parameters(self) -> dict[str, object]:
         return {"architecture": self.mlp.architecture()}
+
+
+def network_disturbance(file: str) -> LearnedDisturbance:
+    """A network saved by casroa (``file``: the stem, or its ``.json``, of a ``network.json`` /
+    ``network.npz`` pair such as a run writes into ``results/<name>/``) as an additive term: a model
+    with a learned part, simulated and proven like any other (the problem file's ``term = "network"``)."""
+    return LearnedDisturbance(mlp=load_mlp(file), name="network")
