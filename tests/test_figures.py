@@ -58,3 +58,21 @@ def test_visible_certificates_stay_on_the_slice_and_small_ones_go_below(vdp, mon
     legend = small.legends[0].get_window_extent(r)
     for ax in (main, zoom):
         assert not _overlap(legend, ax.get_tightbbox(r))
+
+
+def test_validated_cells_too_small_for_the_slice_are_drawn_below(vdp, monkeypatch, tmp_path):
+    import dataclasses
+
+    problem, rays = vdp
+    # Four cells of 0.02 beside x*, proven at once (they start in the converged set): a few
+    # thousandths of the slice's span.
+    settings = dict(problem.spec.estimator_settings)
+    settings["validated"] = dataclasses.replace(settings["validated"], half_width=0.02, initial_cells=2, max_depth=0)
+    small = dataclasses.replace(problem, spec=dataclasses.replace(problem.spec, estimator_settings=settings))
+    cells = estimate(small, "validated")
+    assert cells[0].summary()["n_certified"] == 4
+    fig = _figure(monkeypatch, problem.main, rays + cells, tmp_path)
+    main, zoom = fig.axes[:2]
+    assert "validated cells" in zoom.get_title()
+    # The zoom is at the cells' scale: its view is within a few times their 0.04 extent.
+    assert np.ptp(zoom.get_xlim()) < 0.2

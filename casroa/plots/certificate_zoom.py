@@ -16,7 +16,7 @@ import numpy as np
 from casroa.certificates.certificate import Certificate, Certifies
 from casroa.estimators import estimator_of
 
-__all__ = ["SMALL", "Drawn", "draw_certificate_zoom", "drawn_sets", "extent", "hidden", "too_small"]
+__all__ = ["SMALL", "Drawn", "cell_outlines", "draw_certificate_zoom", "drawn_sets", "extent", "hidden", "too_small"]
 
 SMALL = 0.05  # a set whose extent is under this share of the panel's span cannot be seen on it
 
@@ -25,7 +25,7 @@ SMALL = 0.05  # a set whose extent is under this share of the panel's span canno
 class Drawn:
     """One set to draw: its slice boundary, its style and its legend title."""
 
-    boundary: np.ndarray
+    boundary: np.ndarray  # a closed curve; or several, NaN rows between them (matplotlib breaks lines there)
     centre: np.ndarray
     colour: str
     linestyle: str
@@ -37,7 +37,17 @@ class Drawn:
 
 def extent(b: np.ndarray) -> float:
     """The larger side of a boundary's bounding box (0 for none)."""
-    return float(np.ptp(b, axis=0).max()) if b.size else 0.0
+    return float((np.nanmax(b, axis=0) - np.nanmin(b, axis=0)).max()) if b.size else 0.0
+
+
+def cell_outlines(cells: np.ndarray, centre) -> Drawn:
+    """Square cells ``(x_lo, y_lo, side, ...)`` (the validated estimator's certified ones) as one
+    :class:`Drawn`: a set of a few square metres is as invisible on a wide slice as a certificate."""
+    x, y, s = cells[:, 0:1], cells[:, 1:2], cells[:, 2:3]
+    corners = np.stack([np.hstack([x, y]), np.hstack([x + s, y]), np.hstack([x + s, y + s]), np.hstack([x, y + s]),
+                        np.hstack([x, y]), np.full((cells.shape[0], 2), np.nan)], axis=1)
+    return Drawn(corners.reshape(-1, 2), np.asarray(centre, dtype=float), "tab:cyan", "-", 1.0, 1.0,
+                 "validated: certified cells", "validated cells")
 
 
 def hidden(boundary: np.ndarray, span: float) -> bool:
@@ -70,7 +80,7 @@ def too_small(sets: list[Drawn], span: float) -> list[Drawn]:
 
 def _limits(sets: list[Drawn]) -> tuple[np.ndarray, np.ndarray]:
     pts = np.vstack([d.boundary for d in sets] + [d.centre[None, :] for d in sets])
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    lo, hi = np.nanmin(pts, axis=0), np.nanmax(pts, axis=0)
     half = 0.5 * max(float((hi - lo).max()), 1e-300) * 1.15
     mid = 0.5 * (lo + hi)
     return mid - half, mid + half

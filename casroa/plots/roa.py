@@ -11,6 +11,7 @@ from casroa.certificates.certificate import Certificate, Certifies
 from casroa.estimators import estimator_of
 from casroa.formatting import area_unit
 from casroa.plots.certificate_zoom import (
+    cell_outlines,
     draw_certificate_zoom,
     drawn_sets,
     extent,
@@ -138,6 +139,8 @@ def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTra
                if vol is not None and vol.points.shape[1] == 2 else None)
     certificates = [r for r in results if isinstance(r, Certificate)]
     sets = drawn_sets(certificates, variant.converged_set, sl)
+    if validated is not None and proven.shape[0]:  # cells too small to see here go below, with the certificates
+        sets.append(cell_outlines(proven, sl.centre2))
     # One scale decides what is too small to see here, for this panel and the certificates' one:
     # the simulated points, else (no simulation shown) the largest set drawn.
     span = np.ptp(shown[1], axis=0).max() if shown is not None else max(map(extent, (d.boundary for d in sets)),
@@ -237,7 +240,7 @@ def plot_comparison(problem, results: Mapping[str, Sequence], path, *,
     n = len(problem.variants)
     cols = int(np.ceil(np.sqrt(n)))
     rows = -(-n // cols)
-    zoomed = any(isinstance(r, Certificate) for rs in results.values() for r in rs)
+    zoomed = any(isinstance(r, Certificate) or r.name == "validated" for rs in results.values() for r in rs)
     zh = 3.0 if zoomed else 0.0  # a row of certificate panels under each row of slices
     height = (5.8 + zh) * rows + 2.0
     fig = plt.figure(figsize=(5.6 * cols, height))
