@@ -1,6 +1,7 @@
 """A saved network as a term of the plant (``term = "network"``): a model with a learned part,
 built, linearised and refused like any other."""
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -52,6 +53,10 @@ def test_the_network_is_added_to_the_model_and_the_design_is_the_papers_redesign
         assert np.all(gap[[0, 2, 4, 5]] == 0)
     # design_model = "plant" on the learned model is the paper's re-design: the same K as the main
     # job's "redesigned" controller (results/paper/, whose network problems/networks/ holds).
+    for suffix in (".json", ".npz"):  # the copy is the main job's network (re-copy it when that changes)
+        assert (ROOT / "problems" / "networks" / f"paper{suffix}").read_bytes() == \
+            (ROOT / "results" / "paper" / f"network{suffix}").read_bytes(), \
+            "re-copy results/paper/network.* to problems/networks/paper.*"
     paper = json.loads((ROOT / "results" / "paper" / "summary.json").read_text())
     assert np.array_equal(p.variants[0].lqr.K, np.array(paper["controllers"]["redesigned"]["lqr"]["K"]))
 
@@ -60,7 +65,7 @@ def test_the_network_is_added_to_the_model_and_the_design_is_the_papers_redesign
     ('file = "networks/paper"', 'file = "networks/absent"', "disturbance.parameters.file", "no absent.json, absent.npz"),
     ('file = "networks/paper"', "file = 3", "disturbance.parameters.file", "a path relative to the problem file"),
 ])
-def test_a_network_that_is_not_there_names_the_key(tmp_path, capsys, old, new, key, words):
+def test_a_file_that_names_no_network_is_refused_naming_the_key(tmp_path, capsys, old, new, key, words):
     path = placed(tmp_path, old, new)
     with pytest.raises(ProblemFileError) as info:
         build_problem(load_problem(path))
@@ -81,3 +86,27 @@ def test_a_network_that_does_not_fit_the_model_is_refused(tmp_path):
     with pytest.raises(ProblemFileError) as info:
         build_problem(load_problem(path))
     assert "key 'disturbance'" in str(info.value) and "4 inputs" in str(info.value)
+
+
+@pytest.mark.parametrize("name", ["networks/paper.v2", "networks/paper.v2.json"])
+def test_a_dotted_stem_names_its_own_files(tmp_path, name):
+    # "paper.v2" is the stem of paper.v2.json, not of paper.json: a different network beside it is not taken.
+    path = placed(tmp_path, 'file = "networks/paper"', f'file = "{name}"')
+    mlp = load_mlp(tmp_path / "networks" / "paper")
+    save_mlp(mlp, tmp_path / "networks" / "paper.v2")
+    assert (tmp_path / "networks" / "paper.v2.json").is_file() and (tmp_path / "networks" / "paper.v2.npz").is_file()
+    rng = np.random.default_rng(2)
+    other = MLP(layers=(Layer(kind="linear", weight=rng.normal(size=(2, 5)), bias=np.zeros(2)),),
+                in_mean=np.zeros(5), in_std=np.ones(5), out_mean=np.zeros(2), out_std=np.ones(2))
+    save_mlp(other, tmp_path / "networks" / "paper")  # what a with_suffix stem would have read instead
+    p = build_problem(load_problem(path))
+    assert p.variants[0].closed_loop.function().n_instructions() > 1000  # the 30-15 network, not the linear one
+
+
+def test_a_network_trained_on_other_features_is_refused(tmp_path):
+    path = placed(tmp_path)
+    mlp = load_mlp(tmp_path / "networks" / "paper")
+    save_mlp(dataclasses.replace(mlp, input_names=("bvy", "bvx", "theta", "u1", "u2")), tmp_path / "networks" / "paper")
+    with pytest.raises(ProblemFileError) as info:
+        build_problem(load_problem(path))
+    assert "key 'disturbance'" in str(info.value) and "trained on inputs" in str(info.value)

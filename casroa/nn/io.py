@@ -12,14 +12,23 @@ from casroa.errors import ModelError
 from casroa.jsonable import dumps, loads
 from casroa.nn.mlp import MLP, Layer
 
-__all__ = ["save_mlp", "load_mlp"]
+__all__ = ["load_mlp", "network_files", "save_mlp"]
 
 FORMAT = "casroa-mlp-1"
 
 
+def network_files(stem) -> tuple[Path, Path]:
+    """The ``.json`` and ``.npz`` of a saved network named by its stem, or by either file: only those
+    two suffixes are taken off (``net.v2`` is the stem of ``net.v2.json``, not of ``net.json``)."""
+    stem = Path(stem)
+    if stem.suffix in (".json", ".npz"):
+        stem = stem.with_suffix("")
+    return stem.with_name(stem.name + ".json"), stem.with_name(stem.name + ".npz")
+
+
 def save_mlp(mlp: MLP, stem) -> tuple[Path, Path]:
     """Write ``stem.npz`` (arrays) and ``stem.json`` (architecture, names, metadata)."""
-    stem = Path(stem)
+    json_path, npz_path = network_files(stem)
     arrays = {"in_mean": mlp.in_mean, "in_std": mlp.in_std, "out_mean": mlp.out_mean, "out_std": mlp.out_std}
     for i, layer in enumerate(mlp.layers):
         if layer.kind == "linear":
@@ -27,17 +36,16 @@ def save_mlp(mlp: MLP, stem) -> tuple[Path, Path]:
             arrays[f"layer{i}_bias"] = np.asarray(layer.bias, float)
     buf = io.BytesIO()
     np.savez(buf, **arrays)
-    npz = write_atomic(stem.with_suffix(".npz"), lambda tmp: Path(tmp).write_bytes(buf.getvalue()))
+    npz = write_atomic(npz_path, lambda tmp: Path(tmp).write_bytes(buf.getvalue()))
     meta = {"format": FORMAT, "architecture": mlp.architecture(), "input_names": list(mlp.input_names),
             "output_names": list(mlp.output_names), "meta": mlp.meta}
-    js = write_text_atomic(stem.with_suffix(".json"), dumps(meta, indent=2) + "\n")
+    js = write_text_atomic(json_path, dumps(meta, indent=2) + "\n")
     return npz, js
 
 
 def load_mlp(stem) -> MLP:
     """Read a network saved by :func:`save_mlp`, checking shapes and finiteness."""
-    stem = Path(stem)
-    js, npz = stem.with_suffix(".json"), stem.with_suffix(".npz")
+    js, npz = network_files(stem)
     try:
         meta = loads(js.read_text())
         data = np.load(npz, allow_pickle=False)

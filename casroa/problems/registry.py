@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Callable
 
 from casroa.errors import InvalidSetting, ModelDefinitionError, ModelError, ProblemFileError
+from casroa.nn.io import network_files
 from casroa.problems.spec import ComponentSpec
 from casroa.systems import (
     PayloadDragDisturbance, PayloadDragDisturbance3D, cubic_strip, network_disturbance, planar_quadrotor, quadrotor3d,
@@ -39,8 +40,11 @@ BUILTIN_TERMS: dict[str, Callable] = {
     "network": network_disturbance,
 }
 # The built-ins' parameters that name files: relative to the problem file (as a user module is), so a
-# problem and the network it uses move together; checked before the factory sees them.
-FILE_PARAMETERS: dict[Callable, dict[str, tuple[str, ...]]] = {network_disturbance: {"file": (".json", ".npz")}}
+# problem and the network it uses move together; checked before the factory sees them.  Per parameter:
+# what it names, and the files that must exist for it (network_files: a .json and a .npz).
+FILE_PARAMETERS: dict[Callable, dict[str, tuple[str, Callable]]] = {
+    network_disturbance: {"file": ("a saved network (its .json and .npz)", network_files)},
+}
 
 
 # An importable module must be named with at least one dot ("mypackage.models"): a bare name such as
@@ -142,25 +146,23 @@ def build_component(problem_path: Path, comp: ComponentSpec, builtins: dict[str,
     return obj
 
 
-def _with_files(problem_path: Path, comp: ComponentSpec, files: dict[str, tuple[str, ...]]) -> dict:
-    """``comp``'s parameters with those in ``files`` (name: the suffixes that must exist beside the
-    stem) made paths relative to the problem file."""
+def _with_files(problem_path: Path, comp: ComponentSpec, files: dict[str, tuple[str, Callable]]) -> dict:
+    """``comp``'s parameters with those in ``files`` made paths relative to the problem file (an
+    absolute one is taken as it is), checked to name files that exist."""
     out = dict(comp.parameters)
-    for name, suffixes in files.items():
+    for name, (what, paths_of) in files.items():
         if name not in out:
             continue
         given = out[name]
+        key = f"{comp.key}.parameters.{name}"
         if not isinstance(given, str) or not given:
-            raise ProblemFileError(problem_path, f"{comp.key}.parameters.{name}", "a path relative to the problem file",
-                                   given)
-        stem = Path(problem_path).parent / given
-        stem = stem.with_suffix("") if stem.suffix in suffixes else stem
-        missing = [stem.name + s for s in suffixes if not stem.with_name(stem.name + s).is_file()]
+            raise ProblemFileError(problem_path, key, f"a path relative to the problem file: {what}", given)
+        paths = paths_of(Path(problem_path).parent / Path(given).expanduser())
+        missing = [p.name for p in paths if not p.is_file()]
         if missing:
-            raise ProblemFileError(problem_path, f"{comp.key}.parameters.{name}",
-                                   f"a saved network: {' and '.join(suffixes)} files (relative to the problem file)",
-                                   given, detail=f"no {', '.join(missing)} in {stem.parent}")
-        out[name] = str(stem)
+            raise ProblemFileError(problem_path, key, f"{what}, relative to the problem file", given,
+                                   detail=f"no {', '.join(missing)} in {paths[0].parent}")
+        out[name] = str(paths[0].with_suffix(""))
     return out
 
 

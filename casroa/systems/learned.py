@@ -89,6 +89,12 @@ class LearnedDisturbance(AdditiveTerm):
             raise ModelError(f"network has {self.mlp.n_inputs} inputs and {self.mlp.n_outputs} outputs; "
                              f"'{system.name}' needs {feats.shape[0]} ({list(fmap.names)}) and "
                              f"{len(fmap.label_rows)} ({list(fmap.label_rows)})")
+        # A network that names what it was trained on must have been trained on these (the same number
+        # of other features, or these in another order, would be taken silently).
+        names = (tuple(self.mlp.input_names), tuple(self.mlp.output_names))
+        if (names[0] and names[0] != fmap.names) or (names[1] and names[1] != fmap.label_rows):
+            raise ModelError(f"network was trained on inputs {list(names[0])} and outputs {list(names[1])}; "
+                             f"'{system.name}' gives {list(fmap.names)} and {list(fmap.label_rows)}")
         out = ca.SX.zeros(system.nx, 1)
         pred = mlp_expression(self.mlp, feats)
         for k, row in enumerate(fmap.label_rows):
