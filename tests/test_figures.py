@@ -58,6 +58,8 @@ def test_visible_certificates_stay_on_the_slice_and_small_ones_go_below(vdp, mon
     legend = small.legends[0].get_window_extent(r)
     for ax in (main, zoom):
         assert not _overlap(legend, ax.get_tightbbox(r))
+    # The inset's title stays clear of the panel's (an inset in an upper corner once touched it).
+    assert not _overlap(zoom.child_axes[0].title.get_window_extent(r), zoom.title.get_window_extent(r))
 
 
 def test_validated_cells_too_small_for_the_slice_are_drawn_below(vdp, monkeypatch, tmp_path):

@@ -97,7 +97,8 @@ def _emptiest_corner(sets: list[Drawn], lo, hi) -> tuple[float, float]:
     """The lower-left corner (axes fraction) of the quarter of the panel with the fewest curve points."""
     pts = np.vstack([d.boundary for d in sets])
     rel = (pts - lo) / np.maximum(hi - lo, 1e-300)
-    corners = [(0.02, 0.02), (0.62, 0.02), (0.02, 0.62), (0.62, 0.62)]
+    # The upper two leave room for the inset's title under the panel's own.
+    corners = [(0.02, 0.02), (0.62, 0.02), (0.02, 0.55), (0.62, 0.55)]
     counts = [np.sum((rel[:, 0] >= x) & (rel[:, 0] <= x + 0.36) & (rel[:, 1] >= y) & (rel[:, 1] <= y + 0.36))
               for x, y in corners]
     return corners[int(np.argmin(counts))]

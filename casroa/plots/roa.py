@@ -19,7 +19,7 @@ from casroa.plots.certificate_zoom import (
     too_small,
 )
 from casroa.roa.figure_trajectories import FigureTrajectory, figure_points
-from casroa.roa.validated import CERTIFIED
+from casroa.roa.validated import CERTIFIED, ValidatedResult
 from casroa.simulate.settings import Outcome
 
 __all__ = ["plot_comparison", "plot_loss", "plot_roa"]
@@ -240,7 +240,7 @@ def plot_comparison(problem, results: Mapping[str, Sequence], path, *,
     n = len(problem.variants)
     cols = int(np.ceil(np.sqrt(n)))
     rows = -(-n // cols)
-    zoomed = any(isinstance(r, Certificate) or r.name == "validated" for rs in results.values() for r in rs)
+    zoomed = any(isinstance(r, (Certificate, ValidatedResult)) for rs in results.values() for r in rs)
     zh = 3.0 if zoomed else 0.0  # a row of certificate panels under each row of slices
     height = (5.8 + zh) * rows + 2.0
     fig = plt.figure(figsize=(5.6 * cols, height))
