@@ -8,7 +8,10 @@ microseconds per set-step and per trajectory-step and their ratio; the mean step
 enclosure allowed; and, at the end, the remainder's size beside the linear part's (what ends a
 cell's integration: ``max_remainder``).  Smooth loops are integrated twice, as first-order and as
 second-order sets (``set_order = 2``, :mod:`casroa.interval.second_order`), the second's cost
-printed as a ratio to the first's, measured in the same run.  Writes results/validated_cost.md.  Not a
+printed as a ratio to the first's, measured in the same run.  The size of what a step evaluates is
+printed beside (instructions of ``f`` and, for second-order sets, of ``D^3 f``'s nonzeros): it is
+what a network in the vector field changes, with how loose the interval enclosure of ``D^2 f`` is
+over the box of a set after ``T`` (the box a step evaluates its bounds over), against samples.  Writes results/validated_cost.md.  Not a
 test.
 
     python benchmarks/validated_flow.py
@@ -32,6 +35,8 @@ LOOPS = [
     ("van_der_pol_reversed.toml", 1.5, 0.01, 2.0, 0.05),
     ("planar_quadrotor_nominal.toml", 0.5, 0.04, 2.0, 0.01),
     ("planar_quadrotor_payload_exact.toml", 0.5, 0.04, 2.0, 0.01),
+    # the nominal model plus the paper's trained network (a tanh network in the vector field)
+    ("planar_quadrotor_learned_model.toml", 0.5, 0.04, 2.0, 0.01),
 ]
 
 
@@ -73,12 +78,36 @@ def measure(name: str, offset: float, cell: float, T: float, step: float, set_or
             if h.min() < 1e-6:
                 break
     lin, rem = few.radii(flow.P)
-    return {"loop": name.removesuffix(".toml"), "smooth": flow.smooth, "set_order": set_order, "cells": 64,
+    # over the box of a set after T (the box a step evaluates over: the set has spread into every state)
+    flat = few.flat()  # a second-order set's box is about its flattened centre
+    loose = _looseness(flow, flat.c[0], flat.half_widths()[0]) if flow.hess is not None else None
+    size = f"{flow.f.n_instructions:,}" + (f"; {flow.third.n_instructions:,}" if set_order == 2 else "")
+    return {"instructions": size, "loop": name.removesuffix(".toml"), "smooth": flow.smooth, "set_order": set_order, "cells": 64,
             "done": int(done.sum()), "set_steps": int(out.steps.sum()),
             "us_per_set_step": 1e6 * validated / max(int(out.steps.sum()), 1),
             "mean_step": T * done.sum() / max(int(out.steps[done].sum()), 1),
             "traj_steps": int(res.steps.sum()), "us_per_traj_step": 1e6 * plain / max(int(res.steps.sum()), 1),
-            "rem_over_lin": float((rem / lin).max()), "T": T, "cell": cell}
+            "rem_over_lin": float((rem / lin).max()), "T": T, "cell": cell, "loose": loose}
+
+
+def _looseness(flow, c, half, n: int = 400) -> tuple[float, float]:
+    """How much wider than the truth the interval enclosure of ``D^2 f`` is over a box ``c +- half``: per
+    entry, the enclosure's largest magnitude over the largest magnitude at ``n`` sampled points of
+    the box (entries above 1e-3 of the largest there, so a near-zero one does not decide it); median
+    and largest.  1 is tight; the samples may miss the true largest, so the ratio may overstate the
+    enclosure's excess a little, never hide it.  It sets how fast a cell's remainder grows."""
+    lo, hi = flow._eval(flow.hess, (c - half)[None], (c + half)[None])
+    box = np.maximum(np.abs(lo[0]), np.abs(hi[0]))
+    pts = c + (np.random.default_rng(0).random((n, c.size)) * 2 - 1) * half
+    a, b = flow._eval(flow.hess, pts, pts)
+    true = np.maximum(np.abs(a), np.abs(b)).max(axis=0)
+    some = true > 1e-3 * true.max()
+    ratio = box[some] / true[some]
+    return float(np.median(ratio)), float(ratio.max())
+
+
+def _loose(pair) -> str:
+    return "-" if pair is None else f"{pair[0]:.3g}, {pair[1]:.3g}"
 
 
 def main() -> None:
@@ -94,15 +123,16 @@ def main() -> None:
              "(order 4, 1 on a step whose boxes meet a kink) for T seconds; their centres simulated by the compiled RK4 "
              "kernel (2 threads). One run, one machine.",
              "",
-             "| loop | step order | set order | cell side | T (s) | cells reaching T | mean step (s) | us per set-step | "
-             "us per trajectory-step | ratio | set-step vs first-order sets | remainder / linear part at T |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| loop | step order | set order | instructions (f; D^3 f) | cell side | T (s) | cells reaching T | mean step (s) | us per set-step | "
+             "us per trajectory-step | ratio | set-step vs first-order sets | remainder / linear part at T | "
+             "D^2 f enclosure over a set's box at T / sampled (median, largest) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         vs = f"{r['vs_first']:.2f}x" if "vs_first" in r else "-"
-        lines.append(f"| {r['loop']} | {'4' if r['smooth'] else '4, 1 at a kink'} | {r['set_order']} | {r['cell']:g} | "
+        lines.append(f"| {r['loop']} | {'4' if r['smooth'] else '4, 1 at a kink'} | {r['set_order']} | {r['instructions']} | {r['cell']:g} | "
                      f"{r['T']:g} | {r['done']} of {r['cells']} | {r['mean_step']:.3g} | {r['us_per_set_step']:.1f} | "
                      f"{r['us_per_traj_step']:.3g} | {r['us_per_set_step'] / r['us_per_traj_step']:,.0f} | {vs} | "
-                     f"{r['rem_over_lin']:.3g} |")
+                     f"{r['rem_over_lin']:.3g} | {_loose(r['loose'])} |")
     text = "\n".join(lines) + "\n"
     print(text)
     write_text_atomic(ROOT / "results" / "validated_cost.md", text)

@@ -164,6 +164,12 @@ class IntervalFunction:
         return self._run_instructions(inputs, shape)
 
     @property
+    def n_instructions(self) -> int:
+        """The instructions every box runs through (after merging identical subexpressions): what a
+        box costs."""
+        return len(self._program)
+
+    @property
     def compiled(self) -> bool:
         """Whether rows of boxes run in the compiled interpreter: every operation has a C rule there,
         a C compiler was found, and neither ``engine`` nor ``$CASROA_INTERVAL_ENGINE`` is ``numpy``."""
