@@ -164,7 +164,7 @@ def test_validated_shares_quoted_are_the_results_files():
     are the ones its runs wrote, with their areas and wall times."""
     row = next(r for r in README.read_text().splitlines() if r.startswith("| `validated`"))
     concepts = " ".join(_text("docs/concepts.md").split())
-    for name in ("van_der_pol_reversed", "planar_quadrotor_validated"):
+    for name in ("van_der_pol_reversed", "planar_quadrotor_validated", "planar_quadrotor_learned_model"):
         summary = json.loads((ROOT / "results" / name / "summary.json").read_text())
         est = summary["estimates"]
         share = f"{100 * est['validated']['area'] / est['rays']['area']:.1f} % of the rays area"
@@ -175,6 +175,32 @@ def test_validated_shares_quoted_are_the_results_files():
     assert f"in {wall})" in row and f"in {wall} on 2 cores" in concepts, wall
     area = f"{est['estimates']['validated']['area']:,.0f} m^2"
     assert area in concepts, area
+
+
+def test_the_learned_loops_validated_numbers_are_the_results_files():
+    """docs/concepts.md's paragraph on the learned model's loop quotes its run and the cost table."""
+    concepts = " ".join(_text("docs/concepts.md").split())
+    est = json.loads((ROOT / "results" / "planar_quadrotor_learned_model" / "summary.json").read_text())["estimates"]
+    v = est["validated"]
+    for quoted in (f"{v['n_certified']} cells of {v['finest_cell']:g} m", f"{v['area']:,.0f} m^2",
+                   f"within {v['time_to_enter_max']:.1f} s", f"{est['rays']['area']:,.0f} m^2 by rays",
+                   f"{v['flow_steps']:,} set-steps, {v['time_integrating_s']:.0f} s integrating", f"is {est['robust']['area']:.3g} m^2 of the slice",
+                   f"level {est['robust']['level']:.5g}"):
+        assert quoted in concepts, quoted
+    rows = {}
+    for line in (ROOT / "results" / "validated_cost.md").read_text().splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if len(cells) > 10 and cells[0].startswith("planar_quadrotor_"):
+            rows[(cells[0], cells[2])] = cells
+    learned, nominal = "planar_quadrotor_learned_model", "planar_quadrotor_nominal"
+    for order in ("1", "2"):
+        a, b = float(rows[(learned, order)][8]), float(rows[(nominal, order)][8])
+        assert f"{a:,.0f} us against {b:,.0f} us" in concepts, (order, a, b)
+    assert f"({float(rows[(learned, '2')][8]) / float(rows[(nominal, '2')][8]):.0f}x)" in concepts
+    instructions = rows[(learned, "2")][3].split("; ")
+    assert f"{instructions[0]} instructions in `f`" in concepts and f"{instructions[1]} in `D^3 f`" in concepts
+    median, largest = rows[(learned, "2")][13].split(", ")
+    assert f"up to {float(largest):.2g}x the sampled magnitude (median {median})" in concepts
 
 
 def test_readme_converged_set_levels_are_the_results():
