@@ -88,6 +88,7 @@ def test_a_network_that_does_not_fit_the_model_is_refused(tmp_path):
     assert "key 'disturbance'" in str(info.value) and "4 inputs" in str(info.value)
 
 
+@pytest.mark.slow  # two builds of the learned model (the fast tier keeps one)
 @pytest.mark.parametrize("name", ["networks/paper.v2", "networks/paper.v2.json"])
 def test_a_dotted_stem_names_its_own_files(tmp_path, name):
     # "paper.v2" is the stem of paper.v2.json, not of paper.json: a different network beside it is not taken.
