@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from casroa.certificates.certificate import CertificateStatus
 from casroa.certificates.lyapunov.estimator import LyapunovSettings, certify_lyapunov
 from casroa.certificates.polynomial_level import (
     PolynomialProofSettings,
@@ -170,3 +171,16 @@ def test_the_fitted_search_model_keeps_the_jacobian_and_reproduces_a_polynomial(
     polys, err = _fitted_model(cl, np.zeros(2), D, W, 3)
     assert err < 1e-12  # a cubic is its own least-squares cubic
     assert polys[0].terms[(0, 1)] == pytest.approx(-3.0 / 2.0)  # dw1/dt = -x2 / 2 = -(3/2) w2
+
+
+def test_a_search_that_cannot_fit_in_memory_is_refused_with_its_size(tmp_path):
+    # The learned quadrotor loop's search (6 states, a degree-5 model) asked Clarabel for 24 GB and was
+    # killed; here a limit below the smallest program stands in for a program above the machine.
+    p = build_problem(load_problem(_vdp(tmp_path)))
+    v = p.main
+    P, _ = certificate_matrix(p, v)
+    settings = LyapunovSettings(degree=4, n_samples=500, domain=p.spec.estimator_settings["volume"].domain,
+                                max_memory_gb=1e-9)
+    cert = certify_lyapunov(v.closed_loop, v.equilibrium.x_star, P, v.simulator(p.spec.simulation), settings)
+    assert cert.status == CertificateStatus.TOO_LARGE and not cert.proven
+    assert "SDP too large" in cert.message and "Gram blocks of order" in cert.message and "model_degree" in cert.message

@@ -37,6 +37,7 @@ from casroa.errors import CasroaError, InvalidSetting
 from casroa.poly.extract import loop_polynomials
 from casroa.poly.monomials import monomials
 from casroa.poly.polynomial import Polynomial
+from casroa.sdp.size import SdpTooLarge
 from casroa.simulate.settings import Outcome
 
 __all__ = ["LyapunovProof", "LyapunovSettings", "certify_lyapunov"]
@@ -87,6 +88,9 @@ class LyapunovSettings:
         ``V - eps |w|^2`` and ``-Vdot - eps |w|^2`` must be SOS.
     n_check_points : int
         Points of the proven shell where ``Vdot < 0`` is checked by sampling (a cross-check).
+    max_memory_gb : float
+        A search whose SOS programs would need more memory than this to solve is refused before one is
+        built, with their size (0: half this machine's memory).
     seed : int
         Of the samples and checks (the problem's seed).
     """
@@ -105,6 +109,7 @@ class LyapunovSettings:
     max_iterations: int = 40
     eps: float = 1e-3
     n_check_points: int = 100_000
+    max_memory_gb: float = 0.0
     seed: int = 0
 
     def __post_init__(self):
@@ -123,6 +128,8 @@ class LyapunovSettings:
             raise InvalidSetting("n_samples", "an integer in [100, 1e7]", self.n_samples)
         if self.time_budget_s is not None and not self.time_budget_s > 0:
             raise InvalidSetting("time_budget_s", "> 0 or absent", self.time_budget_s)
+        if not self.max_memory_gb >= 0:
+            raise InvalidSetting("max_memory_gb", ">= 0 (0: half this machine's memory)", self.max_memory_gb)
         if self.train_on not in ("domain", "slice"):
             raise InvalidSetting("train_on", "'domain' or 'slice'", self.train_on)
         if not 0 < self.level_step < 0.5:
@@ -233,8 +240,8 @@ def certify_lyapunov(closed_loop, x_star, P, simulator, settings: LyapunovSettin
     n = len(x_star)
     names = tuple(closed_loop.state_names)
 
-    def failed(message, training=None) -> Certificate:
-        return Certificate(name="lyapunov", V=None, level=0.0, status=CertificateStatus.FAILED, message=message,
+    def failed(message, training=None, status=CertificateStatus.FAILED) -> Certificate:
+        return Certificate(name="lyapunov", V=None, level=0.0, status=status, message=message,
                            wall_time=time.perf_counter() - t0, state_names=names,
                            details=LyapunovProof(search=None, proof=None, search_model="", training=training,
                                                  settings=settings))
@@ -271,10 +278,15 @@ def certify_lyapunov(closed_loop, x_star, P, simulator, settings: LyapunovSettin
     def label(Wp):
         return simulator.run(x_star + Wp * D).outcome == Outcome.CONVERGED
 
-    search = search_lyapunov(f, V0, degree=settings.degree, converged=W[conv], diverged=W[~conv], label=label,
-                             box=box, multiplier_degree=settings.multiplier_degree or None, eps=settings.eps,
-                             fit_rounds=settings.fit_rounds, max_iterations=settings.max_iterations,
-                             time_budget_s=settings.time_budget_s, seed=settings.seed)
+    try:
+        search = search_lyapunov(f, V0, degree=settings.degree, converged=W[conv], diverged=W[~conv], label=label,
+                                 box=box, multiplier_degree=settings.multiplier_degree or None, eps=settings.eps,
+                                 fit_rounds=settings.fit_rounds, max_iterations=settings.max_iterations,
+                                 time_budget_s=settings.time_budget_s, max_memory_gb=settings.max_memory_gb,
+                                 seed=settings.seed)
+    except SdpTooLarge as exc:  # refused before any program is built: the message gives its size
+        return failed(f"no search: {exc}; a lower model_degree or multiplier_degree makes it smaller", training,
+                      CertificateStatus.TOO_LARGE)
     log.info("lyapunov: search %s, %.2f %% of the training set covered (%.1f s)", search.path, 100 * search.covered,
              search.time_s)
     order = settings.order or poly_degree or settings.model_degree

@@ -40,10 +40,11 @@ import scipy.sparse as sp
 
 from casroa.errors import ModelError
 from casroa.interrupts import check as check_interrupt
-from casroa.poly.monomials import add_exponents, monomials
+from casroa.poly.monomials import add_exponents, monomial_count, monomials
 from casroa.poly.polynomial import Polynomial
 from casroa.progress import step as report_step
 from casroa.sdp.gram import gram_polynomial
+from casroa.sdp.size import SdpSize, require_fits
 from casroa.sdp.solve import SOLVED, solve
 
 __all__ = ["SearchIteration", "SearchResult", "sample_near", "search_lyapunov"]
@@ -129,7 +130,7 @@ def _ok(status) -> bool:
 class _Programs:
     """The convex programs for one model ``f``, degree of ``V`` and degree of ``s``."""
 
-    def __init__(self, f: list[Polynomial], degree: int, multiplier_degree: int, eps: float):
+    def __init__(self, f: list[Polynomial], degree: int, multiplier_degree: int, eps: float, max_memory_gb: float = 0.0):
         n = len(f)
         self.n, self.f, self.eps = n, f, eps
         self.degree, self.mdeg = degree, multiplier_degree
@@ -139,6 +140,12 @@ class _Programs:
         self.l = Polynomial(n, {tuple(2 * int(i == j) for j in range(n)): eps for i in range(n)})
         self.mono = [Polynomial(n, {e: 1.0}) for e in self.v_basis]
         self.vdot_mono = [m.along(f) for m in self.mono]
+        # The level program is the largest (its identity holds Vdot and s V): one that cannot be solved in
+        # memory is refused here, with its size, before any is built (the learned quadrotor loop's search
+        # model of degree 5 asked for a 210 x 210 Gram block in 6 states, and Clarabel then took all 24 GB).
+        total = max(degree + max(p.degree for p in f) - 1, degree + multiplier_degree)
+        require_fits(SdpSize(n_vars=n, degree=total, blocks=(len(self.s0_basis(total)), len(self.s_basis)),
+                             n_equations=monomial_count(n, total)), max_memory_gb)
         self.A = self._jacobian()
         self.kappa = 0.5 * float(-np.linalg.eigvals(self.A).real.max())
 
@@ -305,7 +312,8 @@ def search_lyapunov(f: list[Polynomial], V0: Polynomial, *, degree: int, converg
                     diverged: np.ndarray, label: Callable[[np.ndarray], np.ndarray] | None, box: np.ndarray,
                     multiplier_degree: int | None = None, eps: float = 1e-3, fit_rounds: int = 4,
                     max_iterations: int = 40, min_gain: float = 1e-4, time_budget_s: float | None = None,
-                    n_objective: int = 3000, n_violation_points: int = 40_000, seed: int = 0) -> SearchResult:
+                    max_memory_gb: float = 0.0, n_objective: int = 3000, n_violation_points: int = 40_000,
+                    seed: int = 0) -> SearchResult:
     """The search of the module docstring.  ``converged``, ``diverged``: simulated samples (rows, in
     ``w``) that converge and that do not;
     ``label(W)``: True where the points ``W`` (in ``w``) converge (simulated; None: no fit);
@@ -318,7 +326,7 @@ def search_lyapunov(f: list[Polynomial], V0: Polynomial, *, degree: int, converg
     # The smallest even degree >= deg f: on the reversed Van der Pol (deg f = 3), degree 2 left the fitted V at
     # levels 10x below those of degree 4.
     mdeg = multiplier_degree if multiplier_degree is not None else max(2, df + df % 2)
-    progs = _Programs(f, degree, mdeg, eps)
+    progs = _Programs(f, degree, mdeg, eps, max_memory_gb)
     rng = np.random.default_rng(seed)
     pick = rng.choice(converged.shape[0], min(n_objective, converged.shape[0]), replace=False)
     objective_points = converged[pick]
