@@ -9,7 +9,7 @@ import scipy.integrate
 
 from casroa.errors import InvalidSetting, ProblemFileError
 from casroa.interval import second_order
-from casroa.interval.flow import FlowSettings, LohnerSets, UnsupportedFlow, ValidatedFlow, _sparse_derivatives
+from casroa.interval.flow import FlowSettings, LohnerSets, ValidatedFlow, _sparse_derivatives
 from casroa.problems import load_problem
 from casroa.roa.validated import CERTIFIED
 from tests.test_validated import CUBIC, PROBLEM, _cells, _scale
@@ -170,9 +170,62 @@ def test_larger_cells_are_certified_with_the_curvature_carried(tmp_path):
     assert second.area > 1.2 * first.area, (first.area, second.area)
 
 
-def test_kinked_loops_and_bad_values_are_refused(tmp_path):
-    with pytest.raises(UnsupportedFlow, match="set_order = 2 needs a smooth"):
-        ValidatedFlow(ca.vertcat(X[1], -X[0] - ca.fabs(X[1]) * X[1]), X, np.eye(2), FlowSettings(set_order=2))
+# A damped oscillator with quadratic |v| drag: its velocity crosses the kink at the start and again
+# near t = 3.5 s, and is smooth between.
+KINKED = ca.vertcat(X[1], -X[0] - 0.5 * X[1] - 0.3 * ca.fabs(X[1]) * X[1] + 0.5 * X[0] ** 2)
+
+
+def _kinked_run(flow, start, *, steps=80, check_every=16):
+    fun = ca.Function("kinked", [X], [KINKED])
+    U, X0 = _samples(start)
+    sets, t, h, worst = start, 0.0, 0.05, []
+    for k in range(steps):
+        new, ok = flow.step(sets, np.array([h]))
+        assert ok[0]
+        sets, t = new, t + h
+        if k % check_every == check_every - 1:
+            X_true = np.array([scipy.integrate.solve_ivp(lambda _, z: np.array(fun(z)).ravel(), (0, t), x0, rtol=1e-11,
+                                                         atol=1e-12).y[:, -1] for x0 in X0])
+            own = _outside(sets, U, X_true) if sets.B is not None else 0.0
+            worst.append(max(own, _scale(sets.flat(), X_true)))  # at its own coordinate, and in the targets' view
+    return sets, worst
+
+
+def test_second_order_sets_cross_kinks_holding_every_solution():
+    """Across a kink a second-order set takes a linear step that keeps its quadratic part (Clarke's
+    mean-value theorem), and the second-order step where the loop is smooth again: every solution stays
+    at its own cell coordinate, and the remainder stays far below the first-order set's."""
+    flow = ValidatedFlow(KINKED, X, np.eye(2), FlowSettings(step=0.05, set_order=2))
+    assert not flow.smooth
+    kinds = []
+    for name in ("_kinked_terms", "_curved_terms"):
+        honest = getattr(flow, name)
+        setattr(flow, name, lambda *rows, honest=honest, name=name: (kinds.append(name), honest(*rows))[1])
+    start = _cell(d=0.1, centre=(1.0, 0.0))
+    sets, worst = _kinked_run(flow, start.with_curvature())
+    assert max(worst) <= 1.0, worst
+    assert kinds[:3] == ["_kinked_terms"] * 3 and "_curved_terms" in kinds and kinds[-1] == "_kinked_terms"
+    first, _ = _kinked_run(ValidatedFlow(KINKED, X, np.eye(2), FlowSettings(step=0.05)), start)
+    rem2 = LohnerSets(c=sets.c, A=sets.A, Q=sets.Q, rho=sets.rho).radii(np.eye(2))[1][0]
+    assert rem2 < 0.2 * first.radii(np.eye(2))[1][0]
+
+
+def test_a_planted_unsound_kinked_step_is_caught():
+    """The kinked step with its remainder box dropped (the linear map alone): a sampled solution falls
+    outside within 8 steps.  (Shrunk to 30 % it still holds them: the box about the kink is loose.)"""
+    flow = ValidatedFlow(KINKED, X, np.eye(2), FlowSettings(step=0.05, set_order=2))
+    honest = flow._kinked_terms
+
+    def shrunk(*rows):
+        c, z, M, A, B = honest(*rows)
+        return c, 0.0 * z, M, A, B
+
+    flow._kinked_terms = shrunk
+    _, worst = _kinked_run(flow, _cell(d=0.1, centre=(1.0, 0.0)).with_curvature(), steps=8, check_every=4)
+    assert max(worst) > 1.0, worst
+
+
+def test_bad_values_are_refused(tmp_path):
     for key, value in (("set_order", 3), ("curvature_order", 0), ("flatten_below", 1.0)):
         with pytest.raises(InvalidSetting, match=key):
             FlowSettings(**{key: value})

@@ -40,10 +40,12 @@ are refused; a box that ``atan2``'s cut may cross ends the cell's integration.
 
 What this set boxes into its remainder at every step is the flow's curvature over it,
 ``1/2 D^2 phi[A u, A u]``, quadratic in the cell's side; far from x* that outgrows the cell.  With
-``set_order = 2`` (smooth loops) the sets carry it as a quadratic part in their own coordinates,
+``set_order = 2`` the sets carry it as a quadratic part in their own coordinates,
 ``c + A u + 1/2 B[u, u] + Q v``, and the remainder takes only third-order terms
 (:mod:`casroa.interval.second_order`); a set that has shrunk to ``flatten_below`` of its start, where
-the flow is nearly linear over it, goes on as a first-order one.
+the flow is nearly linear over it, goes on as a first-order one.  On a loop with kinks a second-order
+set takes that step where the step's boxes keep every kink's argument of one sign, and where they meet
+a kink a step linear in the set that maps its quadratic part along (:meth:`ValidatedFlow._kinked_terms`).
 
 A stiff loop may be integrated in balanced coordinates ``y = x / d`` (``d`` powers of two from
 Osborne's balancing of the Jacobian at x*, :func:`balancing_scale`): the step's bounds use the
@@ -132,7 +134,7 @@ class FlowSettings:
     set_order : int
         1: first-order Lohner sets (the flow's linear part followed, its curvature boxed into the
         remainder); 2: second-order ones, which carry the curvature over the set as a quadratic part
-        (:mod:`casroa.interval.second_order`; smooth loops only).
+        (:mod:`casroa.interval.second_order`; across a kink, a linear step that keeps it).
     curvature_order : int
         With ``set_order = 2``: the Taylor order of the enclosure of ``D^2 phi_h`` at a set's centre
         (at most ``order``); its error is of order ``h^(curvature_order + 1)``, its cost grows fast.
@@ -558,14 +560,15 @@ class ValidatedFlow:
         self.jac = IntervalFunction(ca.Function("flow_jac", [x], [ca.densify(jac)]))
         # The Jacobian's own derivatives (every entry's gradient), for its centred form over a set;
         # only where the loop is smooth (a kink's Clarke Jacobian has no derivative there).
-        self.hess = IntervalFunction(ca.Function("flow_hess", [x], [ca.densify(ca.jacobian(ca.vec(jac), x))])) \
-            if self.smooth else None
+        # For a loop with kinks it is used only on boxes that keep every kink's argument of one strict
+        # sign (the smooth step's rows), where |.|' = sign is constant and its derivative 0 is exact.
+        self.hess = IntervalFunction(ca.Function("flow_hess", [x], [ca.densify(ca.jacobian(ca.vec(jac), x))]))
         # Order p where the loop is smooth over the step's boxes (everywhere, without kinks); first
         # order, from the Clarke-safe form, on boxes that meet a kink.
+        # Second-order sets of a loop with kinks take the second-order step where the step's boxes are
+        # kink-free and a linear one that keeps their quadratic part where they meet a kink
+        # (_kinked_terms).
         self.second_order = settings.set_order == 2
-        if self.second_order and not self.smooth:
-            raise UnsupportedFlow("set_order = 2 needs a smooth closed loop, and this one has kinks (|x|, fmin or "
-                                  "fmax): their second derivatives do not exist; use set_order = 1")
         self.high = _Series(rhs, x, settings.order, jacobian=True)
         # D^2 phi_h(c) by a series of its own order: its remainder's Hessian is the largest expression
         # of the step (29,000 instructions at order 4 on the planar quadrotor, 10,800 at order 3).
@@ -849,11 +852,57 @@ class ValidatedFlow:
         return Sm, round_up(Sr + R)
 
     def _second_order_step(self, sets: LohnerSets, h: np.ndarray) -> tuple[LohnerSets, np.ndarray]:
-        """The step of :mod:`casroa.interval.second_order` for sets with a quadratic part ``B``."""
+        """The step of :mod:`casroa.interval.second_order` for sets with a quadratic part ``B``; on a loop
+        with kinks, where the step's a priori boxes meet one, the linear step of :meth:`_kinked_terms`."""
         c, A, B, Q, rho = sets.c, sets.A, sets.B, sets.Q, sets.rho
         w = second_order.widths(A, B, Q, rho)
         xlo, xhi = round_down(c - w), round_up(c + w)
         blo, bhi, bclo, bchi, ok = self._apriori_pair(xlo, xhi, c, h)
+        smooth = self.kink_free(blo, bhi) & self.kink_free(bclo, bchi)
+        rows = (c, A, B, Q, rho, w, xlo, xhi, blo, bhi, bclo, bchi, h)
+        if smooth.all():
+            c_new, z, M, A_new, B_new = self._curved_terms(*rows)
+        else:
+            kinked = self._kinked_terms(*(r[~smooth] for r in rows))
+            curved = self._curved_terms(*(r[smooth] for r in rows)) if smooth.any() else kinked
+            c_new, z, M, A_new, B_new = (np.empty((c.shape[0],) + x.shape[1:]) for x in kinked)
+            for whole, a, b in zip((c_new, z, M, A_new, B_new), curved, kinked):
+                if smooth.any():
+                    whole[smooth] = a
+                whole[~smooth] = b
+        Q_new, rho_new, eta = self._reframe(M, Q, rho, z)
+        ok &= (np.isfinite(c_new).all(axis=1) & np.isfinite(rho_new).all(axis=1)
+               & np.isfinite(A_new).all(axis=(1, 2)) & np.isfinite(B_new).all(axis=(1, 2, 3)) & (eta < 0.01))
+        new = LohnerSets(c=np.where(ok[:, None], c_new, c), A=np.where(ok[:, None, None], A_new, A),
+                         Q=np.where(ok[:, None, None], Q_new, Q), rho=np.where(ok[:, None], rho_new, rho),
+                         B=np.where(ok[:, None, None, None], B_new, B), curved=sets.curved.copy())
+        return new, ok
+
+    def _kinked_terms(self, c, A, B, Q, rho, w, xlo, xhi, blo, bhi, bclo, bchi, h):
+        """A second-order set's step across a kink, linear in the set: with ``[V]`` the first-order
+        enclosure of the flow's (Clarke) Jacobian over the set's a priori box, ``M`` its middle,
+        ``phi_h(x) - phi_h(c) in [V] (x - c)`` (Clarke's mean-value theorem, ``phi_h`` Lipschitz) with
+        ``x - c = A u + 1/2 B[u, u] + Q v`` gives ``A' = M A``, ``B' = M B`` and the remainder
+        ``|[V] - M| w`` (``w`` bounds ``|x - c|``) with the rounding of ``M A`` and ``M B``.  The
+        quadratic part is carried through the kink instead of boxed, and the second-order step takes
+        the set on where the loop is smooth again.  Returns ``(c', z, M, A', B')``, ``z`` the box of what
+        is left for the remainder besides ``M Q v``."""
+        N, n, m = A.shape
+        elo, ehi = self._centre(c, bclo, bchi, h, self.low)
+        Vm, Vr = self._flow_jacobian(xlo, xhi, blo, bhi, h, c, A, Q, rho, self.low)
+        with np.errstate(all="ignore"):
+            c_new = 0.5 * (elo + ehi)
+            z = np.maximum(round_up(ehi - c_new), round_up(c_new - elo))
+            A_new = Vm @ A
+            B_new = (Vm @ B.reshape(N, n, m * m)).reshape(N, n, m, m)
+            absV = np.abs(Vm)
+            rounding = (absV @ np.abs(A)).sum(axis=2) + 0.5 * (absV @ np.abs(B).reshape(N, n, m * m)).sum(axis=2)
+            z = round_up(round_up(z + _times(Vr, w)) + round_up(2 * (n + 2) * _EPS * rounding * (1 + (m * m + 2) * _EPS)))
+        return c_new, z, Vm, A_new, B_new
+
+    def _curved_terms(self, c, A, B, Q, rho, w, xlo, xhi, blo, bhi, bclo, bchi, h):
+        """The second-order step's new centre, remainder box (besides ``M Q v``), ``M`` and the new
+        ``A`` and ``B`` (:mod:`casroa.interval.second_order`), where the loop is smooth over the boxes."""
         elo, ehi = self._centre(c, bclo, bchi, h, self.high)
         with np.errstate(all="ignore"):
             c_new = 0.5 * (elo + ehi)
@@ -872,13 +921,7 @@ class ValidatedFlow:
                                                    self.third_pattern, Tm, Tr, L, thin=2)
             A_new, B_new, z2 = second_order.second_order_terms(A, B, Q, rho, Dm, Nm, Nr, Dr, w)
             z = round_up(round_up(z + z2) + cubic)
-        Q_new, rho_new, eta = self._reframe(Dm, Q, rho, z)
-        ok &= (np.isfinite(c_new).all(axis=1) & np.isfinite(rho_new).all(axis=1)
-               & np.isfinite(A_new).all(axis=(1, 2)) & np.isfinite(B_new).all(axis=(1, 2, 3)) & (eta < 0.01))
-        new = LohnerSets(c=np.where(ok[:, None], c_new, c), A=np.where(ok[:, None, None], A_new, A),
-                         Q=np.where(ok[:, None, None], Q_new, Q), rho=np.where(ok[:, None], rho_new, rho),
-                         B=np.where(ok[:, None, None, None], B_new, B), curved=sets.curved.copy())
-        return new, ok
+        return c_new, z, Dm, A_new, B_new
 
     def _scaled(self, sets: LohnerSets, *, down: bool) -> LohnerSets:
         """A copy of ``sets`` in the flow's coordinates ``y = x / d`` (``down``) or back in ``x``.  The

@@ -31,7 +31,9 @@ The enclosures, every bound rounded outward:
   ``|D^3 phi_h[a, b, c]| <= h V1 (3 |H|[|W|, y] + |T|[y, y, y])`` for ``|a|, |b|, |c| <= w``
   (the third variational equation, whose forcing is ``3 H[W, V] + T[V, V, V]``).
 
-Only smooth loops take this step (a kink's derivative of second order does not exist).  The
+Only where the loop is smooth over the step's boxes is this step taken (a kink's second derivative
+does not exist); across a kink the set takes a linear step that maps ``B`` along
+(:meth:`casroa.interval.flow.ValidatedFlow._kinked_terms`).  The
 targets and the sizes the integrator tests see the set through :func:`flatten`: the quadratic part
 as a centre shift and a box of extra generators, a sound outer set of the first-order kind.
 """

@@ -88,8 +88,8 @@ class ValidatedSettings:
         Relative margin for the floating-point linear algebra (:mod:`casroa.interval.flow`).
     set_order : int
         1: first-order Lohner sets; 2: second-order ones, which carry the flow's curvature over the
-        cell (:mod:`casroa.interval.second_order`; smooth loops only): larger cells far out, at more
-        work per step.
+        cell (:mod:`casroa.interval.second_order`; across a kink, a step linear in the cell that keeps
+        it): larger cells far out, at more work per step.
     curvature_order : int
         With ``set_order = 2``: the Taylor order of the step's second-derivative enclosure (at most
         ``order``).
