@@ -14,7 +14,7 @@ import scipy.linalg
 from casroa import cli
 from casroa.errors import InvalidSetting, ProblemFileError
 from casroa.estimators import ESTIMATORS
-from casroa.interval.flow import FlowSettings, LohnerSets, QuadraticTarget, UnsupportedFlow, ValidatedFlow
+from casroa.interval.flow import FlowSettings, LohnerSets, QuadraticTarget, UnsupportedFlow, ValidatedFlow, _mr_product
 from casroa.problems import build_problem, load_problem
 from casroa.roa.validated import CERTIFIED, ValidatedSettings
 from casroa.run import estimate
@@ -196,6 +196,34 @@ def test_nonlinear_flows_enclose_every_sampled_solution(kind):
     # Every solution inside; and tight enough at first that a step missing its nonlinear term (or,
     # smooth, a remainder shrunk by 30 %) would put the corners outside (both tried: 1.002-1.09).
     assert max(filled) <= 1.0 and filled[0] > 0.95, filled
+
+
+def test_a_step_across_a_kink_bounds_the_flow_jacobian_by_picard_iterates():
+    """A stiff loop (h L = 0.5) whose |x2| drag keeps the cell on its kink: the first Picard iterate's radius,
+    h |J| (e^(hL) - 1), boxes about (hL)^2 of the cell per step into the remainder; three iterates
+    leave (hL)^4 / 6.  Every sampled solution stays inside, and the remainder is far below the one
+    the first iterate alone gives."""
+    x = ca.SX.sym("x", 2)
+    rhs = ca.vertcat(x[1], -40 * x[0] - 12 * x[1] - 0.3 * ca.fabs(x[1]) * x[1])
+    fun = ca.Function("f", [x], [rhs])
+    rems = {}
+    for picard in (True, False):
+        flow, sets = _flow_and_box(rhs, x, np.eye(2), [0.0, 0.0], [0.05, 0.05], step=0.01)
+        if not picard:  # the first iterate alone, I + h [J](B) [V~]
+            def first(Jm, Jr, Vm, Vr, h):
+                Pm, Pr = _mr_product(Jm, Jr, Vm, Vr)
+                hb = h[:, None, None]
+                return np.eye(2) + hb * Pm, hb * Pr * (1 + 1e-12)
+            flow._picard_jacobian = first
+        X0 = sets.c[0] + np.random.default_rng(3).uniform(-0.05, 0.05, (30, 2))
+        for _ in range(8):
+            sets, ok = flow.step(sets, np.array([0.01]))
+            assert ok[0] and not flow.kink_free(sets.c - sets.half_widths(), sets.c + sets.half_widths())[0]
+        X = np.array([scipy.integrate.solve_ivp(lambda _, z: np.array(fun(z)).ravel(), (0, 0.08), z0, rtol=1e-11,
+                                                atol=1e-12).y[:, -1] for z0 in X0])
+        assert _scale(sets, X) <= 1.0
+        rems[picard] = sets.radii(np.eye(2))[1][0]
+    assert rems[True] < 0.01 * rems[False], rems  # 0.002 against 10 here
 
 
 def _thin_set_loop(side: float = 0.01):
