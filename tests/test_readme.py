@@ -164,7 +164,8 @@ def test_validated_shares_quoted_are_the_results_files():
     are the ones its runs wrote, with their areas and wall times."""
     row = next(r for r in README.read_text().splitlines() if r.startswith("| `validated`"))
     concepts = " ".join(_text("docs/concepts.md").split())
-    for name in ("van_der_pol_reversed", "planar_quadrotor_validated", "planar_quadrotor_learned_model"):
+    for name in ("van_der_pol_reversed", "planar_quadrotor_validated", "planar_quadrotor_payload_validated",
+                 "planar_quadrotor_learned_model"):
         summary = json.loads((ROOT / "results" / name / "summary.json").read_text())
         est = summary["estimates"]
         share = f"{100 * est['validated']['area'] / est['rays']['area']:.1f} % of the rays area"
@@ -175,6 +176,23 @@ def test_validated_shares_quoted_are_the_results_files():
     assert f"in {wall})" in row and f"in {wall} on 2 cores" in concepts, wall
     area = f"{est['estimates']['validated']['area']:,.0f} m^2"
     assert area in concepts, area
+
+
+def test_the_payload_plants_validated_numbers_are_the_results_files():
+    """docs/concepts.md's paragraph on the payload plant (kinks) and the README's row quote its run."""
+    concepts = " ".join(_text("docs/concepts.md").split())
+    row = next(r for r in README.read_text().splitlines() if r.startswith("| `validated`"))
+    summary = json.loads((ROOT / "results" / "planar_quadrotor_payload_validated" / "summary.json").read_text())
+    est, v = summary["estimates"], summary["estimates"]["validated"]
+    sizes = np.array(v["cells"]["rows"])[:, 2]
+    counts = ", ".join(f"{int((sizes == s).sum())} of {s:g} m" for s in sorted(set(sizes), reverse=True))
+    wall = f"in {summary['machine']['run_wall_time_s']:.0f} s"
+    for quoted in (f"{v['area']:,.0f} m^2", wall + " on 2 cores", f"{v['n_certified']} cells ({counts})",
+                   f"within {v['time_to_enter_max']:.1f} s of flow", f"is {est['robust']['area']:.3g} m^2 of the slice",
+                   f"level {est['robust']['level']:.3g}",
+                   f"{round(v['flow_steps'] / v['n_integrated'], -1):,.0f} set-steps per integrated cell"):
+        assert quoted in concepts, quoted
+    assert wall in row
 
 
 def test_the_learned_loops_validated_numbers_are_the_results_files():

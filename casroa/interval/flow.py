@@ -706,29 +706,39 @@ class ValidatedFlow:
             rad = (Sr + km * Tr + kr * (np.abs(Tm) + Tr)) * (1 + 8 * _EPS) + 4 * _EPS * (np.abs(Sm) + km * np.abs(Tm))
         return mid, round_up(rad)
 
-    def _picard_jacobian(self, Jm, Jr, Vm, Vr, h):
+    def _picard_jacobian(self, Jm, Jr, Vm, Vr, h, iterates: int = 6):
         """``[V]`` from ``[J](B)`` alone, for a step across a kink.  ``delta = x - c`` moves as
         ``delta' = G(t) delta`` with ``G(t)`` in ``[J](B)`` (Clarke's mean-value theorem on the segment
         between the two solutions, which stay in the box ``B``), so ``delta(h) = Phi delta(0)``,
-        ``Phi = I + int G Phi``.  From Gronwall's ``Phi(s) in [V~] = I + [-b, b]``, three Picard iterates
-        (each integral of ``s^k`` times a point of a convex set lies in ``s^(k+1)/(k+1)`` times it):
-        ``Phi(h) in I + h [J] + h^2/2 [J]^2 + h^3/6 [J]^2 [J] [V~]``, intersected with the first iterate
+        ``Phi = I + int G Phi``.  From Gronwall's ``Phi(s) in [V~] = I + [-b, b]``, Picard's iterates
+        (each integral of ``s^j`` times a point of a convex set lies in ``s^(j+1)/(j+1)`` times it):
+        ``Phi(h) in I + sum_(j<k) h^j/j! [J]^j + h^k/k! [J]^(k-1) [J] [V~]``, intersected with the first,
         ``I + h [J] [V~]``.  The first iterate's radius is ``h |J| b``, about ``(h L)^2``: on the payload
         plant's balanced loop (``h L = 0.24``) a 12.5 m cell's remainder grew by 7 % of its side per 5 ms
-        step with it, by 0.04 % with the third (radius about ``(h L)^4 / 6``)."""
+        step with it, by 0.04 % with three; ``k`` of them leave about ``(h L)^(k+1) / k!``, and what
+        remains is ``[J]``'s own width over ``B``."""
         n = self.n
         eye = np.broadcast_to(np.eye(n), Jm.shape)
         hb = h[:, None, None]
         K1m, K1r = _mr_product(Jm, Jr, Vm, Vr)  # Phi(s) - I in s [J][V~]
-        J2m, J2r = _mr_product(Jm, Jr, Jm, Jr)
-        K3m, K3r = _mr_product(J2m, J2r, K1m, K1r)
         with np.errstate(all="ignore"):
             first_m = eye + hb * K1m
             first_r = round_up(hb * K1r * (1 + 4 * _EPS) + 2 * _EPS * (1 + hb * np.abs(K1m)))
-            c2, c3 = round_up(hb * hb * 0.5 * (1 + 4 * _EPS)), round_up(hb * hb * hb / 6.0 * (1 + 8 * _EPS))
-            mid = eye + hb * Jm + hb * hb * 0.5 * J2m + hb * hb * hb / 6.0 * K3m
-            rad = hb * Jr + c2 * J2r + c3 * K3r
-            rad = round_up(rad * (1 + 8 * _EPS) + 16 * _EPS * (1 + hb * np.abs(Jm) + c2 * np.abs(J2m) + c3 * np.abs(K3m)))
+            mid, rad, size = eye.copy(), np.zeros_like(Jm), np.ones_like(Jm)
+            Pm, Pr = eye, np.zeros_like(Jm)  # [J]^(j-1)
+            coef = np.ones_like(hb)
+            for j in range(1, iterates + 1):
+                coef = round_up(coef * hb / j * (1 + 4 * _EPS))  # h^j / j!, rounded up
+                Tm, Tr = _mr_product(Pm, Pr, *((Jm, Jr) if j < iterates else (K1m, K1r)))
+                mid = mid + coef * Tm
+                rad = rad + coef * Tr
+                size = size + coef * (np.abs(Tm) + Tr)
+                if j < iterates:
+                    Pm, Pr = Tm, Tr
+            # coef is rounded up: the midpoint's terms use it, so each term's own error is at most its
+            # relative rounding (4 j eps) times |term|, and the products' and the sum's rounding
+            # (iterates + 2) eps |sum|.
+            rad = round_up(rad * (1 + 16 * _EPS) + (5 * iterates + 8) * _EPS * size)
             lo = np.maximum(round_down(first_m - first_r), round_down(mid - rad))
             hi = np.minimum(round_up(first_m + first_r), round_up(mid + rad))
             bad = ~(np.isfinite(lo) & np.isfinite(hi)).all(axis=(1, 2)) | (lo > hi).any(axis=(1, 2))
