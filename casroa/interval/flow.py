@@ -14,8 +14,9 @@ algorithm).  One step of length ``h``, every bound in outward-rounded interval a
 3. **The flow's Jacobian over X** (the variational equation ``V' = J V``): for smooth loops
    ``[V] = I + h [J](X) + h^2/2 ([J' f](B) + [J](B)^2) [V~]``, with ``[V~] = I + [-b, b]``,
    ``b = e^(h |[J](B)|_inf) - 1`` (Gronwall); for loops with kinks (``|v|`` drag, ``fmin``/``fmax``
-   saturation) the first-order ``[V] = I + h [J](B) [V~]``, which needs only the interval Jacobian,
-   and that encloses Clarke's generalised one.  In the smooth step the first-order part ``h [J](X)``
+   saturation), on a step whose boxes meet a kink, Picard's iterates of ``Phi = I + int G Phi`` from
+   ``[V~]`` with ``G`` in ``[J](B)`` (:meth:`ValidatedFlow._picard_jacobian`), which need only the
+   interval Jacobian, and that encloses Clarke's generalised one.  In the smooth step the first-order part ``h [J](X)``
    is enclosed over the set itself, not its box: the plain enclosure intersected with the centred
    form ``J(c) + sum_k (sum_i [dJ/dx_i](X) A_ik) u_k`` in the set's generators.  A box forgets how
    the states move together (a thrust ``-K x`` over a thin, tilted cell of a stiff loop ranges over
