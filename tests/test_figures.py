@@ -78,3 +78,11 @@ def test_validated_cells_too_small_for_the_slice_are_drawn_below(vdp, monkeypatc
     assert "validated cells" in zoom.get_title()
     # The zoom is at the cells' scale: its view is within a few times their 0.04 extent.
     assert np.ptp(zoom.get_xlim()) < 0.2
+    # On the slice's panel the cells' union is outlined above the points that would hide it.
+    from matplotlib.contour import ContourSet
+
+    outline = [c for c in main.collections if isinstance(c, ContourSet)]
+    assert len(outline) == 1 and outline[0].get_zorder() > 3
+    corners = np.vstack([p.vertices for p in outline[0].get_paths()])
+    x = problem.main.equilibrium.x_star
+    assert np.allclose(corners.min(axis=0), x - 0.02) and np.allclose(corners.max(axis=0), x + 0.02)

@@ -92,6 +92,25 @@ def _squares(cells: np.ndarray) -> np.ndarray:
                     axis=1)
 
 
+def _outline(ax, cells: np.ndarray, **style) -> None:
+    """The boundary of a union of lattice cells ``(x, y, side, ...)``, drawn as one contour of their
+    raster on the finest cell's lattice (padded by a free cell, so every curve closes): on a wide
+    slice a few thousand cells fill a patch too small to see, and the points drawn over it hide it;
+    its outline, above them, shows where the proof lies."""
+    if not cells.shape[0]:
+        return
+    s = float(cells[:, 2].min())
+    lo = cells[:, :2].min(axis=0) - s
+    k = np.rint((cells[:, :2] - lo) / s).astype(int)
+    w = np.rint(cells[:, 2] / s).astype(int)
+    shape = (k + w[:, None]).max(axis=0) + 1
+    raster = np.zeros((shape[1], shape[0]))
+    for (i, j), n in zip(k, w):
+        raster[j:j + n, i:i + n] = 1.0
+    xs, ys = lo[0] + (np.arange(shape[0]) + 0.5) * s, lo[1] + (np.arange(shape[1]) + 0.5) * s
+    ax.contour(xs, ys, raster, levels=[0.5], **style)
+
+
 def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTrajectory] = (),
              legend: bool = True) -> list:
     """Every estimator's boundary, sampled points by outcome, and the given trajectories with
@@ -130,8 +149,9 @@ def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTra
         proven = validated.cells[validated.cells[:, 3] == CERTIFIED]
         ax.add_collection(PolyCollection(_squares(proven), closed=True, facecolor="tab:cyan", alpha=0.35,
                                          edgecolor="none", zorder=2.2))
-        ax.plot([], [], "s", color="tab:cyan", alpha=0.5,
-                label=f"validated: certified cells ({validated.area:,.4g} {au}, proven)")
+        _outline(ax, proven, colors="teal", linewidths=1.0, zorder=3.6)
+        ax.plot([], [], "s", color="tab:cyan", alpha=0.5, mec="teal",
+                label=f"validated: certified cells ({validated.area:,.4g} {au}, proven; outlined)")
     shown = figure_points(results)
     vol = by_name.get("volume")
     # The volume estimator's domain, cut by this slice (only a 2-state system's samples lie in it).
