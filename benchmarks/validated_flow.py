@@ -6,9 +6,10 @@ For each closed loop, 64 small cells of the slice around x* (side ``cell``, cent
 simulated by the problem's own simulator (the compiled RK4 kernel, 2 threads).  Printed per loop:
 microseconds per set-step and per trajectory-step and their ratio; the mean step the a priori
 enclosure allowed; and, at the end, the remainder's size beside the linear part's (what ends a
-cell's integration: ``max_remainder``).  Smooth loops are integrated twice, as first-order and as
-second-order sets (``set_order = 2``, :mod:`casroa.interval.second_order`), the second's cost
-printed as a ratio to the first's, measured in the same run.  The size of what a step evaluates is
+cell's integration: ``max_remainder``).  Every loop is integrated twice, as first-order and as
+second-order sets (``set_order = 2``, :mod:`casroa.interval.second_order`; on a loop with kinks a
+step whose boxes meet one is linear in the set, from Picard iterates of the flow's Jacobian), the
+second's cost printed as a ratio to the first's, measured in the same run.  The size of what a step evaluates is
 printed beside (instructions of ``f`` and, for second-order sets, of ``D^3 f``'s nonzeros): it is
 what a network in the vector field changes, with how loose the interval enclosure of ``D^2 f`` is
 over the box of a set after ``T`` (the box a step evaluates its bounds over), against samples.  Writes results/validated_cost.md.  Not a
@@ -114,13 +115,12 @@ def main() -> None:
     rows = []
     for loop in LOOPS:
         rows.append(measure(*loop))
-        if rows[-1]["smooth"]:
-            rows.append(measure(*loop, set_order=2))
-            rows[-1]["vs_first"] = rows[-1]["us_per_set_step"] / rows[-2]["us_per_set_step"]
+        rows.append(measure(*loop, set_order=2))
+        rows[-1]["vs_first"] = rows[-1]["us_per_set_step"] / rows[-2]["us_per_set_step"]
     lines = ["# Validated integration beside plain simulation",
              "",
              "`python benchmarks/validated_flow.py`: 64 cells per loop on a ring around x*, integrated as Lohner sets "
-             "(order 4, 1 on a step whose boxes meet a kink) for T seconds; their centres simulated by the compiled RK4 "
+             "(order 4; on a step whose boxes meet a kink, first order: the flow's Jacobian from six Picard iterates) for T seconds; their centres simulated by the compiled RK4 "
              "kernel (2 threads). One run, one machine.",
              "",
              "| loop | step order | set order | instructions (f; D^3 f) | cell side | T (s) | cells reaching T | mean step (s) | us per set-step | "

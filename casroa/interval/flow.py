@@ -725,21 +725,20 @@ class ValidatedFlow:
         with np.errstate(all="ignore"):
             first_m = eye + hb * K1m
             first_r = round_up(hb * K1r * (1 + 4 * _EPS) + 2 * _EPS * (1 + hb * np.abs(K1m)))
-            mid, rad, size = eye.copy(), np.zeros_like(Jm), np.ones_like(Jm)
+            mid, rad = eye.copy(), np.zeros_like(Jm)
             Pm, Pr = eye, np.zeros_like(Jm)  # [J]^(j-1)
             coef = np.ones_like(hb)
             for j in range(1, iterates + 1):
-                coef = round_up(coef * hb / j * (1 + 4 * _EPS))  # h^j / j!, rounded up
+                # h^j / j!, rounded up: at most (1 + 8 eps)^j times the true coefficient.
+                coef = round_up(coef * hb / j * (1 + 4 * _EPS))
                 Tm, Tr = _mr_product(Pm, Pr, *((Jm, Jr) if j < iterates else (K1m, K1r)))
                 mid = mid + coef * Tm
-                rad = rad + coef * Tr
-                size = size + coef * (np.abs(Tm) + Tr)
+                # The term's radius, its coefficient's excess (8 j eps) and the product's and the
+                # sum's rounding ((iterates + 2) eps), each of the term's own size.
+                rad = rad + coef * Tr + (8 * j + iterates + 4) * _EPS * coef * (np.abs(Tm) + Tr)
                 if j < iterates:
                     Pm, Pr = Tm, Tr
-            # coef is rounded up: the midpoint's terms use it, so each term's own error is at most its
-            # relative rounding (4 j eps) times |term|, and the products' and the sum's rounding
-            # (iterates + 2) eps |sum|.
-            rad = round_up(rad * (1 + 16 * _EPS) + (5 * iterates + 8) * _EPS * size)
+            rad = round_up(rad * (1 + (2 * iterates + 4) * _EPS) + (iterates + 2) * _EPS)  # the identity's share
             lo = np.maximum(round_down(first_m - first_r), round_down(mid - rad))
             hi = np.minimum(round_up(first_m + first_r), round_up(mid + rad))
             bad = ~(np.isfinite(lo) & np.isfinite(hi)).all(axis=(1, 2)) | (lo > hi).any(axis=(1, 2))
