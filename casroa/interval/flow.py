@@ -559,10 +559,10 @@ class ValidatedFlow:
         clarke = rhs if self.smooth else with_abs_kinks(rhs, x)  # casroa.interval.kinks
         jac = ca.jacobian(clarke, x)
         self.jac = IntervalFunction(ca.Function("flow_jac", [x], [ca.densify(jac)]))
-        # The Jacobian's own derivatives (every entry's gradient), for its centred form over a set;
-        # only where the loop is smooth (a kink's Clarke Jacobian has no derivative there).
-        # For a loop with kinks it is used only on boxes that keep every kink's argument of one strict
-        # sign (the smooth step's rows), where |.|' = sign is constant and its derivative 0 is exact.
+        # The Jacobian's own derivatives (every entry's gradient), for its centred form over a set.  For
+        # a loop with kinks it is used only on boxes that keep every kink's argument of one strict sign
+        # (the smooth step's rows: a kink's Clarke Jacobian has no derivative there), where
+        # |.|' = sign is constant and its derivative 0 is exact.
         self.hess = IntervalFunction(ca.Function("flow_hess", [x], [ca.densify(ca.jacobian(ca.vec(jac), x))]))
         # Order p where the loop is smooth over the step's boxes (everywhere, without kinks); first
         # order, from the Clarke-safe form, on boxes that meet a kink.
