@@ -195,6 +195,20 @@ def test_the_payload_plants_validated_numbers_are_the_results_files():
     assert wall in row
 
 
+def test_the_papers_validated_comparison_is_the_results_file():
+    """docs/paper.md's table of the paper's four controllers, proven cell by cell, is the run's."""
+    summary = json.loads((ROOT / "results" / "paper_validated" / "summary.json").read_text())
+    section = _section("docs/paper.md", "## The paper's comparison, proven cell by cell (`validated`)")
+    table = [r for r in _rows(section) if not r.startswith("| controller")]
+    assert len(table) == len(summary["controllers"]) == 4
+    for row, (name, e) in zip(table, summary["controllers"].items()):
+        v, r, rb = e["estimates"]["validated"], e["estimates"]["rays"], e["estimates"]["robust"]
+        assert row == (f"| {name} | {r['area']:,.0f} | {rb['area']:.3g} | {v['area']:,.1f} | "
+                       f"{100 * v['area'] / r['area']:.2f} % | {v['n_certified']} | {v['time_to_enter_max']:.1f} | "
+                       f"{v['wall_time_s']:.0f} |"), (row, name)
+    assert f"{summary['machine']['run_wall_time_s']:.0f} s on 2 cores" in section
+
+
 def test_the_learned_loops_validated_numbers_are_the_results_files():
     """docs/concepts.md's paragraph on the learned model's loop quotes its run and the cost table."""
     concepts = " ".join(_text("docs/concepts.md").split())
