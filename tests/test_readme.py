@@ -193,6 +193,16 @@ def test_the_payload_plants_validated_numbers_are_the_results_files():
                    f"{round(v['flow_steps'] / v['n_integrated'], -1):,.0f} set-steps per integrated cell"):
         assert quoted in concepts, quoted
     assert wall in row
+    cost = {}
+    for line in (ROOT / "results" / "validated_cost.md").read_text().splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if len(cells) > 10 and cells[0] == "planar_quadrotor_payload_exact":
+            cost[cells[2]] = cells
+    assert cost["1"][6] == "64 of 64" and cost["2"][6] == "64 of 64"
+    quoted = (f"costs {float(cost['2'][8]):,.0f} us there against {float(cost['1'][8]):,.0f} us for a first-order one "
+              f"({cost['2'][11]}; the nominal loop's")
+    assert quoted in concepts, quoted
+    assert f"`D^3 f` has {cost['2'][3].split('; ')[1]} instructions" in concepts
 
 
 def test_the_papers_validated_comparison_is_the_results_file():
