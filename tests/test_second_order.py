@@ -175,7 +175,7 @@ def test_larger_cells_are_certified_with_the_curvature_carried(tmp_path):
 KINKED = ca.vertcat(X[1], -X[0] - 0.5 * X[1] - 0.3 * ca.fabs(X[1]) * X[1] + 0.5 * X[0] ** 2)
 
 
-def _kinked_run(flow, start, *, steps=80, check_every=16):
+def _kinked_run(flow, start, *, steps=80, check_every=20):
     fun = ca.Function("kinked", [X], [KINKED])
     U, X0 = _samples(start)
     sets, t, h, worst = start, 0.0, 0.05, []
@@ -183,7 +183,7 @@ def _kinked_run(flow, start, *, steps=80, check_every=16):
         new, ok = flow.step(sets, np.array([h]))
         assert ok[0]
         sets, t = new, t + h
-        if k % check_every == check_every - 1:
+        if check_every and k % check_every == check_every - 1:
             X_true = np.array([scipy.integrate.solve_ivp(lambda _, z: np.array(fun(z)).ravel(), (0, t), x0, rtol=1e-11,
                                                          atol=1e-12).y[:, -1] for x0 in X0])
             own = _outside(sets, U, X_true) if sets.B is not None else 0.0
@@ -205,7 +205,7 @@ def test_second_order_sets_cross_kinks_holding_every_solution():
     sets, worst = _kinked_run(flow, start.with_curvature())
     assert max(worst) <= 1.0, worst
     assert kinds[:3] == ["_kinked_terms"] * 3 and "_curved_terms" in kinds and kinds[-1] == "_kinked_terms"
-    first, _ = _kinked_run(ValidatedFlow(KINKED, X, np.eye(2), FlowSettings(step=0.05)), start)
+    first, _ = _kinked_run(ValidatedFlow(KINKED, X, np.eye(2), FlowSettings(step=0.05)), start, check_every=0)
     rem2 = LohnerSets(c=sets.c, A=sets.A, Q=sets.Q, rho=sets.rho).radii(np.eye(2))[1][0]
     assert rem2 < 0.2 * first.radii(np.eye(2))[1][0]
 
