@@ -896,17 +896,8 @@ class ValidatedFlow:
         xlo, xhi = round_down(c - w), round_up(c + w)
         blo, bhi, bclo, bchi, ok = self._apriori_pair(xlo, xhi, c, h)
         smooth = self.kink_free(blo, bhi) & self.kink_free(bclo, bchi)
-        rows = (c, A, B, Q, rho, w, xlo, xhi, blo, bhi, bclo, bchi, h)
-        if smooth.all():
-            c_new, z, M, A_new, B_new = self._curved_terms(*rows)
-        else:
-            kinked = self._kinked_terms(*(r[~smooth] for r in rows))
-            curved = self._curved_terms(*(r[smooth] for r in rows)) if smooth.any() else kinked
-            c_new, z, M, A_new, B_new = (np.empty((c.shape[0],) + x.shape[1:]) for x in kinked)
-            for whole, a, b in zip((c_new, z, M, A_new, B_new), curved, kinked):
-                if smooth.any():
-                    whole[smooth] = a
-                whole[~smooth] = b
+        c_new, z, M, A_new, B_new = self._by_smoothness(smooth, self._curved_or_kinked, c, A, B, Q, rho, w, xlo, xhi,
+                                                        blo, bhi, bclo, bchi, h)
         Q_new, rho_new, eta = self._reframe(M, Q, rho, z)
         ok &= (np.isfinite(c_new).all(axis=1) & np.isfinite(rho_new).all(axis=1)
                & np.isfinite(A_new).all(axis=(1, 2)) & np.isfinite(B_new).all(axis=(1, 2, 3)) & (eta < 0.01))
@@ -914,6 +905,12 @@ class ValidatedFlow:
                          Q=np.where(ok[:, None, None], Q_new, Q), rho=np.where(ok[:, None], rho_new, rho),
                          B=np.where(ok[:, None, None, None], B_new, B), curved=sets.curved.copy())
         return new, ok
+
+    def _curved_or_kinked(self, *args):
+        """``(*rows, series)`` as :meth:`_by_smoothness` passes them: :meth:`_curved_terms` for its smooth
+        rows (the high-order series), :meth:`_kinked_terms` for those that meet a kink."""
+        *rows, series = args
+        return self._curved_terms(*rows) if series is self.high else self._kinked_terms(*rows)
 
     def _kinked_terms(self, c, A, B, Q, rho, w, xlo, xhi, blo, bhi, bclo, bchi, h):
         """A second-order set's step across a kink, linear in the set: with ``[V]`` the first-order
