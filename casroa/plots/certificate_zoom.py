@@ -16,7 +16,8 @@ import numpy as np
 from casroa.certificates.certificate import Certificate, Certifies
 from casroa.estimators import estimator_of
 
-__all__ = ["SMALL", "Drawn", "cell_outlines", "draw_certificate_zoom", "drawn_sets", "extent", "hidden", "too_small"]
+__all__ = ["SMALL", "Drawn", "cell_outlines", "draw_certificate_zoom", "drawn_sets", "extent", "hidden", "squares",
+           "too_small"]
 
 SMALL = 0.05  # a set whose extent is under this share of the panel's span cannot be seen on it
 
@@ -40,13 +41,20 @@ def extent(b: np.ndarray) -> float:
     return float((np.nanmax(b, axis=0) - np.nanmin(b, axis=0)).max()) if b.size else 0.0
 
 
+def squares(cells: np.ndarray) -> np.ndarray:
+    """The corners of grid cells ``(x, y, side, ...)`` as one ``(N, 4, 2)`` array: a collection built
+    from it draws in one call (one ``Rectangle`` object per cell made the paper's figure take seconds)."""
+    x, y, s = cells[:, 0:1], cells[:, 1:2], cells[:, 2:3]
+    return np.stack([np.hstack([x, y]), np.hstack([x + s, y]), np.hstack([x + s, y + s]), np.hstack([x, y + s])],
+                    axis=1)
+
+
 def cell_outlines(cells: np.ndarray, centre) -> Drawn:
     """Square cells ``(x_lo, y_lo, side, ...)`` (the validated estimator's certified ones) as one
     :class:`Drawn`: a set of a few square metres is as invisible on a wide slice as a certificate."""
-    x, y, s = cells[:, 0:1], cells[:, 1:2], cells[:, 2:3]
-    corners = np.stack([np.hstack([x, y]), np.hstack([x + s, y]), np.hstack([x + s, y + s]), np.hstack([x, y + s]),
-                        np.hstack([x, y]), np.full((cells.shape[0], 2), np.nan)], axis=1)
-    return Drawn(corners.reshape(-1, 2), np.asarray(centre, dtype=float), "tab:cyan", "-", 1.0, 1.0,
+    corners = squares(cells)
+    closed = np.concatenate([corners, corners[:, :1], np.full((cells.shape[0], 1, 2), np.nan)], axis=1)
+    return Drawn(closed.reshape(-1, 2), np.asarray(centre, dtype=float), "tab:cyan", "-", 1.0, 1.0,
                  "validated: certified cells", "validated cells")
 
 

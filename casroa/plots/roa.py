@@ -15,6 +15,7 @@ from casroa.plots.certificate_zoom import (
     draw_certificate_zoom,
     drawn_sets,
     extent,
+    squares,
     hidden,
     too_small,
 )
@@ -84,14 +85,6 @@ def _area_unit(system, sl) -> str:
     return area_unit([system.unit(n) for n in sl.state_names]) or "(area)"
 
 
-def _squares(cells: np.ndarray) -> np.ndarray:
-    """The corners of grid cells ``(x, y, side, ...)`` as one ``(N, 4, 2)`` array: a collection built
-    from it draws in one call (one ``Rectangle`` object per cell made the paper's figure take seconds)."""
-    x, y, s = cells[:, 0:1], cells[:, 1:2], cells[:, 2:3]
-    return np.stack([np.hstack([x, y]), np.hstack([x + s, y]), np.hstack([x + s, y + s]), np.hstack([x, y + s])],
-                    axis=1)
-
-
 def _outline(ax, cells: np.ndarray, **style) -> None:
     """The boundary of a union of lattice cells ``(x, y, side, ...)``, drawn as one contour of their
     raster on the finest cell's lattice (padded by a free cell, so every curve closes): on a wide
@@ -137,17 +130,17 @@ def draw_roa(ax, variant, results: Sequence, *, trajectories: Sequence[FigureTra
     if grid is not None:
         inside = grid.cells[grid.cells[:, 3] == 4]
         mixed = grid.cells[(grid.cells[:, 3] > 0) & (grid.cells[:, 3] < 4)]
-        ax.add_collection(PolyCollection(_squares(inside), closed=True, facecolor="tab:green", alpha=0.12,
+        ax.add_collection(PolyCollection(squares(inside), closed=True, facecolor="tab:green", alpha=0.12,
                                          edgecolor="none"))
         # With an edge: the finest cells are smaller than a pixel on a wide slice.
-        ax.add_collection(PolyCollection(_squares(mixed), closed=True, facecolor="0.35", edgecolor="0.35",
+        ax.add_collection(PolyCollection(squares(mixed), closed=True, facecolor="0.35", edgecolor="0.35",
                                          linewidth=0.8, alpha=0.45, zorder=2.5))
         ax.plot([], [], "s", color="tab:green", alpha=0.3, label="grid: converged cells")
         ax.plot([], [], "s", color="0.35", alpha=0.45, label=f"grid: boundary cells ({grid.area:,.4g} {au})")
     validated = by_name.get("validated")
     if validated is not None:
         proven = validated.cells[validated.cells[:, 3] == CERTIFIED]
-        ax.add_collection(PolyCollection(_squares(proven), closed=True, facecolor="tab:cyan", alpha=0.35,
+        ax.add_collection(PolyCollection(squares(proven), closed=True, facecolor="tab:cyan", alpha=0.35,
                                          edgecolor="none", zorder=2.2))
         _outline(ax, proven, colors="teal", linewidths=1.0, zorder=3.6)
         ax.plot([], [], "s", color="tab:cyan", alpha=0.5, mec="teal",
