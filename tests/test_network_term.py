@@ -10,12 +10,12 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from casroa.cli import main
 from casroa.errors import ProblemFileError
 from casroa.nn.io import load_mlp, save_mlp
 from casroa.nn.mlp import MLP, Layer
 from casroa.problems import build_problem, load_problem
 from casroa.systems.learned import body_velocity_features
+from tests.test_problem_files import assert_refused
 
 ROOT = Path(__file__).resolve().parent.parent
 FILE = "planar_quadrotor_learned_model.toml"
@@ -66,15 +66,7 @@ def test_the_network_is_added_to_the_model_and_the_design_is_the_papers_redesign
     ('file = "networks/paper"', "file = 3", "disturbance.parameters.file", "a path relative to the problem file"),
 ])
 def test_a_file_that_names_no_network_is_refused_naming_the_key(tmp_path, capsys, old, new, key, words):
-    path = placed(tmp_path, old, new)
-    with pytest.raises(ProblemFileError) as info:
-        build_problem(load_problem(path))
-    assert f"key '{key}'" in str(info.value) and words in str(info.value)
-    out = tmp_path / "out"
-    assert main(["run", str(path), "--out", str(out)]) == 2
-    err = capsys.readouterr().err
-    assert str(path) in err and key in err and "Traceback" not in err
-    assert not out.exists()
+    assert_refused(placed(tmp_path, old, new), key, words, tmp_path / "out", capsys)
 
 
 def test_a_network_that_does_not_fit_the_model_is_refused(tmp_path):

@@ -139,18 +139,22 @@ BAD = [
 ]
 
 
-@pytest.mark.parametrize("src,old,new,key,words", BAD, ids=[b[3] + ":" + b[4] for b in BAD])
-def test_bad_problem_file_exits_2_naming_file_and_key(tmp_path, capsys, src, old, new, key, words):
-    path = edit(tmp_path, src, old, new)
+def assert_refused(path, key: str, words: str, out, capsys) -> None:
+    """Building the problem file ``path`` raises a ProblemFileError naming ``key`` with ``words``, and
+    ``casroa run`` on it exits 2 with the file, key and words, no traceback and no folder ``out``."""
     with pytest.raises(ProblemFileError) as info:
         build_problem(load_problem(path))
     assert f"key '{key}'" in str(info.value) and words in str(info.value)
-    out = tmp_path / "out"
     assert main(["run", str(path), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert str(path) in err and f"key '{key}'" in err and words in err
     assert "Traceback" not in err
     assert not out.exists()  # nothing half-written
+
+
+@pytest.mark.parametrize("src,old,new,key,words", BAD, ids=[b[3] + ":" + b[4] for b in BAD])
+def test_bad_problem_file_exits_2_naming_file_and_key(tmp_path, capsys, src, old, new, key, words):
+    assert_refused(edit(tmp_path, src, old, new), key, words, tmp_path / "out", capsys)
 
 
 def test_unreadable_files(tmp_path, capsys):
